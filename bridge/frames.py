@@ -1,0 +1,181 @@
+"""Every frame conversion of the project, in one place.
+
+Paper frames (inside sim/ and agents/): inertial ENU (x East, y North, z Up), body FLU
+(x forward, y left, z up), Euler triple att = (theta pitch, psi yaw, phi roll) with
+R_B->I = Rz(psi) Ry(theta) Rx(phi), the transpose of (1).
+
+Wire frames (MAVLink): local NED, body FRD, quaternion q = (w, x, y, z) of the body
+attitude, v_ned = R(q) v_frd (PX4's convention). Consequences, with the same triple:
+roll_frd = phi, pitch_frd = -theta, yaw_ned = pi/2 - psi; (x_N, y_E, z_D) = (y, x, -z).
+
+Pure numpy/math; every function has a round-trip test.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# Both are their own inverse.
+ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap to [-pi, pi)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def rotation_from_euler(att_rad) -> np.ndarray:
+    """R_B->I (FLU to ENU) of the paper's triple (theta, psi, phi): the transpose of (1)."""
+    th, ps, ph = (float(a) for a in att_rad)
+    ct, st = math.cos(th), math.sin(th)
+    cp, sp = math.cos(ps), math.sin(ps)
+    cf, sf = math.cos(ph), math.sin(ph)
+    r_i_to_b = np.array([  # (1)
+        [ct * cp, ct * sp, -st],
+        [sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct],
+        [cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct],
+    ])
+    return r_i_to_b.T
+
+
+def euler_from_rotation(r_b_to_i: np.ndarray) -> np.ndarray:
+    """The paper's triple (theta, psi, phi) with theta in [-pi/2, pi/2] (ZYX decomposition)."""
+    r = np.asarray(r_b_to_i, dtype=float)
+    theta = math.asin(max(-1.0, min(1.0, -r[2, 0])))
+    psi = math.atan2(r[1, 0], r[0, 0])
+    phi = math.atan2(r[2, 1], r[2, 2])
+    return np.array([theta, psi, phi])
+
+
+def quaternion_from_rotation(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (Shepperd's method)."""
+    r = np.asarray(r, dtype=float)
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+    elif r[1, 1] > r[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[0] < 0.0 else q
+
+
+def rotation_from_quaternion(q) -> np.ndarray:
+    """Rotation matrix of a quaternion (w, x, y, z); raises on a zero or non-finite one."""
+    q = np.asarray(q, dtype=float)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise ValueError(f"quaternion must be 4 finite numbers, got {q.tolist()}")
+    n = float(np.linalg.norm(q))
+    if n < 1e-6:
+        raise ValueError("quaternion has zero norm")
+    w, x, y, z = q / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def quaternion_enu_flu_from_euler(att_rad) -> np.ndarray:
+    """Quaternion of R_B->I (paper frames) of the triple (theta, psi, phi)."""
+    return quaternion_from_rotation(rotation_from_euler(att_rad))
+
+
+def rotation_ned_frd_from_enu_flu(r_enu_flu: np.ndarray) -> np.ndarray:
+    return ENU_TO_NED @ np.asarray(r_enu_flu, dtype=float) @ FLU_TO_FRD
+
+
+def rotation_enu_flu_from_ned_frd(r_ned_frd: np.ndarray) -> np.ndarray:
+    return ENU_TO_NED @ np.asarray(r_ned_frd, dtype=float) @ FLU_TO_FRD
+
+
+def quaternion_ned_frd_from_euler(att_rad) -> np.ndarray:
+    """The wire quaternion (w, x, y, z), FRD to NED, of the paper's triple."""
+    return quaternion_from_rotation(rotation_ned_frd_from_enu_flu(rotation_from_euler(att_rad)))
+
+
+def euler_from_quaternion_ned_frd(q_ned_frd, reference_att_rad=None) -> np.ndarray:
+    """The paper's triple of a wire quaternion, on the branch nearest reference_att_rad."""
+    r = rotation_enu_flu_from_ned_frd(rotation_from_quaternion(q_ned_frd))
+    att = euler_from_rotation(r)
+    return att if reference_att_rad is None else nearest_euler(att, reference_att_rad)
+
+
+def nearest_euler(att_rad, reference_att_rad) -> np.ndarray:
+    """Of the Euler triples of one rotation, the one nearest the reference.
+
+    A ZYX rotation has two triples, (theta, psi, phi) and (pi - theta, psi + pi, phi + pi),
+    each defined up to 2 pi per angle. Setpoints past 90 degrees of pitch (the ideal profile
+    may ask for them) stay continuous only if the branch follows the previous value.
+    """
+    ref = np.asarray(reference_att_rad, dtype=float)
+    th, ps, ph = (float(a) for a in att_rad)
+    best, best_d = None, math.inf
+    for cand in ((th, ps, ph), (math.pi - th, ps + math.pi, ph + math.pi)):
+        c = np.array([ref[k] + wrap_pi(cand[k] - ref[k]) for k in range(3)])
+        d = float(np.sum((c - ref) ** 2))
+        if d < best_d:
+            best, best_d = c, d
+    return best
+
+
+def euler_ned_from_paper(att_rad) -> tuple[float, float, float]:
+    """(roll_frd, pitch_frd, yaw_ned) in radians, as ATTITUDE carries them."""
+    th, ps, ph = (float(a) for a in att_rad)
+    return (wrap_pi(ph), wrap_pi(-th), wrap_pi(math.pi / 2.0 - ps))
+
+
+def euler_paper_from_ned(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """Inverse of euler_ned_from_paper: (theta, psi, phi)."""
+    return np.array([-pitch_rad, wrap_pi(math.pi / 2.0 - yaw_rad), roll_rad])
+
+
+def vector_ned_from_enu(v_enu) -> np.ndarray:
+    """A position, velocity or acceleration: (N, E, D) = (y, x, -z)."""
+    return ENU_TO_NED @ np.asarray(v_enu, dtype=float)
+
+
+def vector_enu_from_ned(v_ned) -> np.ndarray:
+    return ENU_TO_NED @ np.asarray(v_ned, dtype=float)
+
+
+def rates_frd_from_flu(w_flu) -> np.ndarray:
+    """A body-frame vector (angular rate, moment) from FLU to FRD."""
+    return FLU_TO_FRD @ np.asarray(w_flu, dtype=float)
+
+
+def rates_flu_from_frd(w_frd) -> np.ndarray:
+    return FLU_TO_FRD @ np.asarray(w_frd, dtype=float)
+
+
+def body_rates_flu_from_euler_rates(att_rad, att_rate_radps) -> np.ndarray:
+    """Body angular rate (FLU) of Euler-angle rates (theta_dot, psi_dot, phi_dot), ZYX kinematics."""
+    th, _, ph = (float(a) for a in att_rad)
+    dth, dps, dph = (float(a) for a in att_rate_radps)
+    p = dph - math.sin(th) * dps
+    q = math.cos(ph) * dth + math.sin(ph) * math.cos(th) * dps
+    r = -math.sin(ph) * dth + math.cos(ph) * math.cos(th) * dps
+    return np.array([p, q, r])
+
+
+def euler_rates_from_body_rates_flu(att_rad, w_flu) -> np.ndarray:
+    """Inverse of body_rates_flu_from_euler_rates (singular at theta = +-pi/2)."""
+    th, _, ph = (float(a) for a in att_rad)
+    p, q, r = (float(a) for a in w_flu)
+    ct = math.cos(th)
+    if abs(ct) < 1e-9:
+        raise ValueError("Euler rates are undefined at pitch +-90 degrees")
+    dps = (math.sin(ph) * q + math.cos(ph) * r) / ct
+    dth = math.cos(ph) * q - math.sin(ph) * r
+    dph = p + math.sin(th) * dps
+    return np.array([dth, dps, dph])

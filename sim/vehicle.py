@@ -1,0 +1,219 @@
+"""Quadrotor model (1)-(5) of the paper, in the paper's frames.
+
+Frames: inertial x East, y North, z Up (ENU); body x forward, y left, z up (FLU).
+Attitude is the paper's Euler triple in the paper's order (theta pitch, psi yaw,
+phi roll), with the rotation (1): R_I->B = Rx(phi)^T-style ZYX, so that the thrust
+axis in the inertial frame is the third row of (1).
+
+The model is pure: no I/O, no clocks. ``rk4_step`` is the fixed-step integrator
+used by the inner loop; ``state_derivative`` is the plain numpy form of (4)-(5)
+that the tests hold it against.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+GRAVITY_MPS2 = 9.8  # Table 1
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """One airframe, Table 1 of the paper by default (SI units)."""
+
+    mass_kg: float = 1.0
+    gravity_mps2: float = GRAVITY_MPS2
+    inertia_theta_kgm2: float = 1.466e-2  # J_theta (pitch)
+    inertia_psi_kgm2: float = 2.848e-2  # J_psi (yaw)
+    inertia_phi_kgm2: float = 1.466e-2  # J_phi (roll)
+    drag_x_kgps: float = 6.579e-2  # k_x
+    drag_y_kgps: float = 6.579e-2  # k_y
+    drag_z_kgps: float = 0.054  # k_z
+    damping_theta_kgmps: float = 0.01  # k_theta
+    damping_psi_kgm2ps: float = 0.02  # k_psi
+    damping_phi_kgmps: float = 0.01  # k_phi
+    arm_theta_m: float = 0.025  # l_theta
+    arm_phi_m: float = 0.025  # l_phi
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if not math.isfinite(value):
+                raise ValueError(f"vehicle parameter {name} must be finite, got {value}")
+            if value <= 0.0 and name not in ("drag_x_kgps", "drag_y_kgps", "drag_z_kgps",
+                                              "damping_theta_kgmps", "damping_psi_kgm2ps",
+                                              "damping_phi_kgmps"):
+                raise ValueError(f"vehicle parameter {name} must be positive, got {value}")
+            if value < 0.0:
+                raise ValueError(f"vehicle parameter {name} must not be negative, got {value}")
+
+    @property
+    def weight_n(self) -> float:
+        return self.mass_kg * self.gravity_mps2
+
+    @property
+    def angular_damping_per_s(self) -> tuple[float, float, float]:
+        """(k_theta l_theta / J_theta, k_psi / J_psi, k_phi l_phi / J_phi) of (35)."""
+        return (self.damping_theta_kgmps * self.arm_theta_m / self.inertia_theta_kgm2,
+                self.damping_psi_kgm2ps / self.inertia_psi_kgm2,
+                self.damping_phi_kgmps * self.arm_phi_m / self.inertia_phi_kgm2)
+
+    @property
+    def inertia_kgm2(self) -> tuple[float, float, float]:
+        """(J_theta, J_psi, J_phi)."""
+        return (self.inertia_theta_kgm2, self.inertia_psi_kgm2, self.inertia_phi_kgm2)
+
+
+def _vec3(name: str, value) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (3,):
+        raise ValueError(f"{name} must have 3 components, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Rigid-body state in the paper's frames.
+
+    p_enu_m: position; v_enu_mps: velocity; att_rad: (theta, psi, phi);
+    att_rate_radps: (theta_dot, psi_dot, phi_dot) -- Euler-angle rates, as in (5).
+    """
+
+    p_enu_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    v_enu_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    att_rad: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    att_rate_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        for name in ("p_enu_m", "v_enu_mps", "att_rad", "att_rate_radps"):
+            arr = _vec3(name, getattr(self, name))
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def as_array(self) -> np.ndarray:
+        """The 12-vector [p, v, att, att_rate] the integrator works on."""
+        return np.concatenate([self.p_enu_m, self.v_enu_mps, self.att_rad, self.att_rate_radps])
+
+    @classmethod
+    def from_array(cls, x) -> "VehicleState":
+        x = np.asarray(x, dtype=float)
+        if x.shape != (12,):
+            raise ValueError(f"state vector must have 12 components, got shape {x.shape}")
+        return cls(x[0:3].copy(), x[3:6].copy(), x[6:9].copy(), x[9:12].copy())
+
+
+@dataclass(frozen=True)
+class VehicleInput:
+    """Thrust T (N, along body z) and moments (M_theta, M_psi, M_phi) in N m, of (4)-(5)."""
+
+    thrust_n: float
+    moment_nm: tuple[float, float, float]
+
+
+def rotation_body_to_inertial(att_rad) -> np.ndarray:
+    """R_B->I = (R_I->B)^T with R_I->B from (1); att_rad = (theta, psi, phi)."""
+    th, ps, ph = att_rad
+    ct, st = math.cos(th), math.sin(th)
+    cp, sp = math.cos(ps), math.sin(ps)
+    cf, sf = math.cos(ph), math.sin(ph)
+    r_ib = np.array([
+        [ct * cp, ct * sp, -st],
+        [sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct],
+        [cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct],
+    ])
+    return r_ib.T
+
+
+def state_derivative(x: np.ndarray, inp: VehicleInput, params: VehicleParams) -> np.ndarray:
+    """d/dt [p, v, att, att_rate] from (4) and (5), written as the paper writes it."""
+    p = params
+    v = x[3:6]
+    rate = x[9:12]
+    accel = (np.array([0.0, 0.0, -p.mass_kg * p.gravity_mps2])
+             + rotation_body_to_inertial(x[6:9]) @ np.array([0.0, 0.0, inp.thrust_n])
+             - np.array([p.drag_x_kgps, p.drag_y_kgps, p.drag_z_kgps]) * v) / p.mass_kg  # (4)
+    damping = np.array([p.damping_theta_kgmps * p.arm_theta_m, p.damping_psi_kgm2ps,
+                        p.damping_phi_kgmps * p.arm_phi_m])
+    ang_accel = (-damping * rate + np.asarray(inp.moment_nm)) / np.array(p.inertia_kgm2)  # (5)
+    return np.concatenate([v, accel, rate, ang_accel])
+
+
+class Rk4Integrator:
+    """Fixed-step classical RK4 for (4)-(5) with the input held over the step.
+
+    Written out in scalars: this is the simulator's hot loop (one call per inner step
+    per vehicle), and plain floats are several times faster than small numpy arrays.
+    """
+
+    __slots__ = ("_kx", "_ky", "_kz", "_cth", "_cps", "_cph", "_inv_m", "_g",
+                 "_inv_jth", "_inv_jps", "_inv_jph")
+
+    def __init__(self, params: VehicleParams) -> None:
+        m = params.mass_kg
+        self._inv_m = 1.0 / m
+        self._kx = params.drag_x_kgps / m
+        self._ky = params.drag_y_kgps / m
+        self._kz = params.drag_z_kgps / m
+        self._g = params.gravity_mps2
+        self._cth, self._cps, self._cph = params.angular_damping_per_s
+        self._inv_jth = 1.0 / params.inertia_theta_kgm2
+        self._inv_jps = 1.0 / params.inertia_psi_kgm2
+        self._inv_jph = 1.0 / params.inertia_phi_kgm2
+
+    def step(self, x: list[float], thrust_n: float, m_theta: float, m_psi: float,
+             m_phi: float, h: float) -> list[float]:
+        """Advance the 12-vector x = [p, v, att, att_rate] by h seconds; returns a new list."""
+        kx, ky, kz, g = self._kx, self._ky, self._kz, self._g
+        cth, cps, cph = self._cth, self._cps, self._cph
+        a_t = thrust_n * self._inv_m
+        b_th = m_theta * self._inv_jth
+        b_ps = m_psi * self._inv_jps
+        b_ph = m_phi * self._inv_jph
+        sin, cos = math.sin, math.cos
+        px, py, pz, vx, vy, vz, th, ps, ph, wth, wps, wph = x
+        hh = 0.5 * h
+
+        def accel(vx, vy, vz, th, ps, ph):
+            # (4): thrust along the third row of (1), gravity, linear drag.
+            st, ct, sp, cp, sf, cf = sin(th), cos(th), sin(ps), cos(ps), sin(ph), cos(ph)
+            cfst = cf * st
+            return (a_t * (cfst * cp + sf * sp) - kx * vx,
+                    a_t * (cfst * sp - sf * cp) - ky * vy,
+                    a_t * cf * ct - g - kz * vz)
+
+        # Stage 1
+        ax1, ay1, az1 = accel(vx, vy, vz, th, ps, ph)
+        dth1, dps1, dph1 = b_th - cth * wth, b_ps - cps * wps, b_ph - cph * wph  # (5)
+        # Stage 2
+        vx2, vy2, vz2 = vx + hh * ax1, vy + hh * ay1, vz + hh * az1
+        wth2, wps2, wph2 = wth + hh * dth1, wps + hh * dps1, wph + hh * dph1
+        ax2, ay2, az2 = accel(vx2, vy2, vz2, th + hh * wth, ps + hh * wps, ph + hh * wph)
+        dth2, dps2, dph2 = b_th - cth * wth2, b_ps - cps * wps2, b_ph - cph * wph2
+        # Stage 3
+        vx3, vy3, vz3 = vx + hh * ax2, vy + hh * ay2, vz + hh * az2
+        wth3, wps3, wph3 = wth + hh * dth2, wps + hh * dps2, wph + hh * dph2
+        ax3, ay3, az3 = accel(vx3, vy3, vz3, th + hh * wth2, ps + hh * wps2, ph + hh * wph2)
+        dth3, dps3, dph3 = b_th - cth * wth3, b_ps - cps * wps3, b_ph - cph * wph3
+        # Stage 4
+        vx4, vy4, vz4 = vx + h * ax3, vy + h * ay3, vz + h * az3
+        wth4, wps4, wph4 = wth + h * dth3, wps + h * dps3, wph + h * dph3
+        ax4, ay4, az4 = accel(vx4, vy4, vz4, th + h * wth3, ps + h * wps3, ph + h * wph3)
+        dth4, dps4, dph4 = b_th - cth * wth4, b_ps - cps * wps4, b_ph - cph * wph4
+        h6 = h / 6.0
+        return [
+            px + h6 * (vx + 2.0 * (vx2 + vx3) + vx4),
+            py + h6 * (vy + 2.0 * (vy2 + vy3) + vy4),
+            pz + h6 * (vz + 2.0 * (vz2 + vz3) + vz4),
+            vx + h6 * (ax1 + 2.0 * (ax2 + ax3) + ax4),
+            vy + h6 * (ay1 + 2.0 * (ay2 + ay3) + ay4),
+            vz + h6 * (az1 + 2.0 * (az2 + az3) + az4),
+            th + h6 * (wth + 2.0 * (wth2 + wth3) + wth4),
+            ps + h6 * (wps + 2.0 * (wps2 + wps3) + wps4),
+            ph + h6 * (wph + 2.0 * (wph2 + wph3) + wph4),
+            wth + h6 * (dth1 + 2.0 * (dth2 + dth3) + dth4),
+            wps + h6 * (dps1 + 2.0 * (dps2 + dps3) + dps4),
+            wph + h6 * (dph1 + 2.0 * (dph2 + dph3) + dph4),
+        ]
