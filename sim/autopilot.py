@@ -1,0 +1,587 @@
+"""The simulated autopilot core of one vehicle: PX4-like modes around the inner loop.
+
+Pure: no sockets, no clocks. Sim time is ``steps * dt_inner_s``; it moves only when the
+shell calls ``step(n_inner)``, once per wall-clock tick in real-time mode, or one outer
+period per accepted agent setpoint in lockstep mode (bridge/mavlink_autopilot.py).
+
+Reads: attitude setpoints (wire frames: quaternion NED->FRD, normalized thrust, FRD body
+rates), mode and arm requests, parameter writes.
+Publishes (by attributes the shell reads): the vehicle state (paper frames), mode, armed
+flag, the active attitude target, rejection counters, and human-readable events.
+
+Life cycle (DESIGN.md):
+- Disarmed: the plant is frozen at its state (not integrated); sim time still counts.
+- Armed in AUTO.LOITER (hold) / AUTO.TAKEOFF / AUTO.LAND / MANUAL: a simple position law
+  of this module computes the attitude target at the outer rate.
+- OFFBOARD: the agent's latest accepted setpoint is applied at each outer tick. As PX4
+  does, OFFBOARD may be selected while disarmed once setpoints stream; arming then
+  engages offboard at once, with no hold transient: the first outer tick after arming
+  applies the agent's setpoint, exactly as the reference simulator's step 0 does. The sim
+  time of every engagement is recorded (``engaged_at_s`` is the first).
+- Offboard loss: no accepted setpoint for COM_OF_LOSS_T seconds of sim time -> failsafe:
+  hold at once, then after COM_FAIL_ACT_T the COM_OBL_RC_ACT action (default land).
+  Selecting a mode during the delay cancels the pending action, as PX4 lets a pilot do.
+
+PX4's custom_mode: main mode << 16 | sub mode << 24 (px4_custom_mode.h).
+"""
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from collections import Counter, deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.attitude import AttitudeGains
+from agents.differentiator import DifferentiatorParams
+from bridge.frames import (body_rates_flu_from_euler_rates, euler_from_quaternion_ned_frd,
+                           euler_rates_from_body_rates_flu, rates_flu_from_frd)
+from sim.inner_loop import InnerLoop
+from sim.vehicle import VehicleParams, VehicleState
+
+# px4_custom_mode.h
+PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_AUTO = 1, 2, 3, 4
+PX4_MAIN_ACRO, PX4_MAIN_OFFBOARD, PX4_MAIN_STABILIZED = 5, 6, 7
+PX4_SUB_AUTO_READY, PX4_SUB_AUTO_TAKEOFF, PX4_SUB_AUTO_LOITER = 1, 2, 3
+PX4_SUB_AUTO_MISSION, PX4_SUB_AUTO_RTL, PX4_SUB_AUTO_LAND = 4, 5, 6
+
+# MAV_PARAM_TYPE values the PARAM table uses.
+PARAM_TYPE_INT32 = 6
+PARAM_TYPE_REAL32 = 9
+
+# COM_OBL_RC_ACT values (PX4 commander params).
+OBL_ACT_POSITION, OBL_ACT_ALTITUDE, OBL_ACT_MANUAL, OBL_ACT_RETURN = 0, 1, 2, 3
+OBL_ACT_LAND, OBL_ACT_HOLD, OBL_ACT_TERMINATE, OBL_ACT_DISARM = 4, 5, 6, 7
+
+
+class Mode(enum.Enum):
+    """Supported PX4 navigation modes, valued (main mode, sub mode)."""
+
+    MANUAL = (PX4_MAIN_MANUAL, 0)
+    TAKEOFF = (PX4_MAIN_AUTO, PX4_SUB_AUTO_TAKEOFF)
+    HOLD = (PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER)
+    LAND = (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND)
+    OFFBOARD = (PX4_MAIN_OFFBOARD, 0)
+
+    @property
+    def custom_mode(self) -> int:
+        main, sub = self.value
+        return (main << 16) | (sub << 24)
+
+    @property
+    def px4_name(self) -> str:
+        return {"HOLD": "AUTO.LOITER", "LAND": "AUTO.LAND", "TAKEOFF": "AUTO.TAKEOFF"}.get(
+            self.name, self.name)
+
+    @classmethod
+    def from_px4(cls, main: int, sub: int) -> "Mode | None":
+        """The mode of a (main, sub) pair, or None if unsupported. OFFBOARD/MANUAL ignore sub."""
+        for mode in cls:
+            m, s = mode.value
+            if m == main and (s == sub or m != PX4_MAIN_AUTO):
+                return mode
+        return None
+
+    @classmethod
+    def from_custom_mode(cls, custom_mode: int) -> "Mode | None":
+        return cls.from_px4((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+
+
+# --- PARAM table ---------------------------------------------------------------------------
+
+def encode_param_value(value: float, param_type: int) -> float:
+    """The float the PARAM_VALUE field carries. INT32 params are bytewise, as PX4 sends them:
+    the int's 4 little-endian bytes reinterpreted as a float32 (MAV_PROTOCOL_CAPABILITY_
+    PARAM_ENCODE_BYTEWISE)."""
+    if param_type == PARAM_TYPE_INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(np.float32(value))
+
+
+def decode_param_value(wire_value: float, param_type: int) -> float:
+    """Inverse of encode_param_value (for a PARAM_SET's param_value)."""
+    if param_type == PARAM_TYPE_INT32:
+        return float(struct.unpack("<i", struct.pack("<f", wire_value))[0])
+    return float(wire_value)
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name (<= 16 chars), type, unit, range, default, whether writable."""
+
+    name: str
+    param_type: int
+    default: float
+    min: float
+    max: float
+    unit: str
+    description: str
+    writable: bool = True
+
+
+class ParamTable:
+    """Ordered parameter table; indices are stable for the life of the process."""
+
+    def __init__(self, specs: list[ParamSpec]) -> None:
+        self.specs = list(specs)
+        self._index = {s.name: i for i, s in enumerate(self.specs)}
+        if len(self._index) != len(self.specs):
+            raise ValueError("duplicate parameter names")
+        for s in self.specs:
+            if len(s.name) > 16:
+                raise ValueError(f"parameter name {s.name} is longer than 16 characters")
+            if not s.min <= s.default <= s.max:
+                raise ValueError(f"parameter {s.name} default {s.default} outside [{s.min}, {s.max}]")
+        self._values = [float(s.default) for s in self.specs]
+
+    def __len__(self) -> int:
+        return len(self.specs)
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[self._index[name]]
+
+    def index_of(self, name: str) -> int | None:
+        return self._index.get(name)
+
+    def entry(self, index: int) -> tuple[ParamSpec, float]:
+        return self.specs[index], self._values[index]
+
+    def set(self, name: str, value: float) -> str | None:
+        """Write a value; returns None on success, else why it was refused (value unchanged)."""
+        i = self._index.get(name)
+        if i is None:
+            return f"unknown parameter {name!r}"
+        s = self.specs[i]
+        if not s.writable:
+            return f"parameter {name} is read-only"
+        if not math.isfinite(value):
+            return f"parameter {name}: value {value} is not finite"
+        if s.param_type == PARAM_TYPE_INT32 and value != int(value):
+            return f"parameter {name} is an integer, got {value}"
+        if not s.min <= value <= s.max:
+            return f"parameter {name}: {value} outside [{s.min:g}, {s.max:g}]"
+        self._values[i] = float(value) if s.param_type != PARAM_TYPE_INT32 else float(int(value))
+        return None
+
+
+def default_param_specs(params: VehicleParams, gains: AttitudeGains, thrust_full_scale_n: float,
+                        inner_rate_hz: float, outer_rate_hz: float, sys_id: int) -> list[ParamSpec]:
+    f, i = PARAM_TYPE_REAL32, PARAM_TYPE_INT32
+    hover = params.weight_n / thrust_full_scale_n
+    ro = dict(writable=False)
+    return [
+        ParamSpec("COM_OF_LOSS_T", f, 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout (sim time)"),
+        ParamSpec("COM_OBL_RC_ACT", i, OBL_ACT_LAND, 0, 7, "",
+                  "offboard loss action: 0 position,1 altitude,2 manual (all: hold here),"
+                  " 3 return (land here), 4 land, 5 hold, 6 terminate, 7 disarm"),
+        ParamSpec("COM_FAIL_ACT_T", f, 5.0, 0.0, 25.0, "s", "hold this long before the failsafe action"),
+        ParamSpec("MPC_THR_HOVER", f, hover, 0.0, 1.0, "norm", "hover thrust = m g / T_max (derived)", **ro),
+        ParamSpec("MPC_LAND_SPEED", f, 0.7, 0.1, 5.0, "m/s", "descent speed in AUTO.LAND"),
+        ParamSpec("MPC_TILTMAX_AIR", f, 35.0, 5.0, 80.0, "deg", "tilt limit of the hold/land law"),
+        ParamSpec("MIS_TAKEOFF_ALT", f, 2.5, 0.0, 100.0, "m", "takeoff climb above the arming altitude"),
+        ParamSpec("MAV_SYS_ID", i, sys_id, 1, 255, "", "MAVLink system id", **ro),
+        ParamSpec("MAV_TYPE", i, 2, 0, 255, "", "MAV_TYPE_QUADROTOR", **ro),
+        ParamSpec("SYS_AUTOSTART", i, 4001, 0, 9999999, "", "airframe (generic quadrotor)", **ro),
+        ParamSpec("SIM_INNER_HZ", f, inner_rate_hz, 1.0, 1e5, "Hz", "inner loop rate", **ro),
+        ParamSpec("SIM_OUTER_HZ", f, outer_rate_hz, 1.0, 1e5, "Hz", "outer (setpoint) rate", **ro),
+        ParamSpec("VEH_T_MAX", f, thrust_full_scale_n, 0.0, 1e6, "N", "thrust of normalized 1.0", **ro),
+        ParamSpec("VEH_MASS", f, params.mass_kg, 0.0, 1e6, "kg", "m", **ro),
+        ParamSpec("VEH_GRAVITY", f, params.gravity_mps2, 0.0, 100.0, "m/s^2", "g", **ro),
+        ParamSpec("VEH_J_THETA", f, params.inertia_theta_kgm2, 0.0, 1e6, "kg m^2", "J_theta", **ro),
+        ParamSpec("VEH_J_PSI", f, params.inertia_psi_kgm2, 0.0, 1e6, "kg m^2", "J_psi", **ro),
+        ParamSpec("VEH_J_PHI", f, params.inertia_phi_kgm2, 0.0, 1e6, "kg m^2", "J_phi", **ro),
+        ParamSpec("VEH_KX", f, params.drag_x_kgps, 0.0, 1e6, "kg/s", "k_x", **ro),
+        ParamSpec("VEH_KY", f, params.drag_y_kgps, 0.0, 1e6, "kg/s", "k_y", **ro),
+        ParamSpec("VEH_KZ", f, params.drag_z_kgps, 0.0, 1e6, "kg/s", "k_z", **ro),
+        ParamSpec("VEH_K_THETA", f, params.damping_theta_kgmps, 0.0, 1e6, "kg m/s", "k_theta", **ro),
+        ParamSpec("VEH_K_PSI", f, params.damping_psi_kgm2ps, 0.0, 1e6, "kg m^2/s", "k_psi", **ro),
+        ParamSpec("VEH_K_PHI", f, params.damping_phi_kgmps, 0.0, 1e6, "kg m/s", "k_phi", **ro),
+        ParamSpec("VEH_L_THETA", f, params.arm_theta_m, 0.0, 1e6, "m", "l_theta", **ro),
+        ParamSpec("VEH_L_PHI", f, params.arm_phi_m, 0.0, 1e6, "m", "l_phi", **ro),
+        ParamSpec("ATT_K3", f, gains.k3, 0.0, 1e6, "", "k_3 of (36)-(38)", **ro),
+        ParamSpec("ATT_K4", f, gains.k4, 0.0, 1e6, "", "k_4 of (36)-(38)", **ro),
+        ParamSpec("ATT_ALPHA3", f, gains.alpha3, 0.0, 1.0, "", "alpha_3 of (36)-(38)", **ro),
+    ]
+
+
+# --- the core ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    """Everything the core needs; bridge/cmd_autopilot.py builds it from a scenario."""
+
+    params: VehicleParams
+    initial: VehicleState
+    gains: AttitudeGains
+    diff: DifferentiatorParams
+    inner_rate_hz: float
+    outer_rate_hz: float
+    thrust_full_scale_n: float  # thrust in N of normalized thrust 1.0 (T_max)
+    sys_id: int = 1
+    ground_z_enu_m: float | None = None  # optional ground plane (None: no ground)
+    min_stream_setpoints: int = 10  # setpoints streamed before OFFBOARD is allowed
+    initial_mode: Mode = Mode.HOLD
+
+    def __post_init__(self) -> None:
+        if not (self.inner_rate_hz > 0 and self.outer_rate_hz > 0):
+            raise ValueError("inner and outer rates must be positive")
+        ratio = self.inner_rate_hz / self.outer_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"inner rate {self.inner_rate_hz} Hz must be a multiple of outer rate "
+                             f"{self.outer_rate_hz} Hz")
+        if not (self.thrust_full_scale_n > 0 and math.isfinite(self.thrust_full_scale_n)):
+            raise ValueError(f"thrust full scale must be positive, got {self.thrust_full_scale_n}")
+        if self.min_stream_setpoints < 1:
+            raise ValueError("min_stream_setpoints must be at least 1")
+
+
+@dataclass(frozen=True)
+class AttitudeTarget:
+    """The target the inner loop holds: paper triple, thrust in N, optional Euler-rate FF."""
+
+    att_rad: tuple[float, float, float]
+    thrust_n: float
+    rate_ff_radps: tuple[float, float, float] | None
+
+
+# Position-law gains of the hold/land/takeoff behaviour (1/s^2 and 1/s); the attitude loop
+# (36)-(38) settles in a fraction of a second, so this outer loop is an order slower.
+HOLD_KP_XY, HOLD_KD_XY = 1.0, 2.0
+HOLD_KP_Z, HOLD_KD_Z = 1.5, 2.5
+TAKEOFF_DONE_M = 0.1
+LANDED_SPEED_MPS = 0.3
+
+
+class Autopilot:
+    """Modes, arming, offboard setpoints, failsafes and parameters around an InnerLoop."""
+
+    def __init__(self, config: AutopilotConfig) -> None:
+        c = config
+        self.config = c
+        self.dt_s = 1.0 / c.inner_rate_hz
+        self.steps_per_outer = int(round(c.inner_rate_hz / c.outer_rate_hz))
+        self.inner = InnerLoop(c.params, c.gains, c.diff, c.initial, self.dt_s)
+        self.params = ParamTable(default_param_specs(c.params, c.gains, c.thrust_full_scale_n,
+                                                     c.inner_rate_hz, c.outer_rate_hz, c.sys_id))
+        self.steps = 0  # sim time = steps * dt_s, frozen or not
+        self.mode = c.initial_mode
+        self.armed = False
+        self.landed = False
+        self.engaged_at_s: float | None = None
+        self.engagements: list[float] = []
+        self.rejected: Counter[str] = Counter()
+        self.accepted_setpoints = 0
+        self.events: deque[tuple[float, str]] = deque(maxlen=1000)
+        self.target: AttitudeTarget | None = None  # what the inner loop holds while armed
+        # offboard stream
+        self._sp: AttitudeTarget | None = None
+        self._sp_q_ned_frd: tuple[float, float, float, float] | None = None
+        self._sp_thrust_norm = 0.0
+        self._sp_last_s = -math.inf
+        self._stream_count = 0
+        # hold/land references
+        self._p_ref = np.array(c.initial.p_enu_m, dtype=float)
+        self._yaw_ref = float(c.initial.att_rad[1])
+        # failsafe
+        self.failsafe = False
+        self.failsafe_since_s: float | None = None
+        self._failsafe_action: int | None = None
+
+    # --- clock and state ---------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        return self.steps * self.dt_s
+
+    @property
+    def time_boot_ms(self) -> int:
+        return int(round(self.t_s * 1000.0))
+
+    @property
+    def state(self) -> VehicleState:
+        return self.inner.state
+
+    @property
+    def custom_mode(self) -> int:
+        return self.mode.custom_mode
+
+    @property
+    def offboard_setpoint(self) -> tuple[tuple[float, float, float, float], float] | None:
+        """The last accepted wire setpoint (q_ned_frd, normalized thrust), for ATTITUDE_TARGET."""
+        return None if self._sp_q_ned_frd is None else (self._sp_q_ned_frd, self._sp_thrust_norm)
+
+    def _event(self, text: str) -> None:
+        self.events.append((self.t_s, text))
+
+    def drain_events(self) -> list[tuple[float, str]]:
+        out = list(self.events)
+        self.events.clear()
+        return out
+
+    def reject(self, reason: str) -> None:
+        """Count a rejected input under a short reason key (the shell also calls this)."""
+        self.rejected[reason] += 1
+
+    # --- offboard setpoints --------------------------------------------------------------
+    def stream_ok(self) -> bool:
+        """Setpoints have streamed long enough and the latest is fresh (PX4's offboard signal)."""
+        return (self._stream_count >= self.config.min_stream_setpoints
+                and self.t_s - self._sp_last_s <= self.params["COM_OF_LOSS_T"])
+
+    def offer_attitude_setpoint(self, q_ned_frd=None, thrust_norm: float | None = None,
+                                body_rate_frd_radps=None) -> str | None:
+        """Validate and store an attitude setpoint (wire frames). Returns None if accepted,
+        else the rejection reason (counted; nothing about the vehicle changes).
+
+        q_ned_frd None: attitude ignored (keep the previous target attitude; thrust-only);
+        thrust_norm None: thrust ignored (keep the previous thrust, hover if none);
+        body_rate_frd_radps: optional feed-forward, converted to the paper's Euler rates.
+        A rate-only setpoint (no attitude, rates given) is not supported: the inner loop is
+        the attitude law (36)-(38).
+        """
+        reason = self._validate(q_ned_frd, thrust_norm, body_rate_frd_radps)
+        if isinstance(reason, str):
+            self.reject(reason)
+            return reason
+        att, q, thrust_n, tn, ff = reason
+        self._sp = AttitudeTarget(att, thrust_n, ff)
+        self._sp_q_ned_frd, self._sp_thrust_norm = q, tn
+        gap = self.t_s - self._sp_last_s
+        self._stream_count = self._stream_count + 1 if gap <= self.params["COM_OF_LOSS_T"] else 1
+        self._sp_last_s = self.t_s
+        self.accepted_setpoints += 1
+        return None
+
+    def _validate(self, q_ned_frd, thrust_norm, w_frd):
+        prev = self._sp
+        if q_ned_frd is None:
+            if w_frd is not None:
+                return "rate-only setpoint unsupported"
+            if prev is None:
+                return "thrust-only setpoint before any attitude"
+            att, q = prev.att_rad, self._sp_q_ned_frd
+        else:
+            try:
+                q = tuple(float(v) for v in q_ned_frd)
+            except (TypeError, ValueError):
+                return "malformed quaternion"
+            if len(q) != 4 or not all(math.isfinite(v) for v in q):
+                return "non-finite quaternion"
+            norm = math.sqrt(sum(v * v for v in q))
+            if norm < 1e-6:
+                return "zero quaternion"
+            if abs(norm - 1.0) > 1e-3:
+                return "non-unit quaternion"
+            ref = prev.att_rad if prev is not None else self.inner.controller.target
+            att = tuple(float(a) for a in euler_from_quaternion_ned_frd(q, ref))
+        if thrust_norm is None:
+            tn = self._sp_thrust_norm if prev is not None else self.hover_thrust_norm
+        else:
+            tn = float(thrust_norm)
+            if not math.isfinite(tn):
+                return "non-finite thrust"
+            if not 0.0 <= tn <= 1.0:
+                return "thrust outside 0..1"
+        ff = None
+        if w_frd is not None:
+            try:
+                w = [float(v) for v in w_frd]
+            except (TypeError, ValueError):
+                return "malformed body rates"
+            if len(w) != 3 or not all(math.isfinite(v) for v in w):
+                return "non-finite body rates"
+            if abs(math.cos(att[0])) < 1e-3:
+                return "body-rate feed-forward at pitch +-90 deg"
+            ff = tuple(float(v) for v in euler_rates_from_body_rates_flu(att, rates_flu_from_frd(w)))
+        return att, q, tn * self.config.thrust_full_scale_n, tn, ff
+
+    @property
+    def hover_thrust_norm(self) -> float:
+        return self.params["MPC_THR_HOVER"]
+
+    # --- commands --------------------------------------------------------------------------
+    def request_mode(self, mode: Mode) -> str | None:
+        """Select a mode; None if done, else why refused (state unchanged)."""
+        if mode is Mode.OFFBOARD and not self.stream_ok():
+            why = ("offboard refused: no setpoint stream" if self._stream_count == 0 else
+                   f"offboard refused: {self._stream_count} setpoint(s) streamed, need "
+                   f"{self.config.min_stream_setpoints} within COM_OF_LOSS_T")
+            self._event(why)
+            return why
+        self._cancel_failsafe()
+        self._set_mode(mode, "commanded")
+        return None
+
+    def arm(self) -> str | None:
+        if self.armed:
+            return None
+        if self.mode is Mode.OFFBOARD and not self.stream_ok():
+            why = "arming refused: OFFBOARD selected but no fresh setpoint stream"
+            self._event(why)
+            return why
+        self.armed = True
+        self.landed = False
+        self._capture_hold()
+        self._event(f"armed in {self.mode.px4_name}")
+        if self.mode is Mode.OFFBOARD:
+            self._engage()
+        if self.mode is Mode.TAKEOFF:
+            self._p_ref[2] = self.state.p_enu_m[2] + self.params["MIS_TAKEOFF_ALT"]
+        return None
+
+    def disarm(self, reason: str = "commanded") -> None:
+        if not self.armed:
+            return
+        self.armed = False
+        self.target = None
+        self._cancel_failsafe()
+        self._event(f"disarmed ({reason}), vehicle frozen")
+
+    def _engage(self) -> None:
+        if self.engaged_at_s is None:
+            self.engaged_at_s = self.t_s
+        self.engagements.append(self.t_s)
+        self._event(f"offboard engaged at sim time {self.t_s:.3f} s")
+
+    def _set_mode(self, mode: Mode, why: str) -> None:
+        if mode is self.mode:
+            return
+        old = self.mode
+        self.mode = mode
+        self._event(f"mode {old.px4_name} -> {mode.px4_name} ({why})")
+        self._capture_hold()
+        if mode is Mode.TAKEOFF:
+            self._p_ref[2] = self.state.p_enu_m[2] + self.params["MIS_TAKEOFF_ALT"]
+        if mode is Mode.OFFBOARD and self.armed:
+            self._engage()
+
+    def _capture_hold(self) -> None:
+        s = self.state
+        self._p_ref = np.array(s.p_enu_m, dtype=float)
+        self._yaw_ref = float(s.att_rad[1])
+
+    def _cancel_failsafe(self) -> None:
+        if self.failsafe:
+            self._event("failsafe cleared")
+        self.failsafe = False
+        self.failsafe_since_s = None
+        self._failsafe_action = None
+
+    # --- time ------------------------------------------------------------------------------
+    def step(self, n_inner: int) -> None:
+        """Advance sim time by n inner steps; the mode logic runs at every outer boundary.
+
+        Disarmed, the plant is not integrated (frozen). Lockstep calls this with exactly
+        steps_per_outer from an outer boundary: tick (apply the setpoint), then advance.
+        """
+        if n_inner < 0:
+            raise ValueError("cannot step backwards")
+        remaining = int(n_inner)
+        n_out = self.steps_per_outer
+        while remaining > 0:
+            phase = self.steps % n_out
+            if phase == 0:
+                self._outer_tick()
+            n = min(remaining, n_out - phase)
+            if self.armed:
+                self.inner.advance(n)
+                if self.config.ground_z_enu_m is not None:
+                    self._ground_contact()
+            self.steps += n
+            remaining -= n
+
+    def _outer_tick(self) -> None:
+        t = self.t_s
+        loss_t = self.params["COM_OF_LOSS_T"]
+        lost = t - self._sp_last_s > loss_t
+        if not self.armed:
+            if self.mode is Mode.OFFBOARD and lost:
+                self._set_mode(Mode.HOLD, "offboard setpoints lost while disarmed")
+            return
+        if self.mode is Mode.OFFBOARD:
+            if lost:
+                self.failsafe = True
+                self.failsafe_since_s = t
+                self._failsafe_action = int(self.params["COM_OBL_RC_ACT"])
+                self._set_mode(Mode.HOLD, f"failsafe: no offboard setpoint for {loss_t:g} s")
+            else:
+                sp = self._sp
+                self.target = sp
+                self.inner.set_attitude_target(sp.att_rad, sp.thrust_n, sp.rate_ff_radps)
+                return
+        if self.failsafe and self._failsafe_action is not None:
+            if t - self.failsafe_since_s >= self.params["COM_FAIL_ACT_T"]:
+                self._apply_failsafe_action(self._failsafe_action)
+                if not self.armed:
+                    return
+        self._position_law()
+
+    def _apply_failsafe_action(self, action: int) -> None:
+        self._failsafe_action = None
+        if action in (OBL_ACT_LAND, OBL_ACT_RETURN):
+            self._set_mode(Mode.LAND, "failsafe action" + (" (return unsupported: land)"
+                                                            if action == OBL_ACT_RETURN else ""))
+        elif action in (OBL_ACT_TERMINATE, OBL_ACT_DISARM):
+            self.disarm("failsafe action")
+        else:
+            self._event("failsafe action: hold")
+
+    def _position_law(self) -> None:
+        """Hold / takeoff / land / manual: acceleration command -> thrust vector -> attitude."""
+        s = self.state
+        p, v = s.p_enu_m, s.v_enu_mps
+        prm = self.config.params
+        g = prm.gravity_mps2
+        if self.mode is Mode.MANUAL:  # no RC: sticks centred, level at hover thrust
+            a = np.array([0.0, 0.0, g])
+        else:
+            e = self._p_ref - p
+            a = np.array([HOLD_KP_XY * e[0] - HOLD_KD_XY * v[0],
+                          HOLD_KP_XY * e[1] - HOLD_KD_XY * v[1],
+                          HOLD_KP_Z * e[2] - HOLD_KD_Z * v[2] + g])
+            if self.mode is Mode.LAND:
+                a[2] = HOLD_KD_Z * (-self.params["MPC_LAND_SPEED"] - v[2]) + g
+            # linear drag compensation of (4)
+            a += np.array([prm.drag_x_kgps, prm.drag_y_kgps, prm.drag_z_kgps]) * v / prm.mass_kg
+        a[2] = max(a[2], 0.1 * g)
+        tilt_max = math.radians(self.params["MPC_TILTMAX_AIR"])
+        h = math.hypot(a[0], a[1])
+        h_max = a[2] * math.tan(tilt_max)
+        if h > h_max:
+            a[0] *= h_max / h
+            a[1] *= h_max / h
+        f = prm.mass_kg * a
+        thrust = min(float(np.linalg.norm(f)), self.config.thrust_full_scale_n)
+        b3 = f / np.linalg.norm(f)
+        psi = self._yaw_ref
+        # body z in ENU = (c_phi s_theta c_psi + s_phi s_psi, c_phi s_theta s_psi - s_phi c_psi,
+        # c_phi c_theta); rotated by -psi: (c_phi s_theta, -s_phi, c_phi c_theta)
+        bx = math.cos(psi) * b3[0] + math.sin(psi) * b3[1]
+        by = -math.sin(psi) * b3[0] + math.cos(psi) * b3[1]
+        phi = -math.asin(max(-1.0, min(1.0, by)))
+        theta = math.atan2(bx, b3[2])
+        att = self.inner.set_attitude_target((theta, psi, phi), thrust)
+        self.target = AttitudeTarget(tuple(float(x) for x in att), thrust, None)
+        if self.mode is Mode.TAKEOFF and abs(self._p_ref[2] - p[2]) < TAKEOFF_DONE_M:
+            self._set_mode(Mode.HOLD, "takeoff altitude reached")
+
+    def _ground_contact(self) -> None:
+        """Optional ground plane: the vehicle rests on it; landing on it disarms."""
+        gz = self.config.ground_z_enu_m
+        x = self.inner.x
+        if x[2] > gz:
+            return
+        x[2] = gz
+        x[5] = max(x[5], 0.0)
+        x[3] = x[4] = 0.0
+        self.inner.reset(VehicleState.from_array(np.array(x)))
+        if self.mode is Mode.LAND and not self.landed:
+            self.landed = True
+            self._event("landed on the ground plane")
+            self.disarm("landed")
+
+    # --- convenience for telemetry -----------------------------------------------------
+    def body_rates_flu_radps(self) -> np.ndarray:
+        s = self.state
+        return body_rates_flu_from_euler_rates(s.att_rad, s.att_rate_radps)
