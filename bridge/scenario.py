@@ -1,0 +1,371 @@
+"""Scenario files (TOML): loading and validation, in one place.
+
+A scenario is a built-in name (``scenarios/<name>.toml`` inside the package) or a path.
+Every problem raises ``ScenarioError`` naming the field (``followers[2].position_m``):
+unknown keys, wrong lengths, non-positive masses, unknown profiles, a graph that breaks
+Assumptions 1-2. ``scenarios/paper.toml`` documents every field.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from agents.attitude import AttitudeGains
+from agents.differentiator import DifferentiatorParams
+from agents.graph import Graph, GraphError
+from agents.leader import Helix
+from agents.observer import ObserverGains
+from agents.position import PositionGains
+from agents.thrust_attitude import IDEAL, ActuatorProfile
+from sim.vehicle import VehicleParams, VehicleState
+
+
+class ScenarioError(ValueError):
+    """A scenario file is wrong; the message names the field."""
+
+
+@dataclass(frozen=True)
+class GeodeticOrigin:
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    label: int
+    params: VehicleParams
+    initial: VehicleState
+
+
+@dataclass(frozen=True)
+class FollowerSpec(VehicleSpec):
+    offset_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  # d_i0
+    observer_p0_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    observer_v0_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    duration_s: float
+    swarm_id: str
+    inner_rate_hz: float
+    outer_rate_hz: float
+    origin: GeodeticOrigin
+    leader_kind: str  # "virtual" | "vehicle"
+    trajectory: Helix
+    leader: VehicleSpec  # starts on the trajectory
+    followers: tuple[FollowerSpec, ...]
+    graph: Graph
+    observer: ObserverGains
+    predict_neighbours: bool
+    position: PositionGains
+    attitude: AttitudeGains
+    yaw_d_rad: float
+    differentiator: DifferentiatorParams
+    profiles: dict  # name -> ActuatorProfile
+    profile_name: str
+    tolerance_m: float
+    tolerance_rad: float
+
+    @property
+    def profile(self) -> ActuatorProfile:
+        return self.profiles[self.profile_name]
+
+    @property
+    def labels(self) -> tuple[int, ...]:
+        return (0,) + tuple(f.label for f in self.followers)
+
+    @property
+    def inner_steps_per_outer(self) -> int:
+        return int(round(self.inner_rate_hz / self.outer_rate_hz))
+
+    def vehicle(self, label: int) -> VehicleSpec:
+        if label == 0:
+            return self.leader
+        for f in self.followers:
+            if f.label == label:
+                return f
+        raise ScenarioError(f"scenario {self.name} has no vehicle {label} (labels {list(self.labels)})")
+
+    def offsets(self) -> dict[int, np.ndarray]:
+        out = {0: np.zeros(3)}
+        out.update({f.label: f.offset_m for f in self.followers})
+        return out
+
+    def mavlink_thrust_full_scale_n(self, label: int) -> float:
+        """The thrust in N that normalized thrust 1.0 means on the wire.
+
+        T_max of the active profile; the ideal profile has none, so the realistic profile's
+        T_max is used if the scenario has one, else 2.5 m g."""
+        params = self.vehicle(label).params
+        for prof in (self.profile, self.profiles.get("realistic")):
+            if prof is not None and math.isfinite(prof.thrust_to_weight_max):
+                return prof.thrust_max_n(params.mass_kg, params.gravity_mps2)
+        return 2.5 * params.weight_n
+
+    def with_overrides(self, *, profile: str | None = None, duration_s: float | None = None,
+                       outer_rate_hz: float | None = None, inner_rate_hz: float | None = None,
+                       predict_neighbours: bool | None = None) -> "Scenario":
+        changes: dict = {}
+        if profile is not None:
+            if profile not in self.profiles:
+                raise ScenarioError(f"unknown profile {profile!r}; known: {sorted(self.profiles)}")
+            changes["profile_name"] = profile
+        if duration_s is not None:
+            if not duration_s > 0:
+                raise ScenarioError(f"duration_s must be positive, got {duration_s}")
+            changes["duration_s"] = float(duration_s)
+        if outer_rate_hz is not None:
+            changes["outer_rate_hz"] = float(outer_rate_hz)
+        if inner_rate_hz is not None:
+            changes["inner_rate_hz"] = float(inner_rate_hz)
+        if predict_neighbours is not None:
+            changes["predict_neighbours"] = bool(predict_neighbours)
+        out = dataclasses.replace(self, **changes)
+        _check_rates(out.inner_rate_hz, out.outer_rate_hz)
+        return out
+
+
+class _Table:
+    """Reads one TOML table; every key must be read once, or done() names the unknown ones."""
+
+    def __init__(self, data, path: str) -> None:
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{path or 'scenario'} must be a table, got {type(data).__name__}")
+        self.data, self.path, self.used = data, path, set()
+
+    def _name(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str, default=...):
+        self.used.add(key)
+        if key not in self.data:
+            if default is ...:
+                raise ScenarioError(f"{self._name(key)} is missing")
+            return default
+        return self.data[key]
+
+    def number(self, key: str, default=..., *, positive=False, nonnegative=False) -> float:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ScenarioError(f"{self._name(key)} must be a number, got {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise ScenarioError(f"{self._name(key)} must be finite, got {v}")
+        if positive and v <= 0:
+            raise ScenarioError(f"{self._name(key)} must be positive, got {v}")
+        if nonnegative and v < 0:
+            raise ScenarioError(f"{self._name(key)} must not be negative, got {v}")
+        return v
+
+    def string(self, key: str, default=..., choices=None) -> str:
+        v = self.raw(key, default)
+        if not isinstance(v, str):
+            raise ScenarioError(f"{self._name(key)} must be a string, got {v!r}")
+        if choices is not None and v not in choices:
+            raise ScenarioError(f"{self._name(key)} must be one of {sorted(choices)}, got {v!r}")
+        return v
+
+    def boolean(self, key: str, default=...) -> bool:
+        v = self.raw(key, default)
+        if not isinstance(v, bool):
+            raise ScenarioError(f"{self._name(key)} must be true or false, got {v!r}")
+        return v
+
+    def vector(self, key: str, n: int = 3, default=...) -> np.ndarray:
+        v = self.raw(key, default)
+        if not isinstance(v, (list, tuple)) or len(v) != n:
+            raise ScenarioError(f"{self._name(key)} must be a list of {n} numbers, got {v!r}")
+        if any(isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) for c in v):
+            raise ScenarioError(f"{self._name(key)} must hold {n} finite numbers, got {v!r}")
+        return np.array(v, dtype=float)
+
+    def table(self, key: str, default=...) -> "_Table":
+        return _Table(self.raw(key, default if default is ... else {}), self._name(key))
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise ScenarioError(f"unknown key(s) {', '.join(self._name(k) for k in unknown)}")
+
+
+_VEHICLE_FIELDS = [f.name for f in dataclasses.fields(VehicleParams)]
+
+
+def _vehicle_params(t: _Table, base: dict) -> VehicleParams:
+    values = dict(base)
+    for key in _VEHICLE_FIELDS:
+        if t.has(key):
+            values[key] = t.number(key, nonnegative=True)
+    try:
+        return VehicleParams(**values)
+    except ValueError as exc:
+        raise ScenarioError(f"{t.path}: {exc}") from None
+
+
+def _check_rates(inner_hz: float, outer_hz: float) -> None:
+    if not (inner_hz > 0 and outer_hz > 0):
+        raise ScenarioError(f"time.inner_rate_hz and time.outer_rate_hz must be positive, got {inner_hz}, {outer_hz}")
+    ratio = inner_hz / outer_hz
+    if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
+        raise ScenarioError(f"time.inner_rate_hz ({inner_hz}) must be a whole multiple of time.outer_rate_hz ({outer_hz})")
+
+
+def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
+    """Validate a parsed TOML document and build the Scenario."""
+    root = _Table(data, "")
+    name = root.string("name")
+    description = root.string("description", "")
+    duration_s = root.number("duration_s", positive=True)
+    swarm_id = root.string("swarm_id", name)
+    if not swarm_id or any(c in swarm_id for c in "/*?$# "):
+        raise ScenarioError(f"swarm_id must be a non-empty Zenoh key chunk (no / * ? $ # or spaces), got {swarm_id!r}")
+
+    time_t = root.table("time")
+    inner_hz = time_t.number("inner_rate_hz", 1000.0, positive=True)
+    outer_hz = time_t.number("outer_rate_hz", 100.0, positive=True)
+    time_t.done()
+    _check_rates(inner_hz, outer_hz)
+
+    o = root.table("origin", {})
+    origin = GeodeticOrigin(o.number("lat_deg", 47.397742), o.number("lon_deg", 8.545594), o.number("alt_m", 488.0))
+    if not -90 <= origin.lat_deg <= 90:
+        raise ScenarioError(f"origin.lat_deg must be in [-90, 90], got {origin.lat_deg}")
+    o.done()
+
+    vt = root.table("vehicle", {})
+    base = dataclasses.asdict(_vehicle_params(vt, {}))
+    vt.done()
+
+    lt = root.table("leader")
+    leader_kind = lt.string("kind", "virtual", choices={"virtual", "vehicle"})
+    tt = lt.table("trajectory")
+    tt.string("kind", "helix", choices={"helix"})
+    trajectory = Helix(tt.number("radius_m", nonnegative=True), tt.number("rate_radps"),
+                       tt.number("climb_mps", 0.0), tt.number("phase_rad", 0.0),
+                       tuple(tt.vector("center_m", 3, [0.0, 0.0, 0.0])))
+    tt.done()
+    leader_params = _vehicle_params(lt.table("vehicle", {}), base)
+    lt.done()
+    p0, v0, _ = trajectory.state(0.0)
+    leader = VehicleSpec(0, leader_params, VehicleState(p0, v0))
+
+    ftabs = root.raw("followers")
+    if not isinstance(ftabs, list) or not ftabs:
+        raise ScenarioError("followers must be a non-empty array of tables ([[followers]])")
+    followers = []
+    for idx, raw in enumerate(ftabs):
+        ft = _Table(raw, f"followers[{idx}]")
+        label = ft.raw("label")
+        if isinstance(label, bool) or not isinstance(label, int) or label != idx + 1:
+            raise ScenarioError(f"followers[{idx}].label must be {idx + 1} (followers are labelled 1..N in order), got {label!r}")
+        params = _vehicle_params(ft.table("vehicle", {}), base)
+        initial = VehicleState(ft.vector("position_m"), ft.vector("velocity_mps", 3, [0.0] * 3),
+                               ft.vector("attitude_rad", 3, [0.0] * 3), ft.vector("attitude_rate_radps", 3, [0.0] * 3))
+
+        def _estimate(key: str, leader_value: np.ndarray) -> np.ndarray:
+            v = ft.raw(key, "leader")
+            return leader_value.copy() if v == "leader" else ft.vector(key)
+
+        followers.append(FollowerSpec(label, params, initial, ft.vector("offset_m"),
+                                      _estimate("observer_position_m", p0), _estimate("observer_velocity_mps", v0)))
+        ft.done()
+
+    gt = root.table("graph")
+    edges = gt.raw("edges")
+    gt.done()
+    if not isinstance(edges, list):
+        raise ScenarioError(f"graph.edges must be a list of [from, to] pairs, got {edges!r}")
+    for e in edges:
+        if not isinstance(e, list) or len(e) != 2 or not all(isinstance(c, int) and not isinstance(c, bool) for c in e):
+            raise ScenarioError(f"graph.edges: {e!r} is not a [from, to] pair of labels")
+    try:
+        graph = Graph.from_edges(len(followers), edges)
+    except GraphError as exc:
+        raise ScenarioError(f"graph.edges: {exc}") from None
+
+    def _build(path: str, fn):
+        try:
+            return fn()
+        except ValueError as exc:
+            raise ScenarioError(f"{path}: {exc}") from None
+
+    ot = root.table("observer", {})
+    observer = _build("observer", lambda: ObserverGains(tuple(ot.vector("eta", 3, [10.0] * 3)),
+                                                        tuple(ot.vector("alpha", 3, [0.7] * 3))))
+    predict = ot.boolean("predict_neighbours", True)
+    ot.done()
+    pt = root.table("position_control", {})
+    position = _build("position_control", lambda: PositionGains(pt.number("k1", 10.0), pt.number("k2", 10.0),
+                                                                 pt.number("alpha1", 0.7)))
+    pt.done()
+    at = root.table("attitude_control", {})
+    attitude = _build("attitude_control", lambda: AttitudeGains(at.number("k3", 10.0), at.number("k4", 10.0),
+                                                                 at.number("alpha3", 0.7)))
+    yaw_d = at.number("yaw_rad", 0.0)
+    at.done()
+    dt_ = root.table("differentiator", {})
+    diff = _build("differentiator", lambda: DifferentiatorParams(dt_.number("bandwidth_radps", 40.0),
+                                                                  dt_.number("exponent", 0.9)))
+    dt_.done()
+
+    act = root.table("actuators", {})
+    profiles = {"ideal": IDEAL}
+    rt = act.table("realistic", {})
+    profiles["realistic"] = _build("actuators.realistic", lambda: ActuatorProfile(
+        "realistic", rt.number("thrust_to_weight_max", 2.5, positive=True),
+        math.radians(rt.number("tilt_max_deg", 35.0, positive=True)),
+        rt.number("vertical_thrust_min_ratio", 0.1)))
+    rt.done()
+    profile_name = act.string("profile", "ideal", choices=set(profiles))
+    act.done()
+
+    mt = root.table("metrics", {})
+    tol_m = mt.number("tolerance_m", 0.01, positive=True)
+    tol_rad = mt.number("tolerance_rad", 0.01, positive=True)
+    mt.done()
+    root.done()
+    return Scenario(name, description, duration_s, swarm_id, inner_hz, outer_hz, origin, leader_kind,
+                    trajectory, leader, tuple(followers), graph, observer, predict, position, attitude,
+                    yaw_d, diff, profiles, profile_name, tol_m, tol_rad)
+
+
+def builtin_names() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files("scenarios").iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name (e.g. "paper") or a TOML file by path."""
+    text: str
+    source = str(name_or_path)
+    path = Path(source)
+    if path.suffix == ".toml" or path.exists():
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ScenarioError(f"cannot read scenario file {source}: {exc.strerror}") from None
+    else:
+        res = resources.files("scenarios").joinpath(f"{source}.toml")
+        if not res.is_file():
+            raise ScenarioError(f"no scenario {source!r}: not a file, and not a built-in ({', '.join(builtin_names())})")
+        text = res.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    try:
+        return parse_scenario(data, source)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None

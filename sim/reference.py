@@ -1,0 +1,163 @@
+"""The in-process reference simulator: every vehicle and every agent core in one loop.
+
+Step semantics (DESIGN.md "Time"), the same the lockstep swarm uses:
+  outer step k at t_k = k / outer_rate_hz:
+    1. each agent reads its own vehicle's position and velocity at t_k, and its
+       neighbours' messages of step k-1 (the leader's too); step 0 sees the initial
+       publications (step -1, stamped t_0);
+    2. it steps its core (observer, position law, (34)) and publishes its step-k message;
+    3. each vehicle holds the new setpoint for inner_rate/outer_rate inner steps
+       (plant + attitude law), reaching t_{k+1}.
+The setpoint goes through the wire path's quaternion (float64 here, float32 on MAVLink),
+so a lockstep run and this simulator differ only by that rounding.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents.follower import FollowerCore
+from agents.leader import LeaderVehicleCore, VirtualLeader
+from bridge.frames import euler_from_rotation, quaternion_enu_flu_from_euler, rotation_from_quaternion, wrap_pi
+from bridge.scenario import Scenario
+from sim.inner_loop import InnerLoop
+
+
+@dataclass
+class RunRecord:
+    """Time series at the outer steps; follower arrays are (K, N, 3) in the order of ``labels``."""
+
+    scenario: Scenario
+    t_s: np.ndarray
+    labels: tuple[int, ...]  # follower labels
+    leader_p_m: np.ndarray  # (K, 3) the leader's (true) position
+    leader_v_mps: np.ndarray
+    p_m: np.ndarray
+    v_mps: np.ndarray
+    att_rad: np.ndarray
+    att_d_rad: np.ndarray
+    thrust_n: np.ndarray  # (K, N)
+    saturated: np.ndarray  # (K, N) bool
+    p_est_m: np.ndarray
+    v_est_mps: np.ndarray
+    wall_s: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def offsets_m(self) -> np.ndarray:
+        off = self.scenario.offsets()
+        return np.array([off[i] for i in self.labels])
+
+    @property
+    def observer_error_m(self) -> np.ndarray:
+        """x_0 - xhat_i (Table 5, DESIGN.md item 6), (K, N, 3)."""
+        return self.leader_p_m[:, None, :] - self.p_est_m
+
+    @property
+    def observer_velocity_error_mps(self) -> np.ndarray:
+        return self.leader_v_mps[:, None, :] - self.v_est_mps
+
+    @property
+    def formation_error_m(self) -> np.ndarray:
+        """e_i of (7): x_0 - x_i + d_i0, (K, N, 3)."""
+        return self.leader_p_m[:, None, :] - self.p_m + self.offsets_m[None, :, :]
+
+    @property
+    def attitude_error_rad(self) -> np.ndarray:
+        """(39): wrap(att_d - att) in the paper's order (theta, psi, phi), (K, N, 3)."""
+        return (self.att_d_rad - self.att_rad + np.pi) % (2 * np.pi) - np.pi
+
+
+def setpoint_through_wire(att_d_rad) -> np.ndarray:
+    """The desired triple as the autopilot recovers it from the setpoint quaternion."""
+    return euler_from_rotation(rotation_from_quaternion(quaternion_enu_flu_from_euler(att_d_rad)))
+
+
+class ReferenceSimulator:
+    def __init__(self, scenario: Scenario) -> None:
+        s = scenario
+        self.scenario = s
+        self.dt_outer_s = 1.0 / s.outer_rate_hz
+        self.dt_inner_s = 1.0 / s.inner_rate_hz
+        self.n_inner = s.inner_steps_per_outer
+        offsets = s.offsets()
+        self.followers = [
+            FollowerCore(f.label, s.graph.neighbours(f.label), offsets, f.params, s.observer, s.position,
+                         s.profile, s.yaw_d_rad, f.observer_p0_m, f.observer_v0_mps, s.predict_neighbours,
+                         self.dt_outer_s)
+            for f in s.followers]
+        self.inner = {f.label: InnerLoop(f.params, s.attitude, s.differentiator, f.initial, self.dt_inner_s)
+                      for f in s.followers}
+        if s.leader_kind == "vehicle":
+            self.leader = LeaderVehicleCore(s.trajectory, s.leader.params, s.position, s.profile, s.yaw_d_rad)
+            self.inner[0] = InnerLoop(s.leader.params, s.attitude, s.differentiator, s.leader.initial, self.dt_inner_s)
+        else:
+            self.leader = VirtualLeader(s.trajectory)
+
+    def run(self, duration_s: float | None = None, progress=None) -> RunRecord:
+        s = self.scenario
+        duration = s.duration_s if duration_s is None else duration_s
+        n_steps = int(round(duration / self.dt_outer_s))
+        K, N = n_steps + 1, len(self.followers)
+        rec = {name: np.zeros((K, N, 3)) for name in ("p", "v", "att", "att_d", "p_est", "v_est")}
+        thrust = np.zeros((K, N))
+        saturated = np.zeros((K, N), dtype=bool)
+        leader_p = np.zeros((K, 3))
+        leader_v = np.zeros((K, 3))
+        t_axis = np.arange(K) * self.dt_outer_s
+        wall0 = time.perf_counter()
+
+        # Step -1: every agent's initial publication, stamped t_0.
+        inbox = {}
+        if isinstance(self.leader, VirtualLeader):
+            inbox[0] = self.leader.message(-1, 0.0)
+        else:
+            st = self.inner[0].state
+            inbox[0] = self.leader.step(-1, 0.0, st.p_enu_m, st.v_enu_mps).message
+        for core in self.followers:
+            st = self.inner[core.label].state
+            inbox[core.label] = core.initial_message(0.0, st.p_enu_m, st.v_enu_mps)
+
+        for k in range(K):
+            t = k * self.dt_outer_s
+            outbox = {}
+            if isinstance(self.leader, VirtualLeader):
+                outbox[0] = msg0 = self.leader.message(k, t)
+                leader_p[k], leader_v[k] = msg0.p_m, msg0.v_mps
+            else:
+                x0 = self.inner[0].x
+                out0 = self.leader.step(k, t, np.array(x0[0:3]), np.array(x0[3:6]))
+                self.inner[0].set_attitude_target(setpoint_through_wire(out0.att_d_rad), out0.thrust_n)
+                outbox[0] = out0.message
+                leader_p[k], leader_v[k] = x0[0:3], x0[3:6]
+            for n, core in enumerate(self.followers):
+                loop = self.inner[core.label]
+                x = loop.x
+                p, v = np.array(x[0:3]), np.array(x[3:6])
+                out = core.step(k, t, p, v, inbox)
+                att_d = loop.set_attitude_target(setpoint_through_wire(out.att_d_rad), out.thrust_n)
+                outbox[core.label] = out.message
+                rec["p"][k, n], rec["v"][k, n], rec["att"][k, n] = p, v, x[6:9]
+                rec["att_d"][k, n] = att_d
+                rec["p_est"][k, n], rec["v_est"][k, n] = out.message.p_est_m, out.message.v_est_mps
+                thrust[k, n], saturated[k, n] = out.thrust_n, out.saturated
+            inbox = outbox
+            if k < K - 1:
+                for loop in self.inner.values():
+                    loop.advance(self.n_inner)
+            if progress is not None:
+                progress(k + 1, K)
+        return RunRecord(s, t_axis, tuple(c.label for c in self.followers), leader_p, leader_v,
+                         rec["p"], rec["v"], rec["att"], rec["att_d"], thrust, saturated,
+                         rec["p_est"], rec["v_est"], wall_s=time.perf_counter() - wall0)
+
+
+def settling_time(t_s: np.ndarray, error: np.ndarray, tolerance: float) -> float:
+    """DESIGN.md item 7: the last time |error| exceeds the tolerance (0 if never, inf if at the end)."""
+    above = np.nonzero(np.abs(error) > tolerance)[0]
+    if above.size == 0:
+        return 0.0
+    last = int(above[-1])
+    return float("inf") if last == len(t_s) - 1 else float(t_s[last + 1])
