@@ -12,10 +12,13 @@ gives both the rate and the acceleration of its input r(t):
 Exponents b3 = b, b2 = b / (2 - b), b1 = b / (3 - 2 b) (Bhat and Bernstein's
 homogeneous chain), with b = 0.9, close enough to 1 that the homogeneous error system
 is finite-time stable, and a = (1, 3, 3) so that its linear part has the triple pole
-s = -R. R (bandwidth_radps, default 40 rad/s) sets the speed: the error settles in a
-few 1/R, while R * dt stays small at the 1 kHz inner loop (R dt = 0.04) so the
-explicit-Euler update is stable and its chatter is far below the attitude tolerance.
-Fed a 100 Hz zero-order-hold setpoint, R = 40 rad/s also smooths the staircase.
+s = -R. R (bandwidth_radps, default 150 rad/s) sets the speed: the estimates lag by about
+3/R (20 ms) and settle in a few 1/R, while R * dt = 0.15 at the 1 kHz inner loop keeps
+the explicit-Euler update stable. R was chosen on the paper scenario: the finite-time
+outer law has unbounded gain at zero error, so any lag in the attitude loop turns into a
+limit cycle. With R = 40 rad/s the realistic profile circles at +-0.5 rad and 8 cm; from
+R = 100 rad/s both profiles settle (6.9 s and 7.1 s) with final errors of 2-6e-4 m, and
+150 rad/s halves the final error again (see README, "Choices").
 Why not exact derivatives: the inner loop gets only the setpoint (an attitude
 quaternion over MAVLink), exactly as PX4 does, so it must differentiate.
 
@@ -29,7 +32,7 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class DifferentiatorParams:
-    bandwidth_radps: float = 40.0
+    bandwidth_radps: float = 150.0
     exponent: float = 0.9
     gains: tuple[float, float, float] = (1.0, 3.0, 3.0)
 

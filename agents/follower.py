@@ -67,7 +67,8 @@ class FollowerCore:
                                np.zeros(3), np.asarray(p_m, float), np.asarray(v_mps, float), np.zeros(3))
 
     def step(self, k: int, t_s: float, p_m: np.ndarray, v_mps: np.ndarray,
-             inbox: dict[int, EstimateMessage]) -> OuterOutput:
+             inbox: dict[int, EstimateMessage], yaw_rad: float | None = None) -> OuterOutput:
+        """One outer step at t_s; yaw_rad is the vehicle's current yaw (see (34) in thrust_attitude)."""
         # Bring the estimate to t with the rate of the last step (explicit Euler of (10)-(12)).
         if self._t_last is not None:
             dt = t_s - self._t_last
@@ -93,7 +94,7 @@ class FollowerCore:
                              nb_p_est, nb_v_est, nb_p, nb_v, self.nb_offset_m,
                              self.drag_per_s, self.params.gravity_mps2)  # (19)-(21)
         u_lim, saturated = limit_command(u, self.profile, self.params.gravity_mps2)
-        thrust_n, att_d = desired_thrust_attitude(u_lim, self.yaw_d_rad, self.params.mass_kg)  # (34)
+        thrust_n, att_d = desired_thrust_attitude(u_lim, self.yaw_d_rad, self.params.mass_kg, yaw_rad)  # (34)
         self._rates = (p_rate, v_rate)
         v_mps = np.asarray(v_mps, float)
         accel = commanded_acceleration(u_lim, v_mps, self.drag_per_s, self.params.gravity_mps2)

@@ -69,14 +69,15 @@ class LeaderVehicleCore:
         self.yaw_d_rad = float(yaw_d_rad)
         self.drag_per_s = np.array([params.drag_x_kgps, params.drag_y_kgps, params.drag_z_kgps]) / params.mass_kg
 
-    def step(self, k: int, t_s: float, p_m: np.ndarray, v_mps: np.ndarray) -> OuterOutput:
+    def step(self, k: int, t_s: float, p_m: np.ndarray, v_mps: np.ndarray,
+             yaw_rad: float | None = None) -> OuterOutput:
         p_ref, v_ref, a_ref = self.trajectory.state(t_s)
         g = self.params.gravity_mps2
         u = (self.gains.k1 * sig(p_ref - p_m, self.gains.alpha1) + self.gains.k2 * sig(v_ref - v_mps, self.gains.alpha2)
              + a_ref + self.drag_per_s * v_mps)
         u[2] += g
         u_lim, saturated = limit_command(u, self.profile, g)
-        thrust_n, att_d = desired_thrust_attitude(u_lim, self.yaw_d_rad, self.params.mass_kg)
+        thrust_n, att_d = desired_thrust_attitude(u_lim, self.yaw_d_rad, self.params.mass_kg, yaw_rad)
         accel = commanded_acceleration(u_lim, np.asarray(v_mps, float), self.drag_per_s, g)
         msg = leader_message(k, t_s, np.asarray(p_m, float), np.asarray(v_mps, float), accel)
         return OuterOutput(thrust_n, att_d, msg, u, saturated)

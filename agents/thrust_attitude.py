@@ -74,13 +74,23 @@ def limit_command(u_mps2: np.ndarray, profile: ActuatorProfile, gravity_mps2: fl
     return out, (az != uz or scale != 1.0)
 
 
-def desired_thrust_attitude(u_mps2: np.ndarray, yaw_d_rad: float, mass_kg: float) -> tuple[float, np.ndarray]:
-    """(34): (T_d in N, (theta_d, psi_d, phi_d) in rad) for the acceleration command u."""
+def desired_thrust_attitude(u_mps2: np.ndarray, yaw_d_rad: float, mass_kg: float,
+                            yaw_rad: float | None = None) -> tuple[float, np.ndarray]:
+    """(34): (T_d in N, (theta_d, psi_d, phi_d) in rad) for the acceleration command u.
+
+    yaw_rad: the vehicle's current yaw. (34) resolves u in the frame of psi_d, which puts
+    the thrust where u asks only once psi = psi_d. Section IV starts the followers up to
+    150 degrees away from psi_d = 0 (Table 3), and with (34) as printed the horizontal
+    thrust points the wrong way for the seconds the yaw takes to settle, and the cascade
+    diverges. Given the current yaw, theta_d and phi_d tilt the thrust along u for the yaw
+    the vehicle has, while psi_d is still the yaw it is steered to. None: (34) as printed.
+    """
     ux, uy, uz = (float(c) for c in u_mps2)
     norm = math.sqrt(ux * ux + uy * uy + uz * uz)
     if norm < 1e-12:
         return 0.0, np.array([0.0, yaw_d_rad, 0.0])
-    c, s = math.cos(yaw_d_rad), math.sin(yaw_d_rad)
+    frame_yaw = yaw_d_rad if yaw_rad is None else float(yaw_rad)
+    c, s = math.cos(frame_yaw), math.sin(frame_yaw)
     wx = ux * c + uy * s
     wy = -ux * s + uy * c
     phi = math.asin(max(-1.0, min(1.0, -wy / norm)))

@@ -317,7 +317,7 @@ def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
     yaw_d = at.number("yaw_rad", 0.0)
     at.done()
     dt_ = root.table("differentiator", {})
-    diff = _build("differentiator", lambda: DifferentiatorParams(dt_.number("bandwidth_radps", 40.0),
+    diff = _build("differentiator", lambda: DifferentiatorParams(dt_.number("bandwidth_radps", 150.0),
                                                                   dt_.number("exponent", 0.9)))
     dt_.done()
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from agents.attitude import AttitudeController, AttitudeGains
 from agents.differentiator import DifferentiatorParams
-from bridge.frames import nearest_euler
+from bridge.frames import nearest_euler, wrap_pi
 from sim.vehicle import Rk4Integrator, VehicleParams, VehicleState
 
 
@@ -41,13 +41,22 @@ class InnerLoop:
         self._x = [float(v) for v in state.as_array()]
         self.controller.set_target(self._x[6:9])
 
-    def set_attitude_target(self, att_rad, thrust_n: float, rate_ff_radps=None) -> np.ndarray:
-        """Hold a new setpoint: any Euler triple of the desired rotation and a thrust in N.
+    def set_attitude_target(self, att_rad, thrust_n: float, rate_ff_radps=None,
+                            keep_branch: bool = False) -> np.ndarray:
+        """Hold a new setpoint: an Euler triple of the desired rotation and a thrust in N.
 
-        The triple is moved to the branch nearest the previous target, so that the target
-        the differentiator sees is continuous. Returns the triple used.
+        By default the triple may be either of the rotation's two (as decoded from a
+        quaternion) and is moved to the one nearest the previous target. keep_branch: the
+        triple is the outer loop's own (34) output, kept as it is up to 2 pi per angle; the
+        ideal profile's pitch goes past 90 degrees, where the two branches meet and a
+        quaternion cannot say which one the outer loop meant. Either way the target the
+        differentiator sees is continuous. Returns the triple used.
         """
-        att = nearest_euler(att_rad, self.controller.target)
+        prev = self.controller.target
+        if keep_branch:
+            att = np.array([prev[c] + wrap_pi(float(att_rad[c]) - prev[c]) for c in range(3)])
+        else:
+            att = nearest_euler(att_rad, prev)
         self.controller.set_target(att, rate_ff_radps)
         self.thrust_n = float(thrust_n)
         return att

@@ -8,8 +8,11 @@ Step semantics (DESIGN.md "Time"), the same the lockstep swarm uses:
     2. it steps its core (observer, position law, (34)) and publishes its step-k message;
     3. each vehicle holds the new setpoint for inner_rate/outer_rate inner steps
        (plant + attitude law), reaching t_{k+1}.
-The setpoint goes through the wire path's quaternion (float64 here, float32 on MAVLink),
-so a lockstep run and this simulator differ only by that rounding.
+The setpoint is handed over as the outer loop's Euler triple. On MAVLink it travels as a
+float32 quaternion, which the autopilot decodes to the same triple for any tilt below 90
+degrees (the realistic profile); a lockstep run and this simulator then differ only by
+that rounding. The ideal profile's setpoints (hundreds of newtons, pitch past 90 degrees)
+exist only here.
 """
 from __future__ import annotations
 
@@ -20,7 +23,6 @@ import numpy as np
 
 from agents.follower import FollowerCore
 from agents.leader import LeaderVehicleCore, VirtualLeader
-from bridge.frames import euler_from_rotation, quaternion_enu_flu_from_euler, rotation_from_quaternion, wrap_pi
 from bridge.scenario import Scenario
 from sim.inner_loop import InnerLoop
 
@@ -68,11 +70,6 @@ class RunRecord:
     def attitude_error_rad(self) -> np.ndarray:
         """(39): wrap(att_d - att) in the paper's order (theta, psi, phi), (K, N, 3)."""
         return (self.att_d_rad - self.att_rad + np.pi) % (2 * np.pi) - np.pi
-
-
-def setpoint_through_wire(att_d_rad) -> np.ndarray:
-    """The desired triple as the autopilot recovers it from the setpoint quaternion."""
-    return euler_from_rotation(rotation_from_quaternion(quaternion_enu_flu_from_euler(att_d_rad)))
 
 
 class ReferenceSimulator:
@@ -128,16 +125,16 @@ class ReferenceSimulator:
                 leader_p[k], leader_v[k] = msg0.p_m, msg0.v_mps
             else:
                 x0 = self.inner[0].x
-                out0 = self.leader.step(k, t, np.array(x0[0:3]), np.array(x0[3:6]))
-                self.inner[0].set_attitude_target(setpoint_through_wire(out0.att_d_rad), out0.thrust_n)
+                out0 = self.leader.step(k, t, np.array(x0[0:3]), np.array(x0[3:6]), x0[7])
+                self.inner[0].set_attitude_target(out0.att_d_rad, out0.thrust_n, keep_branch=True)
                 outbox[0] = out0.message
                 leader_p[k], leader_v[k] = x0[0:3], x0[3:6]
             for n, core in enumerate(self.followers):
                 loop = self.inner[core.label]
                 x = loop.x
                 p, v = np.array(x[0:3]), np.array(x[3:6])
-                out = core.step(k, t, p, v, inbox)
-                att_d = loop.set_attitude_target(setpoint_through_wire(out.att_d_rad), out.thrust_n)
+                out = core.step(k, t, p, v, inbox, x[7])
+                att_d = loop.set_attitude_target(out.att_d_rad, out.thrust_n, keep_branch=True)
                 outbox[core.label] = out.message
                 rec["p"][k, n], rec["v"][k, n], rec["att"][k, n] = p, v, x[6:9]
                 rec["att_d"][k, n] = att_d
