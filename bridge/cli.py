@@ -13,6 +13,7 @@ import sys
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("bridge.cmd_simulate", "run a scenario in the in-process reference simulator"),
     "scenarios": ("bridge.cmd_scenarios", "list the built-in scenarios"),
+    "autopilot": ("bridge.cmd_autopilot", "run one simulated PX4-like vehicle of a scenario (MAVLink over UDP)"),
 }
 
 

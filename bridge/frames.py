@@ -179,3 +179,22 @@ def euler_rates_from_body_rates_flu(att_rad, w_flu) -> np.ndarray:
     dth = math.cos(ph) * q - math.sin(ph) * r
     dph = p + math.sin(th) * dps
     return np.array([dth, dps, dph])
+
+
+EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius; flat-earth conversion (DESIGN.md)
+
+
+def geodetic_from_enu(p_enu_m, lat0_deg: float, lon0_deg: float, alt0_m: float) -> tuple[float, float, float]:
+    """(lat_deg, lon_deg, alt_m AMSL) of a local ENU position about a geodetic origin (flat earth)."""
+    e, n, u = (float(v) for v in p_enu_m)
+    lat = lat0_deg + math.degrees(n / EARTH_RADIUS_M)
+    lon = lon0_deg + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))))
+    return lat, lon, alt0_m + u
+
+
+def enu_from_geodetic(lat_deg: float, lon_deg: float, alt_m: float, lat0_deg: float, lon0_deg: float,
+                      alt0_m: float) -> np.ndarray:
+    """Inverse of geodetic_from_enu."""
+    n = math.radians(lat_deg - lat0_deg) * EARTH_RADIUS_M
+    e = math.radians(lon_deg - lon0_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
+    return np.array([e, n, alt_m - alt0_m])

@@ -236,3 +236,13 @@ def test_config_rejects_non_integer_rate_ratio():
                                    diff=DifferentiatorParams(), inner_rate_hz=1000.0,
                                    outer_rate_hz=300.0, thrust_full_scale_n=T_MAX)
         del make_cfg
+
+
+def test_geodetic_round_trip_and_scale():
+    from bridge.frames import enu_from_geodetic, geodetic_from_enu
+    o = (47.397742, 8.545594, 488.0)
+    for p in ([0.0, 0.0, 0.0], [123.4, -56.7, 8.9], [-1000.0, 2000.0, -5.0]):
+        lat, lon, alt = geodetic_from_enu(p, *o)
+        np.testing.assert_allclose(enu_from_geodetic(lat, lon, alt, *o), p, atol=1e-9)
+    lat, lon, _ = geodetic_from_enu([0.0, 111.32, 0.0], *o)  # ~0.001 deg of latitude per 111 m
+    assert lat - o[0] == pytest.approx(1e-3, rel=1e-3) and lon == o[1]

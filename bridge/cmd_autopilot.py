@@ -1,0 +1,117 @@
+"""`formation autopilot`: one simulated PX4-like vehicle of a scenario, as one process.
+
+Reads the scenario (bridge/scenario.py) and MAVLink on two UDP links; publishes MAVLink,
+a tlog (`<log-dir>/vehicle<K>.tlog`, readable by mavlogdump.py) and a state log
+(`<log-dir>/vehicle<K>.log`: mode changes, failsafes, rejected input). On start it prints
+one machine-readable line on stdout:
+
+    READY sysid=<K+1> offboard_port=<dest> gcs_port=<dest|off> offboard_local_port=<bound>
+          gcs_local_port=<bound|off> local_port=<offboard bound> mode=<realtime|lockstep>
+
+SIGINT/SIGTERM stop it gracefully (tlog flushed and closed, exit code 0).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import time
+
+from bridge.mavlink_autopilot import (AutopilotNode, Origin, PortPlan, Tlog, load_signing_key,
+                                      open_links)
+from sim.autopilot import Autopilot, AutopilotConfig
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, help="scenario file or built-in name (e.g. paper)")
+    p.add_argument("--vehicle", type=int, required=True, help="vehicle label K (0 = leader); sysid K+1")
+    p.add_argument("--port-base", type=int, default=None,
+                   help="shift every port by P; 0 = free ports, reported on stdout (default: PX4's ports)")
+    p.add_argument("--gcs", default="default",
+                   help="GCS destination HOST:PORT, or 'off' (default 127.0.0.1:14550 + port base)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", dest="lockstep", action="store_false", help="sim time follows the clock (default)")
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true",
+                      help="advance one outer period per agent setpoint (see bridge/mavlink_autopilot.py)")
+    p.add_argument("--signing-key", default=None, help="file with the MAVLink 2 signing key (enables signing)")
+    p.add_argument("--log-dir", default=None, help="directory for the tlog and the state log (default: none)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    p.set_defaults(lockstep=False)
+
+
+def build_core(scenario, label: int) -> Autopilot:
+    spec = scenario.vehicle(label)
+    cfg = AutopilotConfig(params=spec.params, initial=spec.initial, gains=scenario.attitude,
+                          diff=scenario.differentiator, inner_rate_hz=scenario.inner_rate_hz,
+                          outer_rate_hz=scenario.outer_rate_hz,
+                          thrust_full_scale_n=scenario.mavlink_thrust_full_scale_n(label),
+                          sys_id=label + 1, ground_z_enu_m=getattr(scenario, "ground_z_m", None))
+    return Autopilot(cfg)
+
+
+def serve(scenario_name: str, label: int, *, port_base: int | None = None, gcs: str = "default",
+          lockstep: bool = False, signing_key_file: str | None = None, log_dir: str | None = None,
+          duration_s: float | None = None, out=sys.stdout) -> int:
+    from bridge.scenario import load_scenario  # issue 2's module
+
+    scenario = load_scenario(scenario_name)
+    core = build_core(scenario, label)
+    key = load_signing_key(signing_key_file) if signing_key_file else None
+    plan = PortPlan.for_vehicle(label, port_base, None if gcs == "off" else gcs)
+    tlog = state = None
+    if log_dir:
+        os.makedirs(log_dir, exist_ok=True)
+        tlog = Tlog(os.path.join(log_dir, f"vehicle{label}.tlog"))
+        state = open(os.path.join(log_dir, f"vehicle{label}.log"), "a", buffering=1)  # noqa: SIM115
+    links = open_links(plan, label + 1, tlog, key)
+    o = scenario.origin
+
+    def state_log(line: str) -> None:
+        if state is not None:
+            state.write(line + "\n")
+
+    node = AutopilotNode(core, links, Origin(o.lat_deg, o.lon_deg, o.alt_m), lockstep=lockstep,
+                         state_log=state_log)
+    stop = {"flag": False}
+
+    def on_signal(_sig, _frame):
+        stop["flag"] = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    off, gcs_link = links[0], (links[1] if len(links) > 1 else None)
+    print(f"READY sysid={label + 1} offboard_port={plan.offboard_remote} "
+          f"gcs_port={plan.gcs_remote if gcs_link else 'off'} offboard_local_port={off.local_port} "
+          f"gcs_local_port={gcs_link.local_port if gcs_link else 'off'} local_port={off.local_port} "
+          f"mode={'lockstep' if lockstep else 'realtime'} signing={'on' if key else 'off'}",
+          file=out, flush=True)
+    t_end = None if duration_s is None else time.monotonic() + duration_s
+    try:
+        node.run(lambda: stop["flag"] or (t_end is not None and time.monotonic() >= t_end))
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        for link in links:
+            link.sock.close()
+        if tlog is not None:
+            tlog.flush()
+            tlog.close()
+        if state is not None:
+            state.close()
+    return 0
+
+
+def run(args) -> int:
+    return serve(args.scenario, args.vehicle, port_base=args.port_base, gcs=args.gcs,
+                 lockstep=args.lockstep, signing_key_file=args.signing_key, log_dir=args.log_dir,
+                 duration_s=args.duration)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="formation autopilot", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
