@@ -149,12 +149,3 @@ class ReferenceSimulator:
         return RunRecord(s, t_axis, tuple(c.label for c in self.followers), leader_p, leader_v,
                          rec["p"], rec["v"], rec["att"], rec["att_d"], thrust, saturated,
                          rec["p_est"], rec["v_est"], wall_s=time.perf_counter() - wall0)
-
-
-def settling_time(t_s: np.ndarray, error: np.ndarray, tolerance: float) -> float:
-    """DESIGN.md item 7: the last time |error| exceeds the tolerance (0 if never, inf if at the end)."""
-    above = np.nonzero(np.abs(error) > tolerance)[0]
-    if above.size == 0:
-        return 0.0
-    last = int(above[-1])
-    return float("inf") if last == len(t_s) - 1 else float(t_s[last + 1])

@@ -1,0 +1,69 @@
+"""`formation simulate SCENARIO`: the in-process reference simulator and the paper's tables."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from bridge.report import format_report, summarize
+from bridge.scenario import ScenarioError, load_scenario
+from sim.reference import ReferenceSimulator
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="built-in name (e.g. paper) or a TOML file")
+    p.add_argument("--profile", help="actuator profile: ideal or realistic (default: the scenario's)")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
+    p.add_argument("--outer-rate", type=float, metavar="HZ", help="override time.outer_rate_hz")
+    p.add_argument("--inner-rate", type=float, metavar="HZ", help="override time.inner_rate_hz")
+    p.add_argument("--plot", metavar="DIR", help="write PNGs of Figs. 3-6, thrust and tilt to DIR")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
+    p.add_argument("--no-bounds", action="store_true", help="skip the settling-time bounds")
+
+
+def simulate(scenario_name: str, profile: str | None = None, duration_s: float | None = None,
+             outer_rate_hz: float | None = None, inner_rate_hz: float | None = None, progress=None,
+             with_bounds: bool = True):
+    """Run the reference simulator; returns (record, summary dict)."""
+    s = load_scenario(scenario_name).with_overrides(profile=profile, duration_s=duration_s,
+                                                    outer_rate_hz=outer_rate_hz, inner_rate_hz=inner_rate_hz)
+    record = ReferenceSimulator(s).run(progress=progress)
+    return record, summarize(record, record.wall_s, np.random.default_rng(0), with_bounds=with_bounds)
+
+
+def _progress_bar(stream):
+    state = {"last": -1}
+
+    def show(done: int, total: int) -> None:
+        pct = int(100 * done / total)
+        if pct != state["last"]:
+            state["last"] = pct
+            bar = "#" * (pct // 4)
+            stream.write(f"\r  simulating [{bar:<25}] {pct:3d}%")
+            if done == total:
+                stream.write("\n")
+            stream.flush()
+    return show
+
+
+def run(args: argparse.Namespace) -> int:
+    progress = _progress_bar(sys.stderr) if sys.stderr.isatty() and not args.json else None
+    try:
+        record, summary = simulate(args.scenario, args.profile, args.duration, args.outer_rate, args.inner_rate,
+                                   progress, not args.no_bounds)
+    except ScenarioError as exc:
+        print(f"formation simulate: {exc}", file=sys.stderr)
+        return 2
+    if args.plot:
+        from bridge.plots import write_plots
+        paths = write_plots(record, args.plot)
+        summary["plots"] = [str(p) for p in paths]
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_report(summary))
+        if args.plot:
+            print(f"\n  plots: {', '.join(summary['plots'])}")
+    return 0

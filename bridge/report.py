@@ -1,0 +1,155 @@
+"""From a run's time series to the paper's tables: settling times, bounds, saturation.
+
+``summarize`` returns a plain dict (the ``--json`` object); ``format_report`` renders
+Tables 5 and 6 with the paper's values beside ours. Shared by ``formation simulate`` and
+(later) ``formation run``/``report``, which build the same record from the agents' logs.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agents import bounds
+from bridge.scenario import Scenario
+
+# Section IV, Tables 5 and 6 (seconds).
+PAPER_TABLE5 = {1: (0.185, 0.539, 0.194), 2: (0.189, 0.543, 0.198), 3: (0.189, 0.543, 0.198)}
+PAPER_TABLE6 = {1: (8.456, 9.005, 8.352, 0.0, 3.981, 0.0), 2: (8.651, 8.902, 8.507, 0.0, 3.474, 0.0),
+                3: (8.618, 9.013, 8.960, 4.395, 3.981, 4.212)}
+TABLE5_COLUMNS = ("x0-x^", "y0-y^", "z0-z^")
+TABLE6_COLUMNS = ("e_x", "e_y", "e_z", "e_theta", "e_psi", "e_phi")
+
+
+def settling_time(t_s: np.ndarray, error: np.ndarray, tolerance: float) -> float:
+    """DESIGN.md item 7: the last time |error| exceeds the tolerance (0 if never; inf if it
+    is still above at the end of the run)."""
+    above = np.nonzero(np.abs(error) > tolerance)[0]
+    if above.size == 0:
+        return 0.0
+    last = int(above[-1])
+    return math.inf if last == len(t_s) - 1 else float(t_s[last + 1])
+
+
+def _json_number(x: float):
+    return None if not math.isfinite(x) else round(float(x), 6)
+
+
+def compute_bounds(s: Scenario, record, rng: np.random.Generator) -> dict:
+    """Bounds (15), (33), (43) for the scenario's initial conditions (see agents/bounds.py)."""
+    labels = [f.label for f in s.followers]
+    est0 = np.array([f.observer_p0_m for f in s.followers])
+    p0 = s.leader.initial.p_enu_m
+    per_axis = np.array([bounds.observer_bounds_s(s.graph, est0[:, a], p0[a], s.observer.eta[a], s.observer.alpha[a])
+                         for a in range(3)]).T  # (N, 3)
+    c1 = bounds.position_lyapunov_constant(s.graph, s.position.k1, s.position.k2, s.position.alpha1, rng)
+    c2 = bounds.attitude_lyapunov_constant(s.attitude.k3, s.attitude.k4, s.attitude.alpha3, rng)
+    # Estimates (not bounds): the nominal error systems (23) and (40) from the initial errors.
+    ex0 = np.array([f.observer_p0_m - f.initial.p_enu_m + f.offset_m for f in s.followers])
+    ev0 = np.array([f.observer_v0_mps - f.initial.v_enu_mps for f in s.followers])
+    rhs23 = bounds.position_error_rhs(s.graph, s.position.k1, s.position.k2, s.position.alpha1)
+    n = len(labels)
+    t23 = max(bounds.nominal_settling_time(rhs23, np.concatenate([ex0[:, a], ev0[:, a]]), n, s.tolerance_m,
+                                           horizon_s=max(s.duration_s, 20.0), dt_s=2e-3) for a in range(3))
+    e_att0 = (record.att_d_rad[0] - record.att_rad[0] + np.pi) % (2 * np.pi) - np.pi
+    rhs40 = bounds.attitude_error_rhs(s.attitude.k3, s.attitude.k4, s.attitude.alpha3)
+    t40 = max(bounds.nominal_settling_time(rhs40, np.array([e, 0.0]), 1, s.tolerance_rad, horizon_s=20.0, dt_s=2e-3)
+              for e in e_att0.ravel())
+    basis = ("estimate, not a bound: the error system integrated from the initial errors, with "
+             "continuous exchange and exact inner loops")
+    return {
+        "observer_s": {str(l): _json_number(per_axis[i].max()) for i, l in enumerate(labels)},
+        "observer_axis_s": {str(l): [_json_number(v) for v in per_axis[i]] for i, l in enumerate(labels)},
+        "position_c1": c1.c, "position_c1_positive": c1.positive,
+        "position_s": None,  # (33) needs c1 > 0
+        "position_estimate_s": _json_number(t23), "position_estimate_basis": basis + " (23)",
+        "attitude_c2": c2.c, "attitude_c2_positive": c2.positive,
+        "attitude_s": None,
+        "attitude_estimate_s": _json_number(t40), "attitude_estimate_basis": basis + " (40)",
+    }
+
+
+def summarize(record, wall_s: float, rng: np.random.Generator | None = None, with_bounds: bool = True) -> dict:
+    s = record.scenario
+    t = record.t_s
+    labels = record.labels
+    obs = record.observer_error_m
+    form = record.formation_error_m
+    att = record.attitude_error_rad
+    tilt = np.arccos(np.clip(np.cos(record.att_rad[..., 0]) * np.cos(record.att_rad[..., 2]), -1, 1))
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    out = {
+        "scenario": s.name, "profile": s.profile_name,
+        "outer_rate_hz": s.outer_rate_hz, "inner_rate_hz": s.inner_rate_hz,
+        "tolerance_m": s.tolerance_m, "tolerance_rad": s.tolerance_rad,
+        "observer_settling_s": {}, "formation_settling_s": {}, "final_position_error_m": {},
+        "max_thrust_n": {}, "max_tilt_rad": {}, "saturated_s": {},
+        "sim_s": float(t[-1]), "wall_s": float(wall_s),
+    }
+    for i, l in enumerate(labels):
+        key = str(l)
+        out["observer_settling_s"][key] = [_json_number(settling_time(t, obs[:, i, a], s.tolerance_m)) for a in range(3)]
+        out["formation_settling_s"][key] = (
+            [_json_number(settling_time(t, form[:, i, a], s.tolerance_m)) for a in range(3)]
+            + [_json_number(settling_time(t, att[:, i, a], s.tolerance_rad)) for a in range(3)])
+        out["final_position_error_m"][key] = float(np.linalg.norm(form[-1, i]))
+        out["max_thrust_n"][key] = float(record.thrust_n[:, i].max())
+        out["max_tilt_rad"][key] = float(tilt[:, i].max())
+        out["saturated_s"][key] = float(record.saturated[:, i].sum() * dt)
+    prof = s.profile
+    out["limits"] = {
+        "thrust_max_n": _json_number(prof.thrust_max_n(s.followers[0].params.mass_kg, s.followers[0].params.gravity_mps2)),
+        "tilt_max_rad": _json_number(prof.tilt_max_rad) if prof.tilt_max_rad < math.pi else None,
+    }
+    if with_bounds:
+        out["bounds"] = compute_bounds(s, record, rng or np.random.default_rng(0))
+    return out
+
+
+def _fmt(x) -> str:
+    return "  never" if x is None else f"{x:7.3f}"
+
+
+def format_report(summary: dict) -> str:
+    lines = [f"scenario {summary['scenario']}, profile {summary['profile']}, outer {summary['outer_rate_hz']:g} Hz, "
+             f"inner {summary['inner_rate_hz']:g} Hz, tolerance {summary['tolerance_m']} m / {summary['tolerance_rad']} rad",
+             "", "Table 5: observer settling time, s (ours | paper)  [bound (15)]"]
+    lines.append("  label " + "".join(f"{c:>18}" for c in TABLE5_COLUMNS) + "     bound")
+    b = summary.get("bounds", {})
+    for key, vals in summary["observer_settling_s"].items():
+        paper = PAPER_TABLE5.get(int(key), (None,) * 3)
+        cells = "".join(f"  {_fmt(v)} |{_fmt(p)}" for v, p in zip(vals, paper))
+        bound = b.get("observer_s", {}).get(key)
+        lines.append(f"  {key:>5} {cells}   {_fmt(bound)}")
+    lines += ["", "Table 6: formation settling time, s (ours | paper)"]
+    lines.append("  label " + "".join(f"{c:>18}" for c in TABLE6_COLUMNS))
+    for key, vals in summary["formation_settling_s"].items():
+        paper = PAPER_TABLE6.get(int(key), (None,) * 6)
+        lines.append(f"  {key:>5} " + "".join(f"  {_fmt(v)} |{_fmt(p)}" for v, p in zip(vals, paper)))
+    if b:
+        lines += ["", "Bounds"]
+        obs_ok = all(b["observer_s"][k] is not None and all(v is not None and v <= b["observer_s"][k] + 1e-9 for v in vals)
+                     for k, vals in summary["observer_settling_s"].items())
+        lines.append(f"  observer (15): {', '.join(f'{k}: {v:.3f} s' for k, v in b['observer_s'].items())}"
+                     f"  -> measured {'within' if obs_ok else 'NOT within'} the bound")
+        for name, eq, c, ok, est, basis in (("position", "(33)", b["position_c1"], b["position_c1_positive"],
+                                             b["position_estimate_s"], b["position_estimate_basis"]),
+                                            ("attitude", "(43)", b["attitude_c2"], b["attitude_c2_positive"],
+                                             b["attitude_estimate_s"], b["attitude_estimate_basis"])):
+            if ok:
+                lines.append(f"  {name} {eq}: c = {c:.4g}")
+            else:
+                lines.append(f"  {name} {eq}: no bound. The constant c is not positive (largest V' on the unit level "
+                             f"set = {abs(c):.3g}: V' vanishes wherever the velocity error does), so {eq} does not hold.")
+            lines.append(f"      {_fmt(est).strip()} s = {basis}")
+    lines += ["", "Saturation and limits"]
+    lim = summary["limits"]
+    lines.append(f"  limits: thrust {('%.2f N' % lim['thrust_max_n']) if lim['thrust_max_n'] is not None else 'none'}, "
+                 f"tilt {('%.3f rad' % lim['tilt_max_rad']) if lim['tilt_max_rad'] is not None else 'none'}")
+    for key in summary["max_thrust_n"]:
+        lines.append(f"  {key:>5}: max thrust {summary['max_thrust_n'][key]:8.2f} N, max tilt "
+                     f"{summary['max_tilt_rad'][key]:6.3f} rad, saturated {summary['saturated_s'][key]:6.2f} s, "
+                     f"final |e| {summary['final_position_error_m'][key]:.2e} m")
+    lines.append(f"\n  {summary['sim_s']:.2f} s simulated in {summary['wall_s']:.2f} s wall "
+                 f"({summary['sim_s'] / max(summary['wall_s'], 1e-9):.1f}x real time)")
+    return "\n".join(lines)
