@@ -1,0 +1,378 @@
+"""The autopilot process over real UDP with a pymavlink client (127.0.0.1, free ports)."""
+from __future__ import annotations
+
+import math
+import os
+import struct
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot_procs import (PX4_HOLD, PX4_LAND, PX4_OFFBOARD, command, connect, q_from_rpy,
+                             start_autopilot, wait_msg)
+
+M = mavlink
+
+
+@pytest.fixture
+def autopilot(tmp_path):
+    procs = []
+
+    def start(*extra, **kw):
+        ap = start_autopilot(str(tmp_path), *extra, **kw)
+        procs.append(ap)
+        return ap
+
+    yield start
+    for ap in procs:
+        ap.stop()
+
+
+def link(ap):
+    conn = connect(int(ap.ports["offboard_port"]))
+    hb = wait_msg(conn, "HEARTBEAT", lambda m: m.get_srcSystem() == ap.sysid, timeout=5)
+    assert hb is not None, "no heartbeat"
+    return conn, hb
+
+
+def param_read(conn, sysid, name, timeout=2.0):
+    conn.mav.param_request_read_send(sysid, 1, name.encode(), -1)
+    return wait_msg(conn, "PARAM_VALUE", lambda m: m.param_id == name, timeout)
+
+
+def param_set(conn, sysid, name, value, ptype):
+    wire = struct.unpack("<f", struct.pack("<i", int(value)))[0] if ptype == M.MAV_PARAM_TYPE_INT32 else value
+    conn.mav.param_set_send(sysid, 1, name.encode(), wire, ptype)
+    return wait_msg(conn, "PARAM_VALUE", lambda m: m.param_id == name, 2.0)
+
+
+def int_of(m):
+    return struct.unpack("<i", struct.pack("<f", m.param_value))[0]
+
+
+def test_heartbeat_and_telemetry_look_like_px4(autopilot):
+    ap = autopilot()
+    conn, hb = link(ap)
+    assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
+    assert hb.custom_mode == PX4_HOLD and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status == M.MAV_STATE_STANDBY
+    seen = {}
+    names = ["ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT",
+             "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "SYSTEM_TIME"]
+    deadline = time.monotonic() + 4
+    while time.monotonic() < deadline and len(seen) < len(names):
+        m = conn.recv_match(blocking=True, timeout=0.1)
+        if m is not None and m.get_type() in names:
+            seen[m.get_type()] = m
+    assert set(seen) == set(names)
+    # paper vehicle 1 starts at ENU (0.8, 0, -5) with yaw pi/6 (scenario): NED (0, 0.8, 5)
+    lp = seen["LOCAL_POSITION_NED"]
+    assert (lp.x, lp.y, lp.z) == pytest.approx((0.0, 0.8, 5.0), abs=1e-5)
+    ss = seen["SYS_STATUS"]
+    assert ss.onboard_control_sensors_health == ss.onboard_control_sensors_present != 0
+    # SET_MESSAGE_INTERVAL: ATTITUDE at 100 Hz on this link, then REQUEST_MESSAGE of AUTOPILOT_VERSION
+    ack = command(conn, ap.sysid, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 10000)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    t0, n = time.monotonic(), 0
+    while time.monotonic() - t0 < 1.0:
+        m = conn.recv_match(type="ATTITUDE", blocking=True, timeout=0.1)
+        n += m is not None
+    assert n > 70
+    conn.mav.command_long_send(ap.sysid, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                               0, 0, 0, 0, 0, 0)
+    av = wait_msg(conn, "AUTOPILOT_VERSION")
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP  # we NAK FTP: not claimed
+    assert command(conn, ap.sysid, 31999).result == M.MAV_RESULT_UNSUPPORTED
+    # empty mission, FTP NAK, PING, TIMESYNC
+    conn.mav.mission_request_list_send(ap.sysid, 1)
+    assert wait_msg(conn, "MISSION_COUNT").count == 0
+    conn.mav.file_transfer_protocol_send(0, ap.sysid, 1, list(struct.pack("<HBBBBBBI", 7, 0, 3, 0, 0, 0, 0, 0))
+                                         + [0] * 239)
+    ftp = wait_msg(conn, "FILE_TRANSFER_PROTOCOL")
+    seq, _, opcode, size, req = struct.unpack_from("<HBBBB", bytes(ftp.payload))
+    assert (seq, opcode, size, req) == (8, 129, 1, 3)
+    conn.mav.ping_send(12345, 9, 0, 0)
+    assert wait_msg(conn, "PING", lambda m: m.seq == 9).time_usec == 12345
+    conn.mav.timesync_send(0, 777)
+    assert wait_msg(conn, "TIMESYNC", lambda m: m.ts1 == 777).tc1 > 0
+
+
+def test_offboard_refused_then_roll_10_deg_then_failsafe_and_logs(autopilot, tmp_path):
+    ap = autopilot()
+    conn, _ = link(ap)
+    sysid = ap.sysid
+    assert param_set(conn, sysid, "COM_OF_LOSS_T", 0.5, M.MAV_PARAM_TYPE_REAL32).param_value == pytest.approx(0.5)
+    hover = param_read(conn, sysid, "MPC_THR_HOVER").param_value
+    assert hover == pytest.approx(1.0 / 2.5, rel=1e-6)
+    # OFFBOARD without a prior stream: refused
+    ack = command(conn, sysid, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)
+    assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert wait_msg(conn, "HEARTBEAT").custom_mode == PX4_HOLD
+    yaw = wait_msg(conn, "ATTITUDE").yaw
+    state = {"q": q_from_rpy(0.0, 0.0, yaw), "on": True}
+
+    def send_sp():
+        if state["on"]:
+            conn.mav.set_attitude_target_send(0, sysid, 1, 7, state["q"], 0, 0, 0, hover)
+
+    wait_msg(conn, "NONE", timeout=0.5, on_idle=send_sp)  # stream 0.5 s
+    ack = command(conn, sysid, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0, on_idle=send_sp)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    ack = command(conn, sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, on_idle=send_sp)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    hb = wait_msg(conn, "HEARTBEAT", on_idle=send_sp)
+    assert hb.custom_mode == PX4_OFFBOARD and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status == M.MAV_STATE_ACTIVE
+    # a 10 degree roll at hover thrust
+    state["q"] = q_from_rpy(math.radians(10.0), 0.0, yaw)
+    att = wait_msg(conn, "ATTITUDE", lambda m: abs(math.degrees(m.roll) - 10.0) < 0.5, timeout=3.0, on_idle=send_sp)
+    assert att is not None, "roll did not follow the setpoint"
+    wait_msg(conn, "NONE", timeout=0.5, on_idle=send_sp)  # settled: stays there
+    att = wait_msg(conn, "ATTITUDE", on_idle=send_sp)
+    assert math.degrees(att.roll) == pytest.approx(10.0, abs=0.3)
+    assert math.degrees(att.pitch) == pytest.approx(0.0, abs=0.3)
+    assert wait_msg(conn, "ATTITUDE_TARGET", on_idle=send_sp) is not None
+    # stop the stream: failsafe (hold) within COM_OF_LOSS_T + one heartbeat period
+    state["on"] = False
+    t_stop = time.monotonic()
+    texts = []
+
+    def hb_left_offboard(m):
+        if m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+            return False
+        return m.custom_mode != PX4_OFFBOARD
+
+    hb = wait_msg(conn, ("HEARTBEAT", "STATUSTEXT"), hb_left_offboard, timeout=3.0)
+    assert hb is not None and hb.custom_mode == PX4_HOLD
+    assert time.monotonic() - t_stop <= 0.5 + 1.0 + 0.1
+    assert any("failsafe" in t for t in texts), texts
+    # then, after COM_FAIL_ACT_T (5 s), the COM_OBL_RC_ACT action: land
+    hb = wait_msg(conn, "HEARTBEAT", lambda m: m.custom_mode == PX4_LAND, timeout=7.0)
+    assert hb is not None
+    assert ap.stop() == 0
+    # tlog readable by mavlogdump, human state log
+    out = subprocess.run([os.path.join(os.path.dirname(sys.executable), "mavlogdump.py"), "--types",
+                          "HEARTBEAT,SET_ATTITUDE_TARGET", os.path.join(ap.log_dir, "vehicle1.tlog")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "HEARTBEAT" in out.stdout and "SET_ATTITUDE_TARGET" in out.stdout
+    log = open(os.path.join(ap.log_dir, "vehicle1.log")).read()
+    for phrase in ("offboard refused", "-> OFFBOARD", "offboard engaged", "failsafe", "-> AUTO.LAND"):
+        assert phrase in log, phrase
+
+
+def test_param_get_set_round_trip_float_and_int32(autopilot):
+    ap = autopilot()
+    conn, _ = link(ap)
+    sysid = ap.sysid
+    conn.mav.param_request_list_send(sysid, 1)
+    got = {}
+    deadline = time.monotonic() + 3
+    count = None
+    while time.monotonic() < deadline and (count is None or len(got) < count):
+        m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.1)
+        if m is not None:
+            got[m.param_index] = m
+            count = m.param_count
+    assert count and len(got) == count
+    names = {m.param_id for m in got.values()}
+    assert {"MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "VEH_MASS", "VEH_J_THETA"} <= names
+    # int32, bytewise as PX4
+    m = param_read(conn, sysid, "COM_OBL_RC_ACT")
+    assert m.param_type == M.MAV_PARAM_TYPE_INT32 and int_of(m) == 4
+    assert int_of(param_set(conn, sysid, "COM_OBL_RC_ACT", 5, M.MAV_PARAM_TYPE_INT32)) == 5
+    assert int_of(param_read(conn, sysid, "COM_OBL_RC_ACT")) == 5
+    # by index
+    idx = param_read(conn, sysid, "COM_OF_LOSS_T").param_index
+    conn.mav.param_request_read_send(sysid, 1, b"", idx)
+    assert wait_msg(conn, "PARAM_VALUE", lambda m: m.param_index == idx).param_id == "COM_OF_LOSS_T"
+    assert param_set(conn, sysid, "COM_OF_LOSS_T", 2.25, M.MAV_PARAM_TYPE_REAL32).param_value == 2.25
+    assert param_read(conn, sysid, "COM_OF_LOSS_T").param_value == 2.25
+    # refused writes answer with the unchanged value
+    assert param_set(conn, sysid, "MPC_THR_HOVER", 0.9, M.MAV_PARAM_TYPE_REAL32).param_value == pytest.approx(0.4)
+    assert param_set(conn, sysid, "COM_OF_LOSS_T", float("nan"), M.MAV_PARAM_TYPE_REAL32).param_value == 2.25
+
+
+def _fuzz_packets(rng: np.random.Generator, sysid: int, n: int) -> list[bytes]:
+    """Random bytes, truncations and bit flips of valid packets, and valid-but-bad messages."""
+    enc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    nan, inf = float("nan"), float("inf")
+    valid = [
+        enc.command_long_encode(sysid, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
+        enc.command_long_encode(sysid, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0),
+        enc.set_attitude_target_encode(0, sysid, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5),
+        enc.param_set_encode(sysid, 1, b"COM_OF_LOSS_T", 9.0, M.MAV_PARAM_TYPE_REAL32),
+        enc.heartbeat_encode(6, 8, 0, 0, 0, 3),
+    ]
+    bad_but_valid = [
+        enc.set_attitude_target_encode(0, sysid, 1, 7, [nan, 0, 0, 0], 0, 0, 0, 0.5),
+        enc.set_attitude_target_encode(0, sysid, 1, 7, [1, 0, 0, 0], 0, 0, 0, inf),
+        enc.set_attitude_target_encode(0, sysid, 1, 7, [0, 0, 0, 0], 0, 0, 0, 0.5),
+        enc.set_attitude_target_encode(0, sysid, 1, 7, [0.5, 0, 0, 0], 0, 0, 0, 0.5),
+        enc.set_attitude_target_encode(0, sysid, 1, 7, [1, 0, 0, 0], 0, 0, 0, 1.5),
+        enc.set_attitude_target_encode(0, sysid, 1, 0, [1, 0, 0, 0], nan, 0, 0, 0.5),
+        enc.set_attitude_target_encode(0, sysid + 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5),
+        enc.command_long_encode(sysid + 1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
+        enc.command_long_encode(sysid, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, nan, 0, 0, 0, 0, 0, 0),
+        enc.command_long_encode(sysid, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, nan, inf, 0, 0, 0, 0),
+        enc.command_long_encode(sysid, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0),  # POSCTL: denied
+        enc.command_long_encode(sysid, 1, M.MAV_CMD_DO_SET_MODE, 0, 0, 1, 0, 0, 0, 0, 0),  # no custom flag
+        enc.param_set_encode(sysid, 1, b"COM_OF_LOSS_T", nan, M.MAV_PARAM_TYPE_REAL32),
+        enc.param_set_encode(sysid, 1, b"VEH_MASS", 3.0, M.MAV_PARAM_TYPE_REAL32),
+        enc.param_set_encode(sysid, 1, b"\xff\xfe\x00", 3.0, M.MAV_PARAM_TYPE_REAL32),
+        enc.set_mode_encode(sysid + 3, 1, 6 << 16),
+        enc.param_request_read_encode(sysid, 1, b"", 30000),
+        enc.set_position_target_local_ned_encode(0, sysid, 1, 1, 0, 1, 2, 3, 0, 0, 0, 0, 0, 0, 0, 0),
+        enc.mission_count_encode(sysid, 1, 5, 0),
+        enc.file_transfer_protocol_encode(0, sysid, 1, [0] * 251),
+    ]
+    raw_valid = [bytes(m.pack(enc)) for m in valid]
+    raw_bad = [bytes(m.pack(enc)) for m in bad_but_valid]
+    unknown = bytes([0xFD, 4, 0, 0, 0, 255, 190, 0x0F, 0x27, 0x00, 1, 2, 3, 4, 0, 0])  # msgid 9999
+    out = raw_bad * 3 + [unknown] * 20
+    while len(out) < n:
+        kind = rng.integers(0, 4)
+        base = bytearray(raw_valid[rng.integers(0, len(raw_valid))])
+        if kind == 0:
+            out.append(bytes(rng.integers(0, 256, rng.integers(1, 300), dtype=np.uint8)))
+        elif kind == 1:
+            out.append(bytes(base[: rng.integers(1, len(base))]))
+        elif kind == 2:
+            for _ in range(rng.integers(1, 4)):
+                i = rng.integers(1, len(base))  # keep the magic byte so the parser reads on
+                base[i] ^= 1 << int(rng.integers(0, 8))
+            out.append(bytes(base))
+        else:  # valid header, random payload and CRC
+            out.append(bytes(base[:10]) + bytes(rng.integers(0, 256, len(base) - 10, dtype=np.uint8)))
+    rng.shuffle(out)
+    return out
+
+
+def test_fuzz_thousands_of_bad_packets_change_nothing(autopilot):
+    ap = autopilot()
+    conn, hb0 = link(ap)
+    sysid = ap.sysid
+    lp0 = wait_msg(conn, "LOCAL_POSITION_NED")
+    p_before = {n: param_read(conn, sysid, n).param_value for n in ("COM_OF_LOSS_T", "COM_OBL_RC_ACT")}
+    packets = _fuzz_packets(np.random.default_rng(20240611), sysid, 4000)
+    sock = conn.port  # the client's own socket: the autopilot's peer stays this client
+    dest = (("127.0.0.1", int(ap.ports["offboard_local_port"])))
+    texts = []
+    for i, pkt in enumerate(packets):
+        sock.sendto(pkt, dest)
+        if i % 200 == 0:
+            time.sleep(0.005)
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        m = conn.recv_match(blocking=True, timeout=0.05)
+        if m is not None and m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+    # still alive and answering
+    assert ap.proc.poll() is None
+    conn.mav.ping_send(4242, 77, 0, 0)
+    assert wait_msg(conn, "PING", lambda m: m.seq == 77, timeout=3) is not None
+    hb = wait_msg(conn, "HEARTBEAT", timeout=3)
+    assert hb.custom_mode == hb0.custom_mode == PX4_HOLD
+    assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    lp = wait_msg(conn, "LOCAL_POSITION_NED")
+    assert (lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz) == (lp0.x, lp0.y, lp0.z, lp0.vx, lp0.vy, lp0.vz)
+    assert {n: param_read(conn, sysid, n).param_value for n in p_before} == p_before
+    joined = " | ".join(texts)
+    for reason in ("non-finite quaternion", "zero quaternion", "non-unit quaternion", "thrust outside 0..1",
+                   "wrong target", "bad packet", "unknown message"):
+        assert reason in joined, reason
+    ap.stop()
+    log = open(os.path.join(ap.log_dir, "vehicle1.log")).read()
+    assert "rejected: non-finite quaternion" in log
+
+
+def test_lockstep_reproduces_the_inner_loop_and_ignores_stale_setpoints(autopilot):
+    from bridge.frames import euler_from_quaternion_ned_frd
+    from bridge.scenario import load_scenario
+    from sim.inner_loop import InnerLoop
+
+    ap = autopilot("--lockstep")
+    conn, _ = link(ap)
+    sysid = ap.sysid
+    hover = param_read(conn, sysid, "MPC_THR_HOVER").param_value
+    t_max = param_read(conn, sysid, "VEH_T_MAX").param_value
+
+    def setpoint(t_ms, q, thrust, expect_ms):
+        conn.mav.set_attitude_target_send(t_ms, sysid, 1, 7, q, 0, 0, 0, thrust)
+        return wait_msg(conn, "ATTITUDE_QUATERNION", lambda m: m.time_boot_ms == expect_ms, timeout=2)
+
+    yaw0 = wait_msg(conn, "ATTITUDE").yaw
+    q0 = q_from_rpy(0.0, 0.0, yaw0)
+    for _ in range(10):  # disarmed: frozen at t = 0, each setpoint answered at t = 0
+        assert setpoint(0, q0, hover, 0) is not None
+    assert command(conn, sysid, M.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == M.MAV_RESULT_ACCEPTED
+    assert command(conn, sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    scen = load_scenario("paper")
+    spec = scen.vehicle(1)
+    ref = InnerLoop(spec.params, scen.attitude, scen.differentiator, spec.initial, 1.0 / scen.inner_rate_hz)
+    n_inner = int(round(scen.inner_rate_hz / scen.outer_rate_hz))
+    t_ms, last = 0, None
+    for k in range(60):
+        roll = math.radians(10.0) * min(1.0, k / 20)
+        q = np.array(q_from_rpy(roll, 0.02, yaw0), dtype=np.float32)
+        thrust = np.float32(hover * 1.02)
+        step_ms = int(round(1000 / scen.outer_rate_hz))
+        last = setpoint(t_ms, q.tolist(), float(thrust), t_ms + step_ms)
+        assert last is not None
+        ref.set_attitude_target(euler_from_quaternion_ned_frd(q.astype(float), ref.controller.target),
+                                float(thrust) * t_max)
+        ref.advance(n_inner)
+        if k == 30:  # a duplicate of the step just taken: dropped, no advance, no reply
+            conn.mav.set_attitude_target_send(t_ms, sysid, 1, 7, q.tolist(), 0, 0, 0, float(thrust))
+        t_ms += step_ms
+    lp = wait_msg(conn, "LOCAL_POSITION_NED", lambda m: m.time_boot_ms == t_ms, timeout=2)
+    from bridge.frames import vector_ned_from_enu, quaternion_ned_frd_from_euler
+    s = ref.state
+    np.testing.assert_allclose([lp.x, lp.y, lp.z], vector_ned_from_enu(s.p_enu_m), atol=2e-5)
+    np.testing.assert_allclose([lp.vx, lp.vy, lp.vz], vector_ned_from_enu(s.v_enu_mps), atol=2e-5)
+    q_ref = quaternion_ned_frd_from_euler(s.att_rad)
+    assert abs(float(np.dot([last.q1, last.q2, last.q3, last.q4], q_ref))) == pytest.approx(1.0, abs=1e-6)
+    # the duplicate did not advance: sim time is exactly 60 outer steps
+    hb = wait_msg(conn, "SYSTEM_TIME", timeout=3)
+    assert hb.time_boot_ms == t_ms
+    # a stale setpoint does not move it either; it is reported (STATUSTEXT: once a second)
+    time.sleep(1.0)
+    conn.mav.set_attitude_target_send(t_ms - step_ms, sysid, 1, 7, q0, 0, 0, 0, hover)
+    assert wait_msg(conn, "STATUSTEXT", lambda m: "stale" in m.text, timeout=3) is not None
+    assert wait_msg(conn, "SYSTEM_TIME", timeout=3).time_boot_ms == t_ms
+
+
+def test_signing_rejects_unsigned_commands_and_accepts_signed(autopilot, tmp_path):
+    key_file = tmp_path / "key.txt"
+    key = bytes(range(32))
+    key_file.write_text(key.hex())
+    ap = autopilot("--signing-key", str(key_file))
+    conn, hb = link(ap)  # heartbeats are signed; pymavlink without a key still reads them
+    sysid = ap.sysid
+    # unsigned: read-only allowed, commands refused
+    assert param_read(conn, sysid, "COM_OF_LOSS_T") is not None
+    assert command(conn, sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=1.5) is None
+    assert wait_msg(conn, "STATUSTEXT", lambda m: "unsigned" in m.text, timeout=2) is not None
+    assert not wait_msg(conn, "HEARTBEAT").base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    dest = ("127.0.0.1", int(ap.ports["offboard_local_port"]))
+
+    def signed_arm(k: bytes) -> None:  # signed by an encoder of its own; conn (unkeyed) reads replies
+        enc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        enc.signing.secret_key, enc.signing.sign_outgoing = k, True
+        enc.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        msg = enc.command_long_encode(sysid, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        conn.port.sendto(bytes(msg.pack(enc)), dest)
+
+    signed_arm(bytes(32 * [7]))  # wrong key: refused too
+    assert wait_msg(conn, "COMMAND_ACK", timeout=1.5) is None
+    signed_arm(key)
+    ack = wait_msg(conn, "COMMAND_ACK", timeout=2)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    assert wait_msg(conn, "HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) is not None
