@@ -40,6 +40,15 @@ def link(ap):
     return conn, hb
 
 
+def collect(conn, types, duration_s):
+    out, deadline = [], time.monotonic() + duration_s
+    while time.monotonic() < deadline:
+        m = conn.recv_match(blocking=True, timeout=0.05)
+        if m is not None and m.get_type() in types:
+            out.append(m)
+    return out
+
+
 def param_read(conn, sysid, name, timeout=2.0):
     conn.mav.param_request_read_send(sysid, 1, name.encode(), -1)
     return wait_msg(conn, "PARAM_VALUE", lambda m: m.param_id == name, timeout)
@@ -358,8 +367,10 @@ def test_signing_rejects_unsigned_commands_and_accepts_signed(autopilot, tmp_pat
     sysid = ap.sysid
     # unsigned: read-only allowed, commands refused
     assert param_read(conn, sysid, "COM_OF_LOSS_T") is not None
-    assert command(conn, sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=1.5) is None
-    assert wait_msg(conn, "STATUSTEXT", lambda m: "unsigned" in m.text, timeout=2) is not None
+    conn.mav.command_long_send(sysid, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    got = collect(conn, ("COMMAND_ACK", "STATUSTEXT"), 1.5)
+    assert not [m for m in got if m.get_type() == "COMMAND_ACK"]
+    assert any("unsigned" in m.text for m in got if m.get_type() == "STATUSTEXT")
     assert not wait_msg(conn, "HEARTBEAT").base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     dest = ("127.0.0.1", int(ap.ports["offboard_local_port"]))
 
