@@ -7,6 +7,7 @@ v_est_rate = a_0. All ENU, SI. The wire encoding lives in bridge/.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,14 +29,17 @@ class EstimateMessage:
     a_mps2: np.ndarray
 
     def __post_init__(self) -> None:
+        total = 0.0
         for name in FIELDS_3:
             arr = np.asarray(getattr(self, name), dtype=float)
             if arr.shape != (3,):
                 raise ValueError(f"message field {name} must have 3 components, got shape {arr.shape}")
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"message field {name} must be finite, got {arr.tolist()}")
             object.__setattr__(self, name, arr)
-        if not np.isfinite(self.t_s):
+            total += arr[0] + arr[1] + arr[2]
+        if not math.isfinite(total):  # NaN and inf survive the sum: one check on the hot path
+            bad = [n for n in FIELDS_3 if not np.all(np.isfinite(getattr(self, n)))]
+            raise ValueError(f"message field {', '.join(bad) or 'sum'} must be finite")
+        if not math.isfinite(self.t_s):
             raise ValueError(f"message field t_s must be finite, got {self.t_s}")
 
     def predicted(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
