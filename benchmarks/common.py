@@ -1,0 +1,29 @@
+"""Scenario generators shared by the benchmarks."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from agents.graph import connected_topology
+from bridge.scenario import FollowerSpec, Scenario, load_scenario
+from sim.vehicle import VehicleState
+
+
+def generated_scenario(n_followers: int, rng: np.random.Generator, base: Scenario | None = None) -> Scenario:
+    """n followers on a ring 10 m around the leader, random start within 2 m of their slot,
+    a random connected topology meeting Assumptions 1-2."""
+    base = base or load_scenario("paper")
+    p0, v0, _ = base.trajectory.state(0.0)
+    params = base.followers[0].params
+    followers = []
+    for i in range(1, n_followers + 1):
+        ang = 2 * math.pi * i / n_followers
+        offset = np.array([10 * math.cos(ang), 10 * math.sin(ang), 0.0])
+        start = p0 + offset + rng.uniform(-2, 2, 3)
+        initial = VehicleState(start, rng.uniform(-0.5, 0.5, 3), np.array([0.0, rng.uniform(-math.pi, math.pi), 0.0]))
+        est0 = p0 + rng.uniform(-0.3, 0.3, 3)
+        followers.append(FollowerSpec(i, params, initial, offset, est0, np.zeros(3)))
+    graph = connected_topology(n_followers, rng)
+    return dataclasses.replace(base, name=f"generated-{n_followers}", followers=tuple(followers), graph=graph)
