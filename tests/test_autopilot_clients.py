@@ -1,0 +1,122 @@
+"""Off-the-shelf ground stations against the autopilot process: MAVSDK (native) and MAVProxy."""
+from __future__ import annotations
+
+import os
+import queue
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from autopilot_procs import start_autopilot
+
+
+@pytest.fixture
+def autopilot(tmp_path):
+    ap = start_autopilot(str(tmp_path))
+    yield ap
+    ap.stop()
+
+
+def test_mavsdk_ground_station_reads_telemetry_arms_and_flies_offboard_attitude(autopilot):
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.offboard import Attitude, Offboard
+    from mavsdk.plugins.param import Param
+    from mavsdk.plugins.telemetry import Telemetry
+
+    port = int(autopilot.ports["gcs_port"])  # MAVSDK as a GCS, on the GCS link
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    with Mavsdk(cfg) as mavsdk:
+        assert int(mavsdk.add_any_connection(f"udpin://0.0.0.0:{port}")) == 0  # SUCCESS
+        system = mavsdk.first_autopilot(10.0)
+        assert system is not None and system.get_system_id() == autopilot.sysid
+        tel = Telemetry(system)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and not tel.health().is_armable:
+            time.sleep(0.1)
+        health = tel.health()
+        assert health.is_armable and health.is_global_position_ok and health.is_local_position_ok
+        pos = tel.position()
+        assert pos.latitude_deg == pytest.approx(47.397742, abs=1e-5)
+        assert pos.absolute_altitude_m == pytest.approx(488.0 - 5.0, abs=0.01)  # paper: z = -5 m
+        pv = tel.position_velocity_ned()
+        assert pv.position.down_m == pytest.approx(5.0, abs=1e-3)
+        yaw = tel.attitude_euler().yaw_deg
+        assert yaw == pytest.approx(60.0, abs=0.01)  # paper follower 1: psi = pi/6 -> yaw_NED 60 deg
+        hover = Param(system).get_param_float("MPC_THR_HOVER")
+        Action(system).arm()
+        assert tel.armed()
+        off = Offboard(system)
+        off.set_attitude(Attitude(10.0, 0.0, yaw, hover))
+        time.sleep(0.8)  # MAVSDK streams the setpoint; PX4 (and we) need a stream first
+        off.start()
+        roll = None
+        deadline = time.monotonic() + 4
+        while time.monotonic() < deadline:
+            roll = tel.attitude_euler().roll_deg
+            if abs(roll - 10.0) < 0.3:
+                break
+            time.sleep(0.05)
+        assert roll == pytest.approx(10.0, abs=0.3)
+        assert off.is_active()
+        off.stop()
+        Action(system).disarm()
+        assert not tel.armed()
+    log = open(os.path.join(autopilot.log_dir, "vehicle1.log")).read()
+    assert "offboard engaged" in log
+
+
+def _reader(stream, q):
+    for line in iter(stream.readline, ""):
+        q.put(line)
+    q.put(None)
+
+
+def test_mavproxy_connects_loads_parameters_and_arms(autopilot, tmp_path):
+    port = int(autopilot.ports["gcs_port"])
+    mp_exe = os.path.join(os.path.dirname(sys.executable), "mavproxy.py")
+    proc = subprocess.Popen([sys.executable, mp_exe, f"--master=udpin:127.0.0.1:{port}",
+                             f"--state-basedir={tmp_path}", "--logfile", str(tmp_path / "mavproxy.tlog")],
+                            cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=_reader, args=(proc.stdout, lines), daemon=True).start()
+    seen: list[str] = []
+
+    def wait_for(text, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                line = lines.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if line is None:
+                break
+            seen.append(line)
+            if text in line:
+                return line
+        return None
+
+    def send(cmd):
+        proc.stdin.write(cmd + "\n")
+        proc.stdin.flush()
+
+    try:
+        line = wait_for("parameters", 20)  # "Received 29 parameters" once the link is up
+        assert line is not None and "Received" in line, "".join(seen[-20:])
+        send("param show COM_OBL_RC_ACT")
+        assert wait_for("COM_OBL_RC_ACT", 5).split()[-1] == "4"  # int32, decoded bytewise
+        send("arm throttle")
+        assert wait_for("ARMED", 10) is not None, "".join(seen[-20:])
+        send("disarm")
+        assert wait_for("DISARMED", 10) is not None
+        send("exit")
+        proc.stdin.close()
+        proc.wait(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
