@@ -119,8 +119,8 @@ def format_report(summary: dict) -> str:
     for key, vals in summary["observer_settling_s"].items():
         paper = PAPER_TABLE5.get(int(key), (None,) * 3)
         cells = "".join(f"  {_fmt(v)} |{_fmt(p)}" for v, p in zip(vals, paper))
-        bound = b.get("observer_s", {}).get(key)
-        lines.append(f"  {key:>5} {cells}   {_fmt(bound)}")
+        bound = _fmt(b["observer_s"].get(key)) if b else "      -"
+        lines.append(f"  {key:>5} {cells}   {bound}")
     lines += ["", "Table 6: formation settling time, s (ours | paper)"]
     lines.append("  label " + "".join(f"{c:>18}" for c in TABLE6_COLUMNS))
     for key, vals in summary["formation_settling_s"].items():
