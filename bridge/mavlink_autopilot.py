@@ -808,25 +808,34 @@ class AutopilotNode:
                 self.handle_datagram(link, data, addr)
 
     def run_once_realtime(self) -> float:
-        """Advance the core to the wall clock, send due telemetry; returns seconds to wait."""
+        """Advance the core to the wall clock, send due telemetry; returns seconds to wait.
+
+        The inner loop runs in batches of whole outer periods: the period [t_k, t_k+1) is
+        integrated once the wall clock passes t_k+1. Its inner steps count as late if the
+        batch finished more than one outer period after t_k+1 (then the state at t_k+1 that
+        telemetry and the agent see is more than one setpoint period stale).
+        """
         now = self._clock()
         if self._t0_wall is None:
             self._t0_wall = now
         core = self.core
-        dt = core.dt_s
-        due_steps = int((now - self._t0_wall) / dt)
+        n_out = core.steps_per_outer
+        period = n_out * core.dt_s
+        due_steps = int((now - self._t0_wall) / period) * n_out
         if due_steps > core.steps:
             first = core.steps
             core.step(due_steps - first)
             done = self._clock()
-            # step k is due at t0 + (k + 1) dt; late if finished more than one outer period after
-            tol = core.steps_per_outer * dt
-            late_before = int(math.floor((done - tol - self._t0_wall) / dt))  # steps k < this are late
-            self.stats.late_steps += max(0, min(due_steps, late_before) - first)
+            # period j (steps j*n_out .. j*n_out+n_out-1) is due at t0 + (j+1) period
+            # period j is late iff done > t0 + (j + 2) period, i.e. j < y
+            y = (done - self._t0_wall) / period - 2.0
+            first_j, end_j = first // n_out, due_steps // n_out
+            late = max(0, min(end_j, math.ceil(y)) - first_j)
+            self.stats.late_steps += late * n_out
             self.stats.steps += due_steps - first
             self._flush_events()
         nxt = self.send_due_telemetry(self._clock())
-        next_outer = self._t0_wall + (core.steps // core.steps_per_outer + 1) * core.steps_per_outer * dt
+        next_outer = self._t0_wall + (core.steps // n_out + 1) * period
         return min(nxt, next_outer) - self._clock()
 
     def run(self, should_stop: Callable[[], bool]) -> None:

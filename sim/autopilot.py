@@ -266,6 +266,9 @@ class Autopilot:
         self.params = ParamTable(default_param_specs(c.params, c.gains, c.thrust_full_scale_n,
                                                      c.inner_rate_hz, c.outer_rate_hz, c.sys_id))
         self.steps = 0  # sim time = steps * dt_s, frozen or not
+        self._resets = 0
+        self._state_key = None
+        self._state_cache: VehicleState | None = None
         self.mode = c.initial_mode
         self.armed = False
         self.landed = False
@@ -300,7 +303,11 @@ class Autopilot:
 
     @property
     def state(self) -> VehicleState:
-        return self.inner.state
+        """The vehicle state (paper frames), cached until the plant moves."""
+        key = (self.inner.steps, self._resets)
+        if self._state_key != key:
+            self._state_cache, self._state_key = self.inner.state, key
+        return self._state_cache
 
     @property
     def custom_mode(self) -> int:
@@ -528,42 +535,42 @@ class Autopilot:
             self._event("failsafe action: hold")
 
     def _position_law(self) -> None:
-        """Hold / takeoff / land / manual: acceleration command -> thrust vector -> attitude."""
-        s = self.state
-        p, v = s.p_enu_m, s.v_enu_mps
+        """Hold / takeoff / land / manual: acceleration command -> thrust vector -> attitude.
+
+        Runs at every outer tick, so it is written in plain floats (no small numpy arrays).
+        """
+        px, py, pz, vx, vy, vz = self.inner.x[0:6]
         prm = self.config.params
-        g = prm.gravity_mps2
+        g, m = prm.gravity_mps2, prm.mass_kg
         if self.mode is Mode.MANUAL:  # no RC: sticks centred, level at hover thrust
-            a = np.array([0.0, 0.0, g])
+            ax, ay, az = 0.0, 0.0, g
         else:
-            e = self._p_ref - p
-            a = np.array([HOLD_KP_XY * e[0] - HOLD_KD_XY * v[0],
-                          HOLD_KP_XY * e[1] - HOLD_KD_XY * v[1],
-                          HOLD_KP_Z * e[2] - HOLD_KD_Z * v[2] + g])
+            rx, ry, rz = self._p_ref
+            ax = HOLD_KP_XY * (rx - px) - HOLD_KD_XY * vx + prm.drag_x_kgps * vx / m
+            ay = HOLD_KP_XY * (ry - py) - HOLD_KD_XY * vy + prm.drag_y_kgps * vy / m
             if self.mode is Mode.LAND:
-                a[2] = HOLD_KD_Z * (-self.params["MPC_LAND_SPEED"] - v[2]) + g
-            # linear drag compensation of (4)
-            a += np.array([prm.drag_x_kgps, prm.drag_y_kgps, prm.drag_z_kgps]) * v / prm.mass_kg
-        a[2] = max(a[2], 0.1 * g)
-        tilt_max = math.radians(self.params["MPC_TILTMAX_AIR"])
-        h = math.hypot(a[0], a[1])
-        h_max = a[2] * math.tan(tilt_max)
+                az = HOLD_KD_Z * (-self.params["MPC_LAND_SPEED"] - vz) + g
+            else:
+                az = HOLD_KP_Z * (rz - pz) - HOLD_KD_Z * vz + g
+            az += prm.drag_z_kgps * vz / m  # linear drag compensation of (4)
+        az = max(az, 0.1 * g)
+        h = math.hypot(ax, ay)
+        h_max = az * math.tan(math.radians(self.params["MPC_TILTMAX_AIR"]))
         if h > h_max:
-            a[0] *= h_max / h
-            a[1] *= h_max / h
-        f = prm.mass_kg * a
-        thrust = min(float(np.linalg.norm(f)), self.config.thrust_full_scale_n)
-        b3 = f / np.linalg.norm(f)
+            ax, ay = ax * h_max / h, ay * h_max / h
+        a_norm = math.sqrt(ax * ax + ay * ay + az * az)
+        thrust = min(m * a_norm, self.config.thrust_full_scale_n)
         psi = self._yaw_ref
         # body z in ENU = (c_phi s_theta c_psi + s_phi s_psi, c_phi s_theta s_psi - s_phi c_psi,
         # c_phi c_theta); rotated by -psi: (c_phi s_theta, -s_phi, c_phi c_theta)
-        bx = math.cos(psi) * b3[0] + math.sin(psi) * b3[1]
-        by = -math.sin(psi) * b3[0] + math.cos(psi) * b3[1]
+        cp, sp = math.cos(psi), math.sin(psi)
+        bx = (cp * ax + sp * ay) / a_norm
+        by = (-sp * ax + cp * ay) / a_norm
         phi = -math.asin(max(-1.0, min(1.0, by)))
-        theta = math.atan2(bx, b3[2])
+        theta = math.atan2(bx, az / a_norm)
         att = self.inner.set_attitude_target((theta, psi, phi), thrust)
-        self.target = AttitudeTarget(tuple(float(x) for x in att), thrust, None)
-        if self.mode is Mode.TAKEOFF and abs(self._p_ref[2] - p[2]) < TAKEOFF_DONE_M:
+        self.target = AttitudeTarget((float(att[0]), float(att[1]), float(att[2])), thrust, None)
+        if self.mode is Mode.TAKEOFF and abs(self._p_ref[2] - pz) < TAKEOFF_DONE_M:
             self._set_mode(Mode.HOLD, "takeoff altitude reached")
 
     def _ground_contact(self) -> None:
@@ -576,6 +583,7 @@ class Autopilot:
         x[5] = max(x[5], 0.0)
         x[3] = x[4] = 0.0
         self.inner.reset(VehicleState.from_array(np.array(x)))
+        self._resets += 1
         if self.mode is Mode.LAND and not self.landed:
             self.landed = True
             self._event("landed on the ground plane")

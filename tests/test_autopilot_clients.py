@@ -20,6 +20,16 @@ def autopilot(tmp_path):
     ap.stop()
 
 
+def until(cond, timeout=3.0):
+    """Telemetry follows a command by up to one heartbeat on the client's side."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
 def test_mavsdk_ground_station_reads_telemetry_arms_and_flies_offboard_attitude(autopilot):
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action
@@ -48,7 +58,7 @@ def test_mavsdk_ground_station_reads_telemetry_arms_and_flies_offboard_attitude(
         assert yaw == pytest.approx(60.0, abs=0.01)  # paper follower 1: psi = pi/6 -> yaw_NED 60 deg
         hover = Param(system).get_param_float("MPC_THR_HOVER")
         Action(system).arm()
-        assert tel.armed()
+        assert until(tel.armed)
         off = Offboard(system)
         off.set_attitude(Attitude(10.0, 0.0, yaw, hover))
         time.sleep(0.8)  # MAVSDK streams the setpoint; PX4 (and we) need a stream first
@@ -64,7 +74,7 @@ def test_mavsdk_ground_station_reads_telemetry_arms_and_flies_offboard_attitude(
         assert off.is_active()
         off.stop()
         Action(system).disarm()
-        assert not tel.armed()
+        assert until(lambda: not tel.armed())
     log = open(os.path.join(autopilot.log_dir, "vehicle1.log")).read()
     assert "offboard engaged" in log
 
