@@ -1,0 +1,277 @@
+"""An agent process: one vehicle's outer loop between its autopilot (MAVLink) and its
+neighbours (Zenoh).
+
+Reads: its own vehicle's telemetry (position, velocity, attitude) over MAVLink; its
+neighbours' EstimateMessages from the bus (followers: only the graph's neighbours).
+Publishes: SET_ATTITUDE_TARGET to its autopilot; its own EstimateMessage each outer step;
+a time series (``agent<k>.csv``) and a short log. The numerical cores are the same objects
+the reference simulator steps (agents/follower.py, agents/leader.py).
+
+Kinds: ``follower`` (label >= 1), ``leader`` (label 0 on its own autopilot), ``virtual``
+(label 0, the trajectory alone, no vehicle).
+
+Lockstep (DESIGN.md "Time"): step k at t_k = k / outer_rate needs the vehicle's telemetry
+stamped t_k and every neighbour's message of step k-1; the setpoint for t_k advances the
+autopilot to t_k+1. The virtual leader has no vehicle to pace it, so it publishes step k
+only once the followers it feeds have published step k-1. Real time: t is the wall clock
+since the swarm epoch (shared by all agents), messages are brought to t by their time stamps.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agents.follower import FollowerCore, OuterOutput
+from agents.leader import LeaderVehicleCore, VirtualLeader
+from agents.messages import EstimateMessage
+from bridge.scenario import Scenario
+
+log = logging.getLogger("formation.agent")
+
+CSV_COLUMNS = (["step", "t_s"] + [f"p_{c}" for c in "xyz"] + [f"v_{c}" for c in "xyz"]
+               + ["theta", "psi", "phi", "theta_d", "psi_d", "phi_d", "thrust_n", "saturated"]
+               + [f"p_est_{c}" for c in "xyz"] + [f"v_est_{c}" for c in "xyz"])
+
+
+class AgentError(RuntimeError):
+    """The agent cannot go on; the message says why."""
+
+
+@dataclass
+class AgentOptions:
+    lockstep: bool
+    duration_s: float
+    out_dir: Path | None = None
+    epoch_unix_s: float | None = None  # real time: the swarm's t = 0
+    link_timeout_s: float = 10.0  # wall-clock watchdog for a hung autopilot or neighbour
+    stream_setpoints: int = 20  # before OFFBOARD, as PX4 requires a stream
+
+
+class SeriesWriter:
+    """agent<k>.csv, line-buffered so that an interrupted run leaves every completed step."""
+
+    def __init__(self, path: Path | None) -> None:
+        self._f = None
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._f = open(path, "w", buffering=1)  # noqa: SIM115
+            self._f.write(",".join(CSV_COLUMNS) + "\n")
+
+    def row(self, k: int, t: float, p, v, att, out: OuterOutput | None) -> None:
+        if self._f is None:
+            return
+        if out is None:
+            vals = [k, t, *p, *v, *att] + [math.nan] * 5 + [0] + [math.nan] * 6
+        else:
+            vals = [k, t, *p, *v, *att, *out.att_d_rad, out.thrust_n, int(out.saturated),
+                    *out.message.p_est_m, *out.message.v_est_mps]
+        self._f.write(",".join(repr(float(x)) if not isinstance(x, int) else str(x) for x in vals) + "\n")
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
+def build_core(scenario: Scenario, label: int):
+    s = scenario
+    if label == 0:
+        if s.leader_kind == "virtual":
+            return VirtualLeader(s.trajectory)
+        return LeaderVehicleCore(s.trajectory, s.leader.params, s.position, s.profile, s.yaw_d_rad)
+    f = s.vehicle(label)
+    return FollowerCore(label, s.graph.neighbours(label), s.offsets(), f.params, s.observer, s.position,
+                        s.profile, s.yaw_d_rad, f.observer_p0_m, f.observer_v0_mps, s.predict_neighbours,
+                        1.0 / s.outer_rate_hz)
+
+
+def leader_children(scenario: Scenario) -> list[int]:
+    return sorted(i for (j, i) in scenario.graph.edges if j == 0)
+
+
+class Agent:
+    """The process shell around one core. ``feed`` is the estimate bus (bridge/zenoh_bus.py):
+    publish(msg), get(label, step), latest(label), wait_for({label: step}, timeout_s)."""
+
+    def __init__(self, scenario: Scenario, label: int, feed, link, options: AgentOptions) -> None:
+        self.s = scenario
+        self.label = label
+        self.feed = feed
+        self.link = link  # OffboardLink, or None for the virtual leader
+        self.opt = options
+        self.core = build_core(scenario, label)
+        self.dt = 1.0 / scenario.outer_rate_hz
+        self.n_steps = int(round(options.duration_s / self.dt))
+        self.neighbours = list(getattr(self.core, "neighbour_labels", ()))
+        self.full_scale_n = scenario.mavlink_thrust_full_scale_n(label)
+        name = f"agent{label}.csv"
+        self.series = SeriesWriter(options.out_dir / name if options.out_dir else None)
+        self.step = -1
+        self.stop_requested = False
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _inbox(self, step: int) -> dict[int, EstimateMessage]:
+        """Every neighbour's message of exactly this step (lockstep)."""
+        if not self.feed.wait_for({j: step for j in self.neighbours}, self.opt.link_timeout_s):
+            missing = [j for j in self.neighbours if self.feed.get(j, step) is None]
+            raise AgentError(f"agent {self.label}: no step-{step} message from neighbour(s) {missing} "
+                             f"within {self.opt.link_timeout_s:g} s")
+        return {j: self.feed.get(j, step) for j in self.neighbours}
+
+    def _latest_inbox(self) -> dict[int, EstimateMessage]:
+        return {j: self.feed.latest(j) for j in self.neighbours}
+
+    def _setpoint(self, t_ms: int, out: OuterOutput) -> None:
+        norm = out.thrust_n / self.full_scale_n
+        if norm > 1.0 + 1e-9:
+            raise AgentError(f"agent {self.label}: thrust {out.thrust_n:.1f} N exceeds the MAVLink full scale "
+                             f"{self.full_scale_n:.1f} N; fly the realistic profile over MAVLink")
+        self.link.send_attitude_target(t_ms, out.att_d_rad, min(max(norm, 0.0), 1.0))
+
+    def _compute(self, k: int, t: float, tel, inbox) -> OuterOutput:
+        p, v, yaw = np.array(tel.p_enu_m), np.array(tel.v_enu_mps), tel.att_rad[1]
+        if self.label == 0:
+            return self.core.step(k, t, p, v, yaw)
+        return self.core.step(k, t, p, v, inbox, yaw)
+
+    # -- lockstep ----------------------------------------------------------------------------
+    def run_lockstep(self, progress=None) -> None:
+        if self.link is None:
+            return self._run_virtual_lockstep(progress)
+        link = self.link
+        # The vehicle is frozen (disarmed) at t = 0: a setpoint stamped 0 is answered with its state.
+        tel = self._probe_state()
+        if self.label != 0:
+            self.feed.publish(self.core.initial_message(0.0, tel.p_enu_m, tel.v_enu_mps))
+            inbox = self._inbox(-1)
+        else:
+            inbox = {}
+            self.feed.publish(self.core.step(-1, 0.0, np.array(tel.p_enu_m), np.array(tel.v_enu_mps),
+                                             tel.att_rad[1]).message)
+        out = self._compute(0, 0.0, tel, inbox)
+        for _ in range(self.opt.stream_setpoints):
+            self._setpoint(0, out)
+            link.wait_telemetry(0, self.opt.link_timeout_s)
+        link.set_offboard()
+        link.arm()
+        log.info("agent %d: engaged in OFFBOARD at t = 0 (lockstep)", self.label)
+        for k in range(self.n_steps + 1):
+            t = k * self.dt
+            if k > 0:
+                inbox = self._inbox(k - 1) if self.label != 0 else {}
+                self._pace_leader(k)
+                out = self._compute(k, t, tel, inbox)
+            self.series.row(k, t, tel.p_enu_m, tel.v_enu_mps, tel.att_rad, out)
+            self.feed.publish(out.message)
+            self.step = k
+            if progress:
+                progress(k, self.n_steps)
+            if k == self.n_steps or self.stop_requested:
+                break
+            self._setpoint(int(round(t * 1000)), out)
+            tel = link.wait_telemetry(int(round((k + 1) * self.dt * 1000)), self.opt.link_timeout_s)
+
+    def _probe_state(self):
+        from agents.thrust_attitude import desired_thrust_attitude  # noqa: F401  (documentation of intent)
+        hover = OuterOutput(self.s.vehicle(self.label).params.weight_n, np.zeros(3), None, np.zeros(3), False)
+        self.link.send_attitude_target(0, hover.att_d_rad, min(hover.thrust_n / self.full_scale_n, 1.0))
+        return self.link.wait_telemetry(0, self.opt.link_timeout_s)
+
+    def _pace_leader(self, k: int) -> None:
+        if self.label == 0:
+            kids = leader_children(self.s)
+            if not self.feed.wait_for({j: k - 1 for j in kids}, self.opt.link_timeout_s):
+                raise AgentError(f"leader: followers {kids} did not reach step {k - 1} within "
+                                 f"{self.opt.link_timeout_s:g} s")
+
+    def _run_virtual_lockstep(self, progress=None) -> None:
+        self.feed.publish(self.core.message(-1, 0.0))
+        for k in range(self.n_steps + 1):
+            t = k * self.dt
+            if k > 0:
+                self._pace_leader(k)
+            msg = self.core.message(k, t)
+            self.series.row(k, t, msg.p_m, msg.v_mps, (0.0, 0.0, 0.0), None)
+            self.feed.publish(msg)
+            self.step = k
+            if progress:
+                progress(k, self.n_steps)
+            if self.stop_requested:
+                break
+
+    # -- real time ---------------------------------------------------------------------------
+    def run_realtime(self, progress=None) -> None:
+        epoch = self.opt.epoch_unix_s if self.opt.epoch_unix_s is not None else time.time()
+
+        def now() -> float:
+            return time.time() - epoch
+
+        if self.link is not None:
+            self.link.set_message_interval(32, self.s.outer_rate_hz)  # LOCAL_POSITION_NED
+            self.link.set_message_interval(31, self.s.outer_rate_hz)  # ATTITUDE_QUATERNION
+            tel = self.link.wait_telemetry(None, self.opt.link_timeout_s)
+        else:
+            tel = None
+        # Publish the initial message until t = 0, and stream setpoints for OFFBOARD entry.
+        if self.label == 0 and self.link is None:
+            initial = self.core.message(-1, 0.0)
+        elif self.label == 0:
+            initial = self.core.step(-1, 0.0, np.array(tel.p_enu_m), np.array(tel.v_enu_mps)).message
+        else:
+            initial = self.core.initial_message(0.0, tel.p_enu_m, tel.v_enu_mps)
+        engaged = False
+        while now() < 0.0:
+            self.feed.publish(initial)
+            if self.link is not None:
+                self.link.poll(0.0)
+                self.link.send_attitude_target(0, (0.0, tel.att_rad[1], 0.0), self.link_hover_norm())
+            time.sleep(min(0.02, max(-now(), 0.0)))
+        if self.link is not None:
+            self.link.set_offboard()
+            self.link.arm()
+            engaged = True
+            log.info("agent %d: engaged in OFFBOARD at t = %.3f s (real time)", self.label, now())
+        k = 0
+        next_t = 0.0
+        while k <= self.n_steps and not self.stop_requested:
+            while True:
+                wait = next_t - now()
+                if wait <= 0:
+                    break
+                if self.link is not None:
+                    self.link.poll(min(wait, 0.002))
+                else:
+                    time.sleep(min(wait, 0.002))
+            t = now()
+            if self.link is None:
+                msg = self.core.message(k, t)
+                self.series.row(k, t, msg.p_m, msg.v_mps, (0.0, 0.0, 0.0), None)
+                self.feed.publish(msg)
+            else:
+                while self.link.poll(0.0) is not None:
+                    pass
+                tel = self.link.telemetry
+                inbox = self._latest_inbox() if self.label != 0 else {}
+                if any(m is None for m in inbox.values()):
+                    raise AgentError(f"agent {self.label}: no message yet from some neighbour")
+                out = self._compute(k, t, tel, inbox)
+                self._setpoint(tel.time_boot_ms, out)
+                self.series.row(k, t, tel.p_enu_m, tel.v_enu_mps, tel.att_rad, out)
+                self.feed.publish(out.message)
+            self.step = k
+            if progress:
+                progress(k, self.n_steps)
+            k += 1
+            next_t = k * self.dt
+        del engaged
+
+    def link_hover_norm(self) -> float:
+        return min(self.s.vehicle(self.label).params.weight_n / self.full_scale_n, 1.0)
+
+    def close(self) -> None:
+        self.series.close()

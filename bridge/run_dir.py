@@ -1,0 +1,69 @@
+"""A run directory: what `formation run` writes and `formation report` reads.
+
+    <dir>/run.json            scenario name or path, overrides, mode, labels, ports, exit status
+    <dir>/agent<k>.csv        each agent's time series (agents/agent_process.py, CSV_COLUMNS)
+    <dir>/vehicle<k>.tlog     each autopilot's MAVLink log (mavlogdump.py reads it)
+    <dir>/vehicle<k>.log      each autopilot's state log; <dir>/<process>.stderr each process's log
+    <dir>/summary.json        the report as JSON (the keys of `formation simulate --json`)
+
+``load_record`` turns the agents' series back into the RunRecord the reference simulator
+produces, on the nominal outer-step grid (real-time series are interpolated onto it), so
+the same report and plots apply.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from agents.agent_process import CSV_COLUMNS
+from bridge.scenario import Scenario, load_scenario
+from sim.reference import RunRecord
+
+
+def read_series(path: Path) -> dict[str, np.ndarray]:
+    data = np.genfromtxt(path, delimiter=",", names=True, dtype=float, invalid_raise=False)
+    data = np.atleast_1d(data)
+    missing = [c for c in CSV_COLUMNS if c not in (data.dtype.names or ())]
+    if missing:
+        raise ValueError(f"{path}: not an agent series (missing columns {missing})")
+    return {c: data[c] for c in CSV_COLUMNS}
+
+
+def scenario_of(run_dir: Path) -> tuple[Scenario, dict]:
+    meta = json.loads((run_dir / "run.json").read_text())
+    s = load_scenario(meta["scenario"]).with_overrides(**meta.get("overrides", {}))
+    return s, meta
+
+
+def load_record(run_dir: str | Path) -> RunRecord:
+    run_dir = Path(run_dir)
+    s, meta = scenario_of(run_dir)
+    labels = [f.label for f in s.followers]
+    series = {l: read_series(run_dir / f"agent{l}.csv") for l in labels}
+    leader = read_series(run_dir / "agent0.csv") if (run_dir / "agent0.csv").exists() else None
+    k_max = min(int(sr["step"][-1]) for sr in series.values())
+    dt = 1.0 / s.outer_rate_hz
+    grid = np.arange(k_max + 1) * dt
+
+    def on_grid(sr, cols):
+        return np.stack([np.interp(grid, sr["t_s"], sr[c]) for c in cols], axis=-1)
+
+    def stack(cols):
+        return np.stack([on_grid(series[l], cols) for l in labels], axis=1)
+
+    if s.leader_kind == "virtual" or leader is None:
+        lp = np.array([s.trajectory.state(t)[0] for t in grid])
+        lv = np.array([s.trajectory.state(t)[1] for t in grid])
+    else:
+        lp = on_grid(leader, ["p_x", "p_y", "p_z"])
+        lv = on_grid(leader, ["v_x", "v_y", "v_z"])
+    att = stack(["theta", "psi", "phi"])
+    # Angles are interpolated unwrapped, then the record wraps errors as the simulator does.
+    rec = RunRecord(s, grid, tuple(labels), lp, lv, stack(["p_x", "p_y", "p_z"]), stack(["v_x", "v_y", "v_z"]),
+                    att, stack(["theta_d", "psi_d", "phi_d"]), stack(["thrust_n"])[..., 0],
+                    stack(["saturated"])[..., 0] > 0.5, stack(["p_est_x", "p_est_y", "p_est_z"]),
+                    stack(["v_est_x", "v_est_y", "v_est_z"]), wall_s=float(meta.get("wall_s", 0.0)))
+    rec.extra["mode"] = meta.get("mode")
+    return rec
