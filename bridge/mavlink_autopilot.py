@@ -223,12 +223,12 @@ class Link:
         p.buf_index = 0
         p.expected_length = mavlink.HEADER_LEN_V1 + 2
         p.have_prefix_error = False
-        out = []
         try:
-            msgs = p.parse_buffer(data)
+            msgs = list(p.parse_buffer(data) or [])
+            truncated = p.buf_len() > 0  # bytes left that never made a whole packet
         except Exception:  # noqa: BLE001 - garbage must never escape
             return [None]
-        return list(msgs or []) or out
+        return msgs + ["TRUNCATED"] if truncated else msgs
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         if msg_id not in TELEMETRY_IDS.values():
@@ -361,6 +361,9 @@ class AutopilotNode:
     def _handle_message(self, link: Link, m, addr) -> None:
         if m is None:
             self.reject("garbage bytes")
+            return
+        if m == "TRUNCATED":
+            self.reject("truncated packet")
             return
         mtype = m.get_type()
         if mtype == "BAD_DATA":

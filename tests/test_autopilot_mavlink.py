@@ -295,7 +295,7 @@ def test_fuzz_thousands_of_bad_packets_change_nothing(autopilot):
     assert {n: param_read(conn, sysid, n).param_value for n in p_before} == p_before
     joined = " | ".join(texts)
     for reason in ("non-finite quaternion", "zero quaternion", "non-unit quaternion", "thrust outside 0..1",
-                   "wrong target", "bad packet", "unknown message"):
+                   "wrong target", "bad packet", "unknown message", "truncated packet"):
         assert reason in joined, reason
     ap.stop()
     log = open(os.path.join(ap.log_dir, "vehicle1.log")).read()
