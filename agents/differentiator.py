@@ -10,9 +10,12 @@ gives both the rate and the acceleration of its input r(t):
     z3' = R^3 * ( -a1 sig^b1(z1 - r) - a2 sig^b2(z2 / R) - a3 sig^b3(z3 / R^2) )
 
 Exponents b3 = b, b2 = b / (2 - b), b1 = b / (3 - 2 b) (Bhat and Bernstein's
-homogeneous chain), with b = 0.9, close enough to 1 that the homogeneous error system
-is finite-time stable, and a = (1, 3, 3) so that its linear part has the triple pole
-s = -R. R (bandwidth_radps, default 150 rad/s) sets the speed: the estimates lag by about
+homogeneous chain), with b = 0.995, and a = (1, 3, 3) so that its linear part has the
+triple pole s = -R. Any b < 1 makes the error system homogeneous of negative degree, hence
+finite-time stable (for b near 1); smaller b is not better here: fed sin(t) at 1 kHz, the
+acceleration estimate spikes where the third derivative of r changes sign, by 0.75 at
+b = 0.9, 0.29 at 0.95, 0.05 at 0.99 and 0.024 at 0.995 (the linear b = 1 gives 0.019), and
+the paper scenario's settling times agree to 1e-2 s across all of them. R (bandwidth_radps, default 150 rad/s) sets the speed: the estimates lag by about
 3/R (20 ms) and settle in a few 1/R, while R * dt = 0.15 at the 1 kHz inner loop keeps
 the explicit-Euler update stable. R was chosen on the paper scenario: the finite-time
 outer law has unbounded gain at zero error, so any lag in the attitude loop turns into a
@@ -33,7 +36,7 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class DifferentiatorParams:
     bandwidth_radps: float = 150.0
-    exponent: float = 0.9
+    exponent: float = 0.995
     gains: tuple[float, float, float] = (1.0, 3.0, 3.0)
 
     def __post_init__(self) -> None:

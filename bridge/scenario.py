@@ -204,11 +204,15 @@ class _Table:
 _VEHICLE_FIELDS = [f.name for f in dataclasses.fields(VehicleParams)]
 
 
+_MAY_BE_ZERO = {"drag_x_kgps", "drag_y_kgps", "drag_z_kgps", "damping_theta_kgmps", "damping_psi_kgm2ps",
+                "damping_phi_kgmps"}
+
+
 def _vehicle_params(t: _Table, base: dict) -> VehicleParams:
     values = dict(base)
     for key in _VEHICLE_FIELDS:
         if t.has(key):
-            values[key] = t.number(key, nonnegative=True)
+            values[key] = t.number(key, nonnegative=True, positive=key not in _MAY_BE_ZERO)
     try:
         return VehicleParams(**values)
     except ValueError as exc:
@@ -318,7 +322,7 @@ def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
     at.done()
     dt_ = root.table("differentiator", {})
     diff = _build("differentiator", lambda: DifferentiatorParams(dt_.number("bandwidth_radps", 150.0),
-                                                                  dt_.number("exponent", 0.9)))
+                                                                  dt_.number("exponent", 0.995)))
     dt_.done()
 
     act = root.table("actuators", {})
