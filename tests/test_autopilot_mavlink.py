@@ -387,3 +387,34 @@ def test_signing_rejects_unsigned_commands_and_accepts_signed(autopilot, tmp_pat
     ack = wait_msg(conn, "COMMAND_ACK", timeout=2)
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
     assert wait_msg(conn, "HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+
+
+def test_command_int_sets_mode_and_sigint_stops_gracefully_with_tlog(autopilot):
+    import signal
+
+    ap = autopilot()
+    conn, _ = link(ap)
+    conn.mav.command_int_send(ap.sysid, 1, 0, M.MAV_CMD_DO_SET_MODE, 0, 0,
+                              M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1, 0, 0, 0, 0, 0)  # MANUAL
+    ack = wait_msg(conn, "COMMAND_ACK", lambda m: m.command == M.MAV_CMD_DO_SET_MODE)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    assert ack.target_system == 255 and ack.target_component == 190  # addressed to the requester
+    assert wait_msg(conn, "HEARTBEAT").custom_mode == 1 << 16
+    ap.proc.send_signal(signal.SIGINT)
+    assert ap.proc.wait(timeout=10) == 0
+    out = subprocess.run([os.path.join(os.path.dirname(sys.executable), "mavlogdump.py"), "--types", "COMMAND_ACK",
+                          os.path.join(ap.log_dir, "vehicle1.tlog")], capture_output=True, text=True, timeout=60)
+    assert "COMMAND_ACK" in out.stdout
+    assert "mode AUTO.LOITER -> MANUAL" in open(os.path.join(ap.log_dir, "vehicle1.log")).read()
+
+
+def test_lockstep_gcs_link_setpoints_never_drive_the_clock(autopilot):
+    ap = autopilot("--lockstep")
+    gcs = connect(int(ap.ports["gcs_port"]))
+    assert wait_msg(gcs, "HEARTBEAT", timeout=5) is not None
+    for _ in range(20):
+        gcs.mav.set_attitude_target_send(0, ap.sysid, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.4)
+    assert wait_msg(gcs, "STATUSTEXT", lambda m: "GCS link in lockstep" in m.text, timeout=3) is not None
+    # and commands from the GCS still work at any time
+    assert command(gcs, ap.sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    assert wait_msg(gcs, "SYSTEM_TIME", timeout=3).time_boot_ms == 0
