@@ -427,3 +427,35 @@ def test_a_listen_port_in_use_is_a_clear_error(swarm):
 def test_free_tcp_ports_are_distinct():
     ports = free_tcp_ports(8)
     assert len(set(ports)) == 8
+
+
+def test_a_peer_started_before_the_other_connects_once_it_is_up(swarm, opened):
+    bus, _ = opened
+    port_a, port_b = free_tcp_ports(2)
+    a = bus(BusConfig(swarm, listen=[f"tcp/127.0.0.1:{port_a}"], connect=[f"tcp/127.0.0.1:{port_b}"]), 1, [2])
+    time.sleep(0.3)  # a's first connect has failed by now; it retries in the background
+    b = bus(BusConfig(swarm, listen=[f"tcp/127.0.0.1:{port_b}"]), 2, [1])
+    assert a.wait_alive([2], 2.0) and b.wait_alive([1], 2.0)
+    b.publish(make_msg(label=2, step=0))
+    assert a.wait_for({2: 0}, LINK_TIMEOUT_S)
+
+
+def test_client_buses_talk_through_a_router(swarm, opened):
+    bus, raw = opened
+    (port,) = free_tcp_ports(1)
+    router_cfg = zenoh.Config()
+    router_cfg.insert_json5("mode", '"router"')
+    router_cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    router_cfg.insert_json5("scouting/multicast/enabled", "false")
+    router = zenoh.open(router_cfg)
+    try:
+        cfg = BusConfig(swarm, mode="client", connect=[f"tcp/127.0.0.1:{port}"])
+        lost = []
+        a, b = bus(cfg, 1, [0], on_neighbour_lost=lost.append), bus(cfg, 0, [])
+        assert a.wait_alive([0], LINK_TIMEOUT_S) and b.wait_alive([1], LINK_TIMEOUT_S)
+        b.publish(make_msg(label=0, step=3))
+        assert a.wait_for({0: 3}, LINK_TIMEOUT_S)
+        b.close()
+        assert eventually(lambda: lost == [0], 2.0)
+    finally:
+        router.close()  # the buses are closed by the fixture
