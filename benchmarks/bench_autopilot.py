@@ -4,7 +4,9 @@
    scenario inner rate (1 kHz), armed in hold (the plant integrated every step).
 2. One `formation autopilot` process in real-time mode, armed in hold, default telemetry:
    its CPU time (utime + stime from /proc) per simulated (= wall) second.
-3. N such processes at once (N = 1, 2, 4, ...): the fraction of inner steps that were late
+3. Lockstep: outer steps per wall second one process makes when a pymavlink client
+   drives it as fast as the handshake allows (setpoint -> telemetry -> next setpoint).
+4. N real-time processes at once (N = 1, 2, 4, ...): the fraction of inner steps that were late
    (finished more than one outer period after their due time; the process counts them
    and writes the total to its state log on SIGTERM). Reports the largest N with < 1 %.
 
@@ -92,6 +94,41 @@ def trial(n: int, duration_s: float, scenario: str) -> tuple[float, float]:
     return late / max(total, 1), sum(cpu) / len(cpu) / wall
 
 
+def bench_lockstep(scenario: str, n_steps: int = 2000) -> tuple[float, float]:
+    """(outer steps per wall second, sim seconds per wall second) of one lockstep autopilot."""
+    import math
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ap = start_autopilot(tmp, "--lockstep", vehicle=1, scenario=scenario)
+        conn = connect(int(ap.ports["offboard_port"]))
+        try:
+            if wait_msg(conn, "HEARTBEAT", timeout=10) is None:
+                raise RuntimeError("no heartbeat")
+            conn.mav.param_request_read_send(ap.sysid, 1, b"MPC_THR_HOVER", -1)
+            hover = wait_msg(conn, "PARAM_VALUE", timeout=3).param_value
+            conn.mav.param_request_read_send(ap.sysid, 1, b"SIM_OUTER_HZ", -1)
+            outer_hz = wait_msg(conn, "PARAM_VALUE", timeout=3).param_value
+            q = [1.0, 0.0, 0.0, 0.0]
+            for _ in range(10):
+                conn.mav.set_attitude_target_send(0, ap.sysid, 1, 7, q, 0, 0, 0, hover)
+                wait_msg(conn, "ATTITUDE_QUATERNION", lambda m: m.time_boot_ms == 0, timeout=3)
+            command(conn, ap.sysid, mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+            command(conn, ap.sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            t0 = time.monotonic()
+            for k in range(n_steps):
+                t_ms = int(round(k * 1000.0 / outer_hz))
+                nxt = int(round((k + 1) * 1000.0 / outer_hz))
+                conn.mav.set_attitude_target_send(t_ms, ap.sysid, 1, 7, q, 0, 0, 0, hover)
+                if wait_msg(conn, "ATTITUDE_QUATERNION", lambda m: m.time_boot_ms == nxt, timeout=3) is None:
+                    raise RuntimeError(f"lockstep stalled at step {k}")
+            wall = time.monotonic() - t0
+        finally:
+            conn.close()
+            ap.stop()
+    assert math.isfinite(wall)
+    return n_steps / wall, n_steps / outer_hz / wall
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=10.0, help="wall seconds per trial")
@@ -101,6 +138,9 @@ def main(argv=None) -> int:
     print(f"cores: {os.cpu_count()}")
     core = bench_core(a.scenario)
     print(f"core only (Autopilot.step, armed hold, 1 kHz): {core * 1000:.1f} ms CPU per simulated second")
+    steps_per_s, speed = bench_lockstep(a.scenario)
+    print(f"lockstep, one process driven by a pymavlink client: {steps_per_s:.0f} outer steps per wall "
+          f"second = {speed:.2f}x real time")
     late, cpu = trial(1, a.duration, a.scenario)
     print(f"one process, real time, armed hold, default telemetry: {cpu * 1000:.1f} ms CPU per simulated "
           f"second ({cpu * 100:.1f} % of a core), late steps {late * 100:.2f} %")
