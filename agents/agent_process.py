@@ -66,7 +66,7 @@ class SeriesWriter:
         if self._f is None:
             return
         if out is None:
-            vals = [k, t, *p, *v, *att] + [math.nan] * 5 + [0] + [math.nan] * 6
+            vals = [k, t, *p, *v, *att] + [math.nan] * 4 + [0] + [math.nan] * 6
         else:
             vals = [k, t, *p, *v, *att, *out.att_d_rad, out.thrust_n, int(out.saturated),
                     *out.message.p_est_m, *out.message.v_est_mps]
@@ -113,15 +113,34 @@ class Agent:
         self.series = SeriesWriter(options.out_dir / name if options.out_dir else None)
         self.step = -1
         self.stop_requested = False
+        self._last_published: EstimateMessage | None = None
 
     # -- helpers ---------------------------------------------------------------------------
+    def _publish(self, msg: EstimateMessage) -> None:
+        self._last_published = msg
+        self.feed.publish(msg)
+
+    def _wait_steps(self, min_steps: dict[int, int], what: str) -> None:
+        """Wait until every listed neighbour reached its step, republishing our latest message
+        meanwhile (a message published before a peer's subscription exists is lost; receivers
+        drop the repeats as stale)."""
+        deadline = time.monotonic() + self.opt.link_timeout_s
+        while not self.feed.wait_for(min_steps, 0.2):
+            if time.monotonic() > deadline:
+                missing = [j for j, k in min_steps.items() if (m := self.feed.latest(j)) is None or m.step < k]
+                raise AgentError(f"agent {self.label}: {what}: no message from neighbour(s) {missing} within "
+                                 f"{self.opt.link_timeout_s:g} s")
+            if self._last_published is not None:
+                self.feed.publish(self._last_published)
+
     def _inbox(self, step: int) -> dict[int, EstimateMessage]:
         """Every neighbour's message of exactly this step (lockstep)."""
-        if not self.feed.wait_for({j: step for j in self.neighbours}, self.opt.link_timeout_s):
-            missing = [j for j in self.neighbours if self.feed.get(j, step) is None]
-            raise AgentError(f"agent {self.label}: no step-{step} message from neighbour(s) {missing} "
-                             f"within {self.opt.link_timeout_s:g} s")
-        return {j: self.feed.get(j, step) for j in self.neighbours}
+        self._wait_steps({j: step for j in self.neighbours}, f"step {step}")
+        inbox = {j: self.feed.get(j, step) for j in self.neighbours}
+        missing = [j for j, m in inbox.items() if m is None]
+        if missing:
+            raise AgentError(f"agent {self.label}: the step-{step} message of neighbour(s) {missing} is no longer held")
+        return inbox
 
     def _latest_inbox(self) -> dict[int, EstimateMessage]:
         return {j: self.feed.latest(j) for j in self.neighbours}
@@ -147,11 +166,11 @@ class Agent:
         # The vehicle is frozen (disarmed) at t = 0: a setpoint stamped 0 is answered with its state.
         tel = self._probe_state()
         if self.label != 0:
-            self.feed.publish(self.core.initial_message(0.0, tel.p_enu_m, tel.v_enu_mps))
+            self._publish(self.core.initial_message(0.0, tel.p_enu_m, tel.v_enu_mps))
             inbox = self._inbox(-1)
         else:
             inbox = {}
-            self.feed.publish(self.core.step(-1, 0.0, np.array(tel.p_enu_m), np.array(tel.v_enu_mps),
+            self._publish(self.core.step(-1, 0.0, np.array(tel.p_enu_m), np.array(tel.v_enu_mps),
                                              tel.att_rad[1]).message)
         out = self._compute(0, 0.0, tel, inbox)
         for _ in range(self.opt.stream_setpoints):
@@ -167,7 +186,7 @@ class Agent:
                 self._pace_leader(k)
                 out = self._compute(k, t, tel, inbox)
             self.series.row(k, t, tel.p_enu_m, tel.v_enu_mps, tel.att_rad, out)
-            self.feed.publish(out.message)
+            self._publish(out.message)
             self.step = k
             if progress:
                 progress(k, self.n_steps)
@@ -177,27 +196,23 @@ class Agent:
             tel = link.wait_telemetry(int(round((k + 1) * self.dt * 1000)), self.opt.link_timeout_s)
 
     def _probe_state(self):
-        from agents.thrust_attitude import desired_thrust_attitude  # noqa: F401  (documentation of intent)
-        hover = OuterOutput(self.s.vehicle(self.label).params.weight_n, np.zeros(3), None, np.zeros(3), False)
-        self.link.send_attitude_target(0, hover.att_d_rad, min(hover.thrust_n / self.full_scale_n, 1.0))
+        """The frozen vehicle's state at t = 0: a level hover setpoint stamped 0 is answered with it."""
+        self.link.send_attitude_target(0, (0.0, 0.0, 0.0), self.link_hover_norm())
         return self.link.wait_telemetry(0, self.opt.link_timeout_s)
 
     def _pace_leader(self, k: int) -> None:
         if self.label == 0:
-            kids = leader_children(self.s)
-            if not self.feed.wait_for({j: k - 1 for j in kids}, self.opt.link_timeout_s):
-                raise AgentError(f"leader: followers {kids} did not reach step {k - 1} within "
-                                 f"{self.opt.link_timeout_s:g} s")
+            self._wait_steps({j: k - 1 for j in leader_children(self.s)}, f"pacing step {k}")
 
     def _run_virtual_lockstep(self, progress=None) -> None:
-        self.feed.publish(self.core.message(-1, 0.0))
+        self._publish(self.core.message(-1, 0.0))
         for k in range(self.n_steps + 1):
             t = k * self.dt
             if k > 0:
                 self._pace_leader(k)
             msg = self.core.message(k, t)
             self.series.row(k, t, msg.p_m, msg.v_mps, (0.0, 0.0, 0.0), None)
-            self.feed.publish(msg)
+            self._publish(msg)
             self.step = k
             if progress:
                 progress(k, self.n_steps)
@@ -226,7 +241,7 @@ class Agent:
             initial = self.core.initial_message(0.0, tel.p_enu_m, tel.v_enu_mps)
         engaged = False
         while now() < 0.0:
-            self.feed.publish(initial)
+            self._publish(initial)
             if self.link is not None:
                 self.link.poll(0.0)
                 self.link.send_attitude_target(0, (0.0, tel.att_rad[1], 0.0), self.link_hover_norm())
@@ -251,7 +266,7 @@ class Agent:
             if self.link is None:
                 msg = self.core.message(k, t)
                 self.series.row(k, t, msg.p_m, msg.v_mps, (0.0, 0.0, 0.0), None)
-                self.feed.publish(msg)
+                self._publish(msg)
             else:
                 while self.link.poll(0.0) is not None:
                     pass
@@ -262,7 +277,7 @@ class Agent:
                 out = self._compute(k, t, tel, inbox)
                 self._setpoint(tel.time_boot_ms, out)
                 self.series.row(k, t, tel.p_enu_m, tel.v_enu_mps, tel.att_rad, out)
-                self.feed.publish(out.message)
+                self._publish(out.message)
             self.step = k
             if progress:
                 progress(k, self.n_steps)

@@ -13,6 +13,9 @@ import sys
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("bridge.cmd_simulate", "run a scenario in the in-process reference simulator"),
     "scenarios": ("bridge.cmd_scenarios", "list the built-in scenarios"),
+    "run": ("bridge.cmd_run", "bring up the whole swarm as processes (autopilots, agents, Zenoh) and report"),
+    "report": ("bridge.cmd_report", "render a run directory again"),
+    "agent": ("bridge.cmd_agent", "one agent process: observer and position law of one vehicle"),
     "autopilot": ("bridge.cmd_autopilot", "run one simulated PX4-like vehicle of a scenario (MAVLink over UDP)"),
 }
 

@@ -55,7 +55,7 @@ import socket
 import struct
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
@@ -336,6 +336,9 @@ def peer_mesh_configs(n: int, swarm_id: str, host: str = "127.0.0.1",
 # ---------------------------------------------------------------------------------------------
 # The bus
 
+HISTORY_STEPS = 8  # messages kept per neighbour, for ``get(label, step)``
+
+
 class EstimateBus:
     """One agent's endpoint of the estimate bus.
 
@@ -366,6 +369,7 @@ class EstimateBus:
         self.on_neighbour_lost = on_neighbour_lost
         self._cond = threading.Condition(threading.Lock())
         self._latest: dict[int, EstimateMessage] = {}
+        self._history: dict[int, deque] = {j: deque(maxlen=HISTORY_STEPS) for j in self.neighbours}
         self._dropped: Counter = Counter()
         self._received: Counter = Counter()
         self._alive: set[int] = set()
@@ -474,6 +478,7 @@ class EstimateBus:
                     self._dropped["stale"] += 1
                     return
                 self._latest[key_label] = msg
+                self._history[key_label].append(msg)
                 self._received[key_label] += 1
                 self._cond.notify_all()
         except Exception:  # never raise into Zenoh
@@ -524,6 +529,17 @@ class EstimateBus:
         self._check_neighbour(label)
         with self._cond:
             return self._latest.get(label)
+
+    def get(self, label: int, step: int) -> EstimateMessage | None:
+        """Neighbour ``label``'s message of exactly this step, if still held (the last
+        HISTORY_STEPS are). Lockstep needs it: a neighbour may already have published step k
+        when this agent computes step k from everyone's step k-1."""
+        self._check_neighbour(label)
+        with self._cond:
+            for msg in reversed(self._history[label]):
+                if msg.step == step:
+                    return msg
+            return None
 
     def wait_for(self, min_steps: dict[int, int], timeout_s: float) -> bool:
         """Block until each neighbour ``j`` in ``min_steps`` has a message with step >= min_steps[j].

@@ -1,0 +1,139 @@
+"""`formation agent --scenario S --vehicle K`: one agent process (agents/agent_process.py).
+
+Connects to its autopilot as an offboard program connects to PX4 SITL (listens on the
+offboard port, 14540 + K by default), joins the Zenoh estimate bus, engages OFFBOARD and
+runs the outer loop. Prints machine-readable lines on stdout for the launcher:
+``READY label=K``, ``ENGAGED``, ``PROGRESS k n`` (a few per second), ``DONE`` / ``STOPPED``.
+With --go-stdin it waits after READY for a line ``GO <epoch_unix_s>`` (the swarm's t = 0).
+SIGINT/SIGTERM end it cleanly: its time series is complete up to the last step.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+from agents.agent_process import Agent, AgentError, AgentOptions, leader_children
+from bridge.mavlink_offboard import LinkError, OffboardLink
+from bridge.scenario import ScenarioError, load_scenario
+from bridge.zenoh_bus import BusConfig, EstimateBus
+
+log = logging.getLogger("formation.agent")
+
+
+class Stopped(Exception):
+    pass
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True)
+    p.add_argument("--vehicle", type=int, required=True, help="label K (0 = leader)")
+    p.add_argument("--mavlink-port", type=int, default=None, help="offboard UDP port to listen on (default 14540+K)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true")
+    mode.add_argument("--realtime", dest="lockstep", action="store_false")
+    p.set_defaults(lockstep=False)
+    p.add_argument("--profile", default=None, help="actuator profile (default: realistic; ideal cannot fly over MAVLink)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--out", default=None, help="directory for agent<K>.csv")
+    p.add_argument("--swarm", default=None, help="Zenoh swarm id (default: the scenario's)")
+    p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--zenoh-router", default=None, metavar="ENDPOINT", help="connect through a Zenoh router (client mode)")
+    p.add_argument("--go-stdin", action="store_true", help="wait for 'GO <epoch>' on stdin after READY")
+    p.add_argument("--epoch", type=float, default=None, help="real time: the swarm's t = 0 (unix seconds)")
+    p.add_argument("--link-timeout", type=float, default=10.0, help="wall seconds before a silent peer is an error")
+
+
+def connect_autopilot(link: OffboardLink, total_s: float) -> None:
+    """Wait for the heartbeat, retrying with back-off and saying so."""
+    wait, deadline = 0.5, time.monotonic() + total_s
+    while True:
+        try:
+            link.wait_heartbeat(min(wait, max(deadline - time.monotonic(), 0.1)))
+            return
+        except LinkError:
+            if time.monotonic() >= deadline:
+                raise
+            log.warning("agent %d: autopilot not answering on udp %d yet, retrying (%.1f s)", link.label, link.port, wait)
+            wait = min(wait * 2, 4.0)
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s agent%(label)s %(levelname)s %(message)s"
+                        .replace("%(label)s", str(args.vehicle)), stream=sys.stderr)
+
+    def on_signal(_sig, _frame):
+        raise Stopped()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    label = args.vehicle
+    try:
+        s = load_scenario(args.scenario).with_overrides(profile=args.profile or "realistic", duration_s=args.duration)
+        s.vehicle(label)
+    except ScenarioError as exc:
+        print(f"formation agent: {exc}", file=sys.stderr)
+        return 2
+    if args.zenoh_router:
+        cfg = BusConfig(swarm_id=args.swarm or s.swarm_id, mode="client", connect=(args.zenoh_router,))
+    else:
+        cfg = BusConfig(swarm_id=args.swarm or s.swarm_id, listen=tuple(args.zenoh_listen),
+                        connect=tuple(args.zenoh_connect))
+    virtual = label == 0 and s.leader_kind == "virtual"
+    if label == 0:
+        neighbours = leader_children(s) if args.lockstep else []
+    else:
+        neighbours = sorted(s.graph.neighbours(label))
+    bus = EstimateBus(cfg, label, neighbours)
+    link = None if virtual else OffboardLink(args.mavlink_port or 14540 + label, label)
+    out_dir = Path(args.out) if args.out else None
+    agent = None
+    try:
+        bus.open()
+        if link is not None:
+            link.open()
+            connect_autopilot(link, 30.0)
+        print(f"READY label={label}", flush=True)
+        epoch = args.epoch
+        if args.go_stdin:
+            line = sys.stdin.readline().split()
+            if not line or line[0] != "GO":
+                print("STOPPED", flush=True)
+                return 0
+            epoch = float(line[1]) if len(line) > 1 else epoch
+        opts = AgentOptions(lockstep=args.lockstep, duration_s=s.duration_s, out_dir=out_dir,
+                            epoch_unix_s=epoch, link_timeout_s=args.link_timeout)
+        agent = Agent(s, label, bus, link, opts)
+        last = [0.0]
+
+        def progress(k, n):
+            now = time.monotonic()
+            if now - last[0] > 0.25 or k == n:
+                last[0] = now
+                print(f"PROGRESS {k} {n}", flush=True)
+
+        print("ENGAGED", flush=True)
+        if args.lockstep:
+            agent.run_lockstep(progress)
+        else:
+            agent.run_realtime(progress)
+        print("DONE", flush=True)
+        return 0
+    except Stopped:
+        print("STOPPED", flush=True)
+        return 0
+    except (AgentError, LinkError) as exc:
+        print(f"formation agent {label}: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if agent is not None:
+            agent.close()
+        if link is not None:
+            link.close()
+        bus.close()

@@ -1,0 +1,145 @@
+"""`formation run SCENARIO`: the whole swarm as real processes, then the paper's report.
+
+Starts every vehicle's autopilot and agent (leader included), prints how to attach a ground
+station, shows progress, and at the end or on Ctrl-C stops every child by PID. Writes a run
+directory (bridge/run_dir.py) and prints the same Table 5 / Table 6 report as `formation
+simulate`, built from what the agents logged, plus the largest position difference from the
+in-process reference simulator run on the same scenario (``max_deviation_from_reference_m``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bridge.launcher import LaunchError, Swarm
+from bridge.report import format_report, summarize
+from bridge.run_dir import load_record, scenario_of
+from bridge.scenario import ScenarioError, load_scenario
+from sim.reference import ReferenceSimulator
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="built-in name (e.g. paper) or a TOML file")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true", help="deterministic, faster than real time")
+    mode.add_argument("--realtime", dest="lockstep", action="store_false", help="sim time follows the clock (default)")
+    p.set_defaults(lockstep=False)
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
+    p.add_argument("--profile", default="realistic",
+                   help="actuator profile (default realistic: MAVLink's normalized thrust cannot carry the ideal one)")
+    p.add_argument("--out", metavar="DIR", help="run directory (default runs/<scenario>-<time>)")
+    p.add_argument("--port-base", type=int, default=None, help="shift every port; 0 = free ports")
+    p.add_argument("--no-gcs", action="store_true", help="no ground-station link")
+    p.add_argument("--plot", action="store_true", help="write the figures into the run directory")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
+
+
+def reference_deviation_m(record) -> float:
+    """Largest |p_run - p_reference| over followers and steps (same scenario, same profile)."""
+    s = record.scenario.with_overrides(duration_s=float(record.t_s[-1]) if len(record.t_s) > 1 else 0.0)
+    ref = ReferenceSimulator(s).run(float(record.t_s[-1]))
+    n = min(len(ref.t_s), len(record.t_s))
+    return float(np.abs(ref.p_m[:n] - record.p_m[:n]).max())
+
+
+def build_summary(run_dir: Path, wall_s: float | None = None) -> tuple[object, dict]:
+    record = load_record(run_dir)
+    s, meta = scenario_of(run_dir)
+    summary = summarize(record, wall_s if wall_s is not None else meta.get("wall_s", 0.0), np.random.default_rng(0))
+    summary["mode"] = meta.get("mode")
+    summary["run_dir"] = str(run_dir)
+    summary["max_deviation_from_reference_m"] = reference_deviation_m(record)
+    summary["exit"] = meta.get("exit", "completed")
+    return record, summary
+
+
+def print_summary(summary: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(summary, indent=2))
+        return
+    print(format_report(summary))
+    print(f"  mode {summary['mode']}; largest position difference from the reference simulator: "
+          f"{summary['max_deviation_from_reference_m']:.3e} m")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        scenario = load_scenario(args.scenario)
+        overrides = {"profile": args.profile}
+        if args.duration is not None:
+            overrides["duration_s"] = args.duration
+        s = scenario.with_overrides(**overrides)
+    except ScenarioError as exc:
+        print(f"formation run: {exc}", file=sys.stderr)
+        return 2
+    if s.profile_name == "ideal":
+        print("formation run: the ideal profile asks for thrusts beyond MAVLink's normalized range; "
+              "use --profile realistic (or `formation simulate` for the ideal one)", file=sys.stderr)
+        return 2
+    ref = str(Path(args.scenario).resolve()) if Path(args.scenario).exists() else args.scenario
+    out = Path(args.out or f"runs/{s.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    swarm = Swarm(ref, s, lockstep=args.lockstep, out_dir=out, overrides=overrides, port_base=args.port_base,
+                  gcs=None if args.no_gcs else "default")
+    interrupted = {"flag": False}
+
+    def on_sigint(_sig, _frame):
+        interrupted["flag"] = True
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, on_sigint)
+    signal.signal(signal.SIGTERM, on_sigint)
+    t0 = time.monotonic()
+    status, code = "completed", 0
+    err = sys.stderr
+    try:
+        swarm.start()
+        n_proc = len(swarm.children)
+        print(f"swarm up: {n_proc} processes (PIDs {' '.join(map(str, swarm.pids()))}), run directory {out}", file=err)
+        if swarm.gcs_port is not None:
+            print(f"ground station: QGroundControl or `mavproxy.py --master=udpin:127.0.0.1:{swarm.gcs_port}` "
+                  f"(MAVSDK: udpin://0.0.0.0:{swarm.gcs_port}); system ids "
+                  f"{', '.join(str(k + 1) for k in s.labels if not (k == 0 and s.leader_kind == 'virtual'))}", file=err)
+        swarm.go()
+        tty = err.isatty()
+
+        def progress(k, n):
+            if tty:
+                pct = int(100 * k / max(n, 1))
+                err.write(f"\r  {'lockstep' if args.lockstep else 'real time'} [{'#' * (pct // 4):<25}] {pct:3d}%")
+                err.flush()
+        swarm.wait(progress)
+        if tty:
+            err.write("\n")
+    except KeyboardInterrupt:
+        status, code = "interrupted", 130
+        print("\ninterrupted: stopping every process", file=err)
+    except LaunchError as exc:
+        status, code = f"failed: {exc}", 1
+        print(f"formation run: {exc}", file=err)
+    finally:
+        swarm.stop()
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    wall = time.monotonic() - t0
+    meta_path = out / "run.json"
+    if meta_path.exists():
+        meta = json.loads(meta_path.read_text())
+        meta.update({"exit": status, "wall_s": wall, "pids": swarm.pids()})
+        meta_path.write_text(json.dumps(meta, indent=2))
+    try:
+        record, summary = build_summary(out, wall)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"formation run: no report ({exc})", file=err)
+        return code or 1
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if args.plot:
+        from bridge.plots import write_plots
+        summary["plots"] = [str(p) for p in write_plots(record, out)]
+    print_summary(summary, args.json)
+    return code
