@@ -102,9 +102,23 @@ def serve(scenario_name: str, label: int, *, port_base: int | None = None, gcs: 
 
 
 def run(args) -> int:
-    return serve(args.scenario, args.vehicle, port_base=args.port_base, gcs=args.gcs,
-                 lockstep=args.lockstep, signing_key_file=args.signing_key, log_dir=args.log_dir,
-                 duration_s=args.duration)
+    if args.gcs not in ("default", "off"):
+        host, sep, port = args.gcs.rpartition(":")
+        if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+            print(f"formation autopilot: --gcs must be HOST:PORT or off, got {args.gcs!r}", file=sys.stderr)
+            return 2
+    if args.port_base is not None and not 0 <= args.port_base <= 50000:
+        print(f"formation autopilot: --port-base must be in 0..50000, got {args.port_base}", file=sys.stderr)
+        return 2
+    from bridge.scenario import ScenarioError
+
+    try:
+        return serve(args.scenario, args.vehicle, port_base=args.port_base, gcs=args.gcs,
+                     lockstep=args.lockstep, signing_key_file=args.signing_key, log_dir=args.log_dir,
+                     duration_s=args.duration)
+    except (ScenarioError, OSError, ValueError) as exc:
+        print(f"formation autopilot: {exc}", file=sys.stderr)
+        return 2
 
 
 def main(argv: list[str] | None = None) -> int:

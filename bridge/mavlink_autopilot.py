@@ -318,8 +318,10 @@ class AutopilotNode:
     def log(self, text: str) -> None:
         self._log(f"t={self.core.t_s:9.3f} {text}")
 
-    def reject(self, reason: str, detail: str = "") -> None:
-        self.core.reject(reason)
+    def reject(self, reason: str, detail: str = "", *, counted: bool = False) -> None:
+        """Count (unless the core already did), log and announce a rejected input."""
+        if not counted:
+            self.core.reject(reason)
         n = self.rejected[reason]
         now = self._clock()
         if now - self._last_statustext.get(reason, -math.inf) >= 1.0:
@@ -422,8 +424,7 @@ class AutopilotNode:
                            (TM_IGNORE_YAW_RATE, m.body_yaw_rate)))
         why = core.offer_attitude_setpoint(q, thrust, rates)
         if why is not None:
-            core.rejected[why] -= 1  # counted again (with logging) below
-            self.reject(why)
+            self.reject(why, counted=True)
             return
         if self.lockstep:
             if core.armed:
