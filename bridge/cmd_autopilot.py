@@ -13,13 +13,14 @@ SIGINT/SIGTERM stop it gracefully (tlog flushed and closed, exit code 0).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import sys
 import time
 
-from bridge.mavlink_autopilot import (AutopilotNode, Origin, PortPlan, Tlog, load_signing_key,
-                                      open_links)
+from bridge.mavlink_autopilot import (GCS_RATES_HZ, OFFBOARD_RATES_HZ, TELEMETRY_IDS, AutopilotNode, Origin,
+                                      PortPlan, Tlog, load_signing_key, open_links)
 from sim.autopilot import Autopilot, AutopilotConfig
 
 
@@ -36,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                       help="advance one outer period per agent setpoint (see bridge/mavlink_autopilot.py)")
     p.add_argument("--signing-key", default=None, help="file with the MAVLink 2 signing key (enables signing)")
     p.add_argument("--log-dir", default=None, help="directory for the tlog and the state log (default: none)")
+    p.add_argument("--rate", action="append", default=[], metavar="[LINK:]MESSAGE=HZ",
+                   help="telemetry rate at start, e.g. ATTITUDE=50 (both links) or gcs:ATTITUDE=5; "
+                        "0 disables; repeatable (MAV_CMD_SET_MESSAGE_INTERVAL changes it later)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
     p.set_defaults(lockstep=False)
 
@@ -50,11 +54,32 @@ def build_core(scenario, label: int) -> Autopilot:
     return Autopilot(cfg)
 
 
+def parse_rates(specs: list[str]) -> tuple[dict[str, float], dict[str, float]]:
+    """`[LINK:]MESSAGE=HZ` items -> (offboard rates, gcs rates), starting from the defaults."""
+    rates = {"offboard": dict(OFFBOARD_RATES_HZ), "gcs": dict(GCS_RATES_HZ)}
+    for spec in specs:
+        lhs, sep, hz = spec.partition("=")
+        link, _, name = lhs.rpartition(":")
+        links = [link] if link else ["offboard", "gcs"]
+        try:
+            value = float(hz)
+        except ValueError:
+            value = math.nan
+        if not sep or name not in TELEMETRY_IDS or any(l not in rates for l in links) \
+                or not (math.isfinite(value) and 0.0 <= value <= 1000.0):
+            raise ValueError(f"bad --rate {spec!r}: want [offboard:|gcs:]MESSAGE=HZ (0..1000), MESSAGE one of "
+                             f"{', '.join(TELEMETRY_IDS)}")
+        for l in links:
+            rates[l][name] = value
+    return rates["offboard"], rates["gcs"]
+
+
 def serve(scenario_name: str, label: int, *, port_base: int | None = None, gcs: str = "default",
           lockstep: bool = False, signing_key_file: str | None = None, log_dir: str | None = None,
-          duration_s: float | None = None, out=sys.stdout) -> int:
+          duration_s: float | None = None, rates: list[str] = (), out=sys.stdout) -> int:
     from bridge.scenario import load_scenario  # issue 2's module
 
+    offboard_rates, gcs_rates = parse_rates(list(rates))
     scenario = load_scenario(scenario_name)
     core = build_core(scenario, label)
     key = load_signing_key(signing_key_file) if signing_key_file else None
@@ -64,7 +89,7 @@ def serve(scenario_name: str, label: int, *, port_base: int | None = None, gcs: 
         os.makedirs(log_dir, exist_ok=True)
         tlog = Tlog(os.path.join(log_dir, f"vehicle{label}.tlog"))
         state = open(os.path.join(log_dir, f"vehicle{label}.log"), "a", buffering=1)  # noqa: SIM115
-    links = open_links(plan, label + 1, tlog, key)
+    links = open_links(plan, label + 1, tlog, key, offboard_rates, gcs_rates)
     o = scenario.origin
 
     def state_log(line: str) -> None:
@@ -115,7 +140,7 @@ def run(args) -> int:
     try:
         return serve(args.scenario, args.vehicle, port_base=args.port_base, gcs=args.gcs,
                      lockstep=args.lockstep, signing_key_file=args.signing_key, log_dir=args.log_dir,
-                     duration_s=args.duration)
+                     duration_s=args.duration, rates=args.rate)
     except (ScenarioError, OSError, ValueError) as exc:
         print(f"formation autopilot: {exc}", file=sys.stderr)
         return 2

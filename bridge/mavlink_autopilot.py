@@ -894,8 +894,8 @@ def open_links(plan: PortPlan, sys_id: int, tlog: Tlog | None, signing_key: byte
                offboard_rates: dict[str, float] | None = None,
                gcs_rates: dict[str, float] | None = None) -> list[Link]:
     links = [Link("offboard", open_udp(plan.offboard_local), ("127.0.0.1", plan.offboard_remote), sys_id,
-                  offboard_rates or OFFBOARD_RATES_HZ, 0, tlog, signing_key)]
+                  OFFBOARD_RATES_HZ if offboard_rates is None else offboard_rates, 0, tlog, signing_key)]
     if plan.gcs_remote is not None:
         links.append(Link("gcs", open_udp(plan.gcs_local), (plan.gcs_host, plan.gcs_remote), sys_id,
-                          gcs_rates or GCS_RATES_HZ, 1, tlog, signing_key))
+                          GCS_RATES_HZ if gcs_rates is None else gcs_rates, 1, tlog, signing_key))
     return links

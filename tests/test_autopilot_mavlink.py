@@ -65,7 +65,7 @@ def int_of(m):
 
 
 def test_heartbeat_and_telemetry_look_like_px4(autopilot):
-    ap = autopilot()
+    ap = autopilot("--rate", "offboard:SYSTEM_TIME=20", "--rate", "GPS_RAW_INT=0")
     conn, hb = link(ap)
     assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
     assert hb.custom_mode == PX4_HOLD and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -73,12 +73,19 @@ def test_heartbeat_and_telemetry_look_like_px4(autopilot):
     seen = {}
     names = ["ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT",
              "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "SYSTEM_TIME"]
-    deadline = time.monotonic() + 4
-    while time.monotonic() < deadline and len(seen) < len(names):
+    counts = dict.fromkeys(names, 0)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 2.5:
         m = conn.recv_match(blocking=True, timeout=0.1)
         if m is not None and m.get_type() in names:
             seen[m.get_type()] = m
-    assert set(seen) == set(names)
+            counts[m.get_type()] += 1
+    assert set(seen) == set(names) - {"GPS_RAW_INT"}  # --rate GPS_RAW_INT=0: off at start
+    assert counts["SYSTEM_TIME"] >= 40  # --rate offboard:SYSTEM_TIME=20 (default 1 Hz)
+    conn.mav.command_long_send(ap.sysid, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_GPS_RAW_INT,
+                               0, 0, 0, 0, 0, 0)  # the message comes first, then the ACK
+    assert wait_msg(conn, "GPS_RAW_INT", timeout=2).fix_type == M.GPS_FIX_TYPE_3D_FIX
+    assert wait_msg(conn, "COMMAND_ACK", timeout=2).result == M.MAV_RESULT_ACCEPTED
     # paper vehicle 1 starts at ENU (0.8, 0, -5) with yaw pi/6 (scenario): NED (0, 0.8, 5)
     lp = seen["LOCAL_POSITION_NED"]
     assert (lp.x, lp.y, lp.z) == pytest.approx((0.0, 0.8, 5.0), abs=1e-5)
