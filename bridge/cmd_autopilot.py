@@ -44,13 +44,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.set_defaults(lockstep=False)
 
 
-def build_core(scenario, label: int) -> Autopilot:
+def build_core(scenario, label: int, lockstep: bool = False) -> Autopilot:
     spec = scenario.vehicle(label)
     cfg = AutopilotConfig(params=spec.params, initial=spec.initial, gains=scenario.attitude,
                           diff=scenario.differentiator, inner_rate_hz=scenario.inner_rate_hz,
                           outer_rate_hz=scenario.outer_rate_hz,
                           thrust_full_scale_n=scenario.mavlink_thrust_full_scale_n(label),
-                          sys_id=label + 1, ground_z_enu_m=getattr(scenario, "ground_z_m", None))
+                          sys_id=label + 1, ground_z_enu_m=getattr(scenario, "ground_z_m", None),
+                          min_stream_s=0.0 if lockstep else 1.0)
     return Autopilot(cfg)
 
 
@@ -81,7 +82,7 @@ def serve(scenario_name: str, label: int, *, port_base: int | None = None, gcs: 
 
     offboard_rates, gcs_rates = parse_rates(list(rates))
     scenario = load_scenario(scenario_name)
-    core = build_core(scenario, label)
+    core = build_core(scenario, label, lockstep)
     key = load_signing_key(signing_key_file) if signing_key_file else None
     plan = PortPlan.for_vehicle(label, port_base, None if gcs == "off" else gcs)
     tlog = state = None

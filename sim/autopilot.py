@@ -18,6 +18,9 @@ Life cycle (DESIGN.md):
   engages offboard at once, with no hold transient: the first outer tick after arming
   applies the agent's setpoint, exactly as the reference simulator's step 0 does. The sim
   time of every engagement is recorded (``engaged_at_s`` is the first).
+- OFFBOARD (and arming in it) needs a setpoint stream: min_stream_setpoints setpoints, no
+  gap over COM_OF_LOSS_T, for min_stream_s of sim time (PX4 v1.14+: > 1 s). Lockstep uses
+  min_stream_s = 0, since its clock is frozen until engagement.
 - Offboard loss: no accepted setpoint for COM_OF_LOSS_T seconds of sim time -> failsafe:
   hold at once, then after COM_FAIL_ACT_T the COM_OBL_RC_ACT action (default land).
   Selecting a mode during the delay cancels the pending action, as PX4 lets a pilot do.
@@ -221,7 +224,8 @@ class AutopilotConfig:
     thrust_full_scale_n: float  # thrust in N of normalized thrust 1.0 (T_max)
     sys_id: int = 1
     ground_z_enu_m: float | None = None  # optional ground plane (None: no ground)
-    min_stream_setpoints: int = 10  # setpoints streamed before OFFBOARD is allowed
+    min_stream_setpoints: int = 10  # setpoints streamed before OFFBOARD is allowed ...
+    min_stream_s: float = 1.0  # ... for at least this long in sim time (PX4: > 1 s); lockstep: 0
     initial_mode: Mode = Mode.HOLD
 
     def __post_init__(self) -> None:
@@ -235,6 +239,8 @@ class AutopilotConfig:
             raise ValueError(f"thrust full scale must be positive, got {self.thrust_full_scale_n}")
         if self.min_stream_setpoints < 1:
             raise ValueError("min_stream_setpoints must be at least 1")
+        if not (self.min_stream_s >= 0.0 and math.isfinite(self.min_stream_s)):
+            raise ValueError(f"min_stream_s must be >= 0, got {self.min_stream_s}")
 
 
 @dataclass(frozen=True)
@@ -284,6 +290,7 @@ class Autopilot:
         self._sp_thrust_norm = 0.0
         self._sp_last_s = -math.inf
         self._stream_count = 0
+        self._stream_since_s = math.inf
         # hold/land references
         self._p_ref = np.array(c.initial.p_enu_m, dtype=float)
         self._yaw_ref = float(c.initial.att_rad[1])
@@ -334,6 +341,7 @@ class Autopilot:
     def stream_ok(self) -> bool:
         """Setpoints have streamed long enough and the latest is fresh (PX4's offboard signal)."""
         return (self._stream_count >= self.config.min_stream_setpoints
+                and self.t_s - self._stream_since_s >= self.config.min_stream_s - 1e-9
                 and self.t_s - self._sp_last_s <= self.params["COM_OF_LOSS_T"])
 
     def offer_attitude_setpoint(self, q_ned_frd=None, thrust_norm: float | None = None,
@@ -355,7 +363,10 @@ class Autopilot:
         self._sp = AttitudeTarget(att, thrust_n, ff)
         self._sp_q_ned_frd, self._sp_thrust_norm = q, tn
         gap = self.t_s - self._sp_last_s
-        self._stream_count = self._stream_count + 1 if gap <= self.params["COM_OF_LOSS_T"] else 1
+        if gap <= self.params["COM_OF_LOSS_T"]:
+            self._stream_count += 1
+        else:  # a new stream starts
+            self._stream_count, self._stream_since_s = 1, self.t_s
         self._sp_last_s = self.t_s
         self.accepted_setpoints += 1
         return None
@@ -412,8 +423,9 @@ class Autopilot:
         """Select a mode; None if done, else why refused (state unchanged)."""
         if mode is Mode.OFFBOARD and not self.stream_ok():
             why = ("offboard refused: no setpoint stream" if self._stream_count == 0 else
-                   f"offboard refused: {self._stream_count} setpoint(s) streamed, need "
-                   f"{self.config.min_stream_setpoints} within COM_OF_LOSS_T")
+                   f"offboard refused: stream of {self._stream_count} setpoint(s) over "
+                   f"{max(0.0, self.t_s - self._stream_since_s):.2f} s, need "
+                   f"{self.config.min_stream_setpoints} over {self.config.min_stream_s:g} s")
             self._event(why)
             return why
         self._cancel_failsafe()

@@ -74,17 +74,17 @@ def test_offboard_refused_without_stream_and_allowed_after():
     ap = make()
     assert ap.request_mode(Mode.OFFBOARD) is not None
     assert ap.mode is Mode.HOLD
-    stream(ap, 3)
-    assert ap.request_mode(Mode.OFFBOARD) is not None  # not yet "a while"
-    stream(ap, 10)
-    assert ap.request_mode(Mode.OFFBOARD) is None
+    stream(ap, 30)
+    assert ap.request_mode(Mode.OFFBOARD) is not None  # 30 setpoints, but only 0.3 s
+    stream(ap, 70)
+    assert ap.request_mode(Mode.OFFBOARD) is None  # 1 s of stream (PX4)
     assert ap.mode is Mode.OFFBOARD
 
 
 def test_offboard_while_disarmed_then_arm_engages_at_once_and_matches_a_bare_inner_loop():
     """Lockstep engagement: no hold transient, the plant follows the setpoints exactly."""
     init = VehicleState(p_enu_m=np.array([0.0, 0.0, -5.0]))
-    ap = make(initial=init)
+    ap = make(initial=init, min_stream_s=0.0)  # lockstep: the clock is frozen before engagement
     att_d = np.array([0.05, 0.0, -0.1])  # paper triple
     q = tuple(quaternion_ned_frd_from_euler(att_d))
     for _ in range(10):  # lockstep pre-engagement: sim time frozen, setpoints at t = 0
@@ -105,7 +105,7 @@ def test_offboard_while_disarmed_then_arm_engages_at_once_and_matches_a_bare_inn
 
 def test_arming_in_offboard_refused_when_stream_stale():
     ap = make()
-    stream(ap, 10)
+    stream(ap, 101)
     assert ap.request_mode(Mode.OFFBOARD) is None
     ap.step(100)  # 0.1 s, still fresh
     ap.step(1000)  # > COM_OF_LOSS_T: disarmed offboard falls back to hold
@@ -116,7 +116,7 @@ def test_arming_in_offboard_refused_when_stream_stale():
 
 def test_offboard_loss_goes_to_hold_after_loss_timeout_then_lands():
     ap = make()
-    stream(ap, 10)
+    stream(ap, 101)
     ap.request_mode(Mode.OFFBOARD)
     ap.arm()
     stream(ap, 20)
@@ -140,7 +140,7 @@ def test_failsafe_action_hold_stays_in_hold_and_new_timeout_is_honoured():
     ap = make()
     assert ap.params.set("COM_OBL_RC_ACT", 5) is None
     assert ap.params.set("COM_OF_LOSS_T", 0.2) is None
-    stream(ap, 10)
+    stream(ap, 101)
     ap.request_mode(Mode.OFFBOARD)
     ap.arm()
     t_last = ap.t_s - 0.01
@@ -186,7 +186,7 @@ def test_takeoff_climbs_then_holds():
 ])
 def test_bad_setpoints_are_rejected_counted_and_move_nothing(q, thrust, rates, reason):
     ap = make()
-    stream(ap, 10)
+    stream(ap, 101)
     ap.request_mode(Mode.OFFBOARD)
     ap.arm()
     if reason.startswith("thrust-only"):
