@@ -239,17 +239,23 @@ class Agent:
             initial = self.core.step(-1, 0.0, np.array(tel.p_enu_m), np.array(tel.v_enu_mps)).message
         else:
             initial = self.core.initial_message(0.0, tel.p_enu_m, tel.v_enu_mps)
-        engaged = False
-        while now() < 0.0:
+        # Until t = 0, and for at least stream_setpoints setpoints (PX4 enters OFFBOARD only
+        # once setpoints stream): publish the initial message, stream a level hover setpoint.
+        sent = 0
+        while now() < 0.0 or (self.link is not None and sent < self.opt.stream_setpoints):
             self._publish(initial)
             if self.link is not None:
-                self.link.poll(0.0)
+                while self.link.poll(0.0) is not None:
+                    pass
                 self.link.send_attitude_target(0, (0.0, tel.att_rad[1], 0.0), self.link_hover_norm())
-            time.sleep(min(0.02, max(-now(), 0.0)))
+                sent += 1
+            time.sleep(0.02 if now() < -0.02 or self.link is not None else max(-now(), 0.0))
         if self.link is not None:
+            hover = (0.0, tel.att_rad[1], 0.0)
+            self.link.keepalive = lambda: self.link.send_attitude_target(0, hover, self.link_hover_norm())
             self.link.set_offboard()
             self.link.arm()
-            engaged = True
+            self.link.keepalive = None
             log.info("agent %d: engaged in OFFBOARD at t = %.3f s (real time)", self.label, now())
         k = 0
         next_t = 0.0
@@ -283,7 +289,6 @@ class Agent:
                 progress(k, self.n_steps)
             k += 1
             next_t = k * self.dt
-        del engaged
 
     def link_hover_norm(self) -> float:
         return min(self.s.vehicle(self.label).params.weight_n / self.full_scale_n, 1.0)

@@ -99,16 +99,42 @@ def rotation_enu_flu_from_ned_frd(r_ned_frd: np.ndarray) -> np.ndarray:
     return ENU_TO_NED @ np.asarray(r_ned_frd, dtype=float) @ FLU_TO_FRD
 
 
+def _quaternion_zyx(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Quaternion (w >= 0) of Rz(yaw) Ry(pitch) Rx(roll), in closed form."""
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    q = np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                  cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+    return -q if q[0] < 0.0 else q
+
+
 def quaternion_ned_frd_from_euler(att_rad) -> np.ndarray:
-    """The wire quaternion (w, x, y, z), FRD to NED, of the paper's triple."""
-    return quaternion_from_rotation(rotation_ned_frd_from_enu_flu(rotation_from_euler(att_rad)))
+    """The wire quaternion (w, x, y, z), FRD to NED, of the paper's triple.
+
+    Closed form (it is on every setpoint and every telemetry message): the NED/FRD ZYX
+    triple of (theta, psi, phi) is (yaw pi/2 - psi, pitch -theta, roll phi), see the module
+    docstring; equal to quaternion_from_rotation(rotation_ned_frd_from_enu_flu(...)).
+    """
+    th, ps, ph = (float(a) for a in att_rad)
+    return _quaternion_zyx(math.pi / 2.0 - ps, -th, ph)
 
 
 def euler_from_quaternion_ned_frd(q_ned_frd, reference_att_rad=None) -> np.ndarray:
-    """The paper's triple of a wire quaternion, on the branch nearest reference_att_rad."""
-    r = rotation_enu_flu_from_ned_frd(rotation_from_quaternion(q_ned_frd))
-    att = euler_from_rotation(r)
-    return att if reference_att_rad is None else nearest_euler(att, reference_att_rad)
+    """The paper's triple of a wire quaternion, on the branch nearest reference_att_rad
+    (theta in [-pi/2, pi/2] without one). Raises ValueError on a zero or non-finite q."""
+    w, x, y, z = (float(c) for c in q_ned_frd) if len(q_ned_frd) == 4 else (math.nan,) * 4
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n):
+        raise ValueError(f"quaternion must be 4 finite numbers, got {[w, x, y, z]}")
+    if n < 1e-6:
+        raise ValueError("quaternion has zero norm")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    att = (-pitch, wrap_pi(math.pi / 2.0 - yaw), roll)
+    return np.array(att) if reference_att_rad is None else nearest_euler(att, reference_att_rad)
 
 
 def nearest_euler(att_rad, reference_att_rad) -> np.ndarray:
@@ -118,15 +144,13 @@ def nearest_euler(att_rad, reference_att_rad) -> np.ndarray:
     each defined up to 2 pi per angle. Setpoints past 90 degrees of pitch (the ideal profile
     may ask for them) stay continuous only if the branch follows the previous value.
     """
-    ref = np.asarray(reference_att_rad, dtype=float)
+    r0, r1, r2 = (float(a) for a in reference_att_rad)
     th, ps, ph = (float(a) for a in att_rad)
-    best, best_d = None, math.inf
-    for cand in ((th, ps, ph), (math.pi - th, ps + math.pi, ph + math.pi)):
-        c = np.array([ref[k] + wrap_pi(cand[k] - ref[k]) for k in range(3)])
-        d = float(np.sum((c - ref) ** 2))
-        if d < best_d:
-            best, best_d = c, d
-    return best
+    a = (r0 + wrap_pi(th - r0), r1 + wrap_pi(ps - r1), r2 + wrap_pi(ph - r2))
+    b = (r0 + wrap_pi(math.pi - th - r0), r1 + wrap_pi(ps + math.pi - r1), r2 + wrap_pi(ph + math.pi - r2))
+    da = (a[0] - r0) ** 2 + (a[1] - r1) ** 2 + (a[2] - r2) ** 2
+    db = (b[0] - r0) ** 2 + (b[1] - r1) ** 2 + (b[2] - r2) ** 2
+    return np.array(a if da <= db else b)
 
 
 def euler_ned_from_paper(att_rad) -> tuple[float, float, float]:

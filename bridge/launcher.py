@@ -164,7 +164,7 @@ class Swarm:
         for child in agents:
             self._await_line(child, "READY", self.ready_timeout_s)
 
-    def go(self, delay_s: float = 1.0) -> float:
+    def go(self, delay_s: float = 2.0) -> float:
         epoch = time.time() + delay_s
         for child in self.agents():
             child.proc.stdin.write(f"GO {epoch!r}\n")

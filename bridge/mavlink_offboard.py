@@ -52,6 +52,7 @@ class OffboardLink:
         self.telemetry: Telemetry | None = None
         self.heartbeat = None
         self.statustext: list[str] = []
+        self.keepalive = None  # called while waiting for a command's ack (see command())
 
     def open(self) -> "OffboardLink":
         self.conn = mavutil.mavlink_connection(f"udpin:{self.host}:{self.port}", source_system=self.sysid,
@@ -127,13 +128,20 @@ class OffboardLink:
                                                [float(c) for c in q], 0.0, 0.0, 0.0, float(thrust_norm))
 
     def command(self, command: int, params: tuple = (), timeout_s: float = 1.0, retries: int = 3) -> None:
-        """COMMAND_LONG with retries; raises LinkError unless acknowledged as accepted."""
+        """COMMAND_LONG with retries; raises LinkError unless acknowledged as accepted.
+
+        While it waits, ``keepalive`` (if set) is called every 20 ms: in real time an offboard
+        program must keep its setpoints streaming across mode changes, as with PX4."""
         p = list(params) + [0.0] * (7 - len(params))
         for attempt in range(retries):
             self.conn.mav.command_long_send(self.sysid, 1, command, attempt, *p)
             deadline = time.monotonic() + timeout_s
+            next_keepalive = 0.0
             while time.monotonic() < deadline:
-                msg = self.poll(deadline - time.monotonic())
+                if self.keepalive is not None and time.monotonic() >= next_keepalive:
+                    self.keepalive()
+                    next_keepalive = time.monotonic() + 0.02
+                msg = self.poll(min(deadline - time.monotonic(), 0.02))
                 if msg is not None and msg.get_type() == "COMMAND_ACK" and msg.command == command:
                     if msg.result == mavlink.MAV_RESULT_ACCEPTED:
                         return

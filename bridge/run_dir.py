@@ -28,6 +28,8 @@ def read_series(path: Path) -> dict[str, np.ndarray]:
     missing = [c for c in CSV_COLUMNS if c not in (data.dtype.names or ())]
     if missing:
         raise ValueError(f"{path}: not an agent series (missing columns {missing})")
+    if data.size == 0 or data.shape == ():
+        raise ValueError(f"{path}: the agent logged no step")
     return {c: data[c] for c in CSV_COLUMNS}
 
 
