@@ -428,3 +428,12 @@ def test_lockstep_gcs_link_setpoints_never_drive_the_clock(autopilot):
     # and commands from the GCS still work at any time
     assert command(gcs, ap.sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
     assert wait_msg(gcs, "SYSTEM_TIME", timeout=3).time_boot_ms == 0
+
+
+def test_formation_cli_has_the_autopilot_subcommand():
+    out = subprocess.run([sys.executable, "-m", "bridge.cli", "autopilot", "--help"], capture_output=True,
+                         text=True, timeout=60, cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert out.returncode == 0, out.stderr
+    for flag in ("--scenario", "--vehicle", "--port-base", "--gcs", "--realtime", "--lockstep", "--signing-key",
+                 "--log-dir"):
+        assert flag in out.stdout
