@@ -410,6 +410,9 @@ def test_command_int_sets_mode_and_sigint_stops_gracefully_with_tlog(autopilot):
     assert ack.result == M.MAV_RESULT_ACCEPTED
     assert ack.target_system == 255 and ack.target_component == 190  # addressed to the requester
     assert wait_msg(conn, "HEARTBEAT").custom_mode == 1 << 16
+    assert command(conn, ap.sysid, M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_TEMPORARILY_REJECTED  # disarmed
+    assert command(conn, ap.sysid, M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
+    assert wait_msg(conn, "HEARTBEAT").custom_mode == PX4_LAND
     ap.proc.send_signal(signal.SIGINT)
     assert ap.proc.wait(timeout=10) == 0
     out = subprocess.run([os.path.join(os.path.dirname(sys.executable), "mavlogdump.py"), "--types", "COMMAND_ACK",
