@@ -135,7 +135,8 @@ def main(argv=None) -> int:
     p.add_argument("--max", type=int, default=32, help="largest swarm to try")
     p.add_argument("--scenario", default="paper")
     a = p.parse_args(argv)
-    print(f"cores: {os.cpu_count()}")
+    print(f"cores: {os.cpu_count()}, load average before start: {os.getloadavg()[0]:.2f} "
+          "(other work on the machine lowers the real-time count)")
     core = bench_core(a.scenario)
     print(f"core only (Autopilot.step, armed hold, 1 kHz): {core * 1000:.1f} ms CPU per simulated second")
     steps_per_s, speed = bench_lockstep(a.scenario)
