@@ -35,6 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="actuator profile (default realistic: MAVLink's normalized thrust cannot carry the ideal one)")
     p.add_argument("--out", metavar="DIR", help="run directory (default runs/<scenario>-<time>)")
     p.add_argument("--port-base", type=int, default=None, help="shift every port; 0 = free ports")
+    p.add_argument("--gcs", default="default", metavar="HOST:PORT",
+                   help="where the autopilots send ground-station traffic (default 127.0.0.1:14550 + port base)")
     p.add_argument("--no-gcs", action="store_true", help="no ground-station link")
     p.add_argument("--plot", action="store_true", help="write the figures into the run directory")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
@@ -85,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     ref = str(Path(args.scenario).resolve()) if Path(args.scenario).exists() else args.scenario
     out = Path(args.out or f"runs/{s.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     swarm = Swarm(ref, s, lockstep=args.lockstep, out_dir=out, overrides=overrides, port_base=args.port_base,
-                  gcs=None if args.no_gcs else "default")
+                  gcs=None if args.no_gcs else args.gcs)
     interrupted = {"flag": False}
 
     def on_sigint(_sig, _frame):
@@ -101,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         swarm.start()
         n_proc = len(swarm.children)
         print(f"swarm up: {n_proc} processes (PIDs {' '.join(map(str, swarm.pids()))}), run directory {out}", file=err)
-        if swarm.gcs_port is not None:
+        if swarm.gcs_port is not None and args.gcs == "default":
             print(f"ground station: QGroundControl or `mavproxy.py --master=udpin:127.0.0.1:{swarm.gcs_port}` "
                   f"(MAVSDK: udpin://0.0.0.0:{swarm.gcs_port}); system ids "
                   f"{', '.join(str(k + 1) for k in s.labels if not (k == 0 and s.leader_kind == 'virtual'))}", file=err)

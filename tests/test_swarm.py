@@ -1,0 +1,163 @@
+"""The swarm as real processes: autopilots and agents over UDP MAVLink and Zenoh (free ports,
+127.0.0.1 only), started by `formation run`; every PID is checked gone afterwards."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bridge.cmd_simulate import simulate
+
+FORMATION = [sys.executable, "-m", "bridge.cli"]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is not a process left behind
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _run(args, timeout=240):
+    return subprocess.run(FORMATION + ["run", "paper", "--port-base", "0", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _assert_no_child_left(run_dir: Path) -> None:
+    pids = json.loads((run_dir / "run.json").read_text())["pids"]
+    assert len(pids) == 7  # 3 autopilots, 4 agents (the virtual leader has no vehicle)
+    deadline = time.monotonic() + 5
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [p for p in pids if _alive(p)]
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lockstep")
+    proc = _run(["--lockstep", "--duration", "2", "--out", str(out), "--json", "--no-gcs"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, json.loads(proc.stdout)
+
+
+def test_lockstep_run_reproduces_the_reference_simulator(lockstep_run):
+    out, summary = lockstep_run
+    assert summary["max_deviation_from_reference_m"] < 1e-3
+    _, ref = simulate("paper", profile="realistic", duration_s=2.0, with_bounds=False)
+    step = 1.0 / 250.0
+    for label, vals in ref["observer_settling_s"].items():
+        for a, b in zip(vals, summary["observer_settling_s"][label]):
+            assert abs(a - b) <= step + 1e-9, (label, a, b)
+    for label, vals in ref["formation_settling_s"].items():
+        for a, b in zip(vals, summary["formation_settling_s"][label]):
+            assert (a is None and b is None) or abs(a - b) <= step + 1e-9, (label, a, b)
+
+
+def test_lockstep_run_writes_a_complete_run_directory_and_leaves_no_process(lockstep_run):
+    out, summary = lockstep_run
+    for name in ["run.json", "summary.json"] + [f"agent{k}.csv" for k in range(4)] + \
+            [f"vehicle{k}.tlog" for k in (1, 2, 3)] + [f"agent{k}.stderr" for k in range(4)]:
+        assert (out / name).stat().st_size > 0, name
+    from pymavlink import mavutil
+    log = mavutil.mavlink_connection(str(out / "vehicle1.tlog"))
+    types = set()
+    while (m := log.recv_match()) is not None:
+        types.add(m.get_type())
+    assert {"HEARTBEAT", "SET_ATTITUDE_TARGET", "LOCAL_POSITION_NED"} <= types
+    _assert_no_child_left(out)
+    again = subprocess.run(FORMATION + ["report", str(out), "--json"], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout)["observer_settling_s"] == summary["observer_settling_s"]
+
+
+def test_ctrl_c_mid_run_stops_every_process_and_keeps_the_run_directory(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(FORMATION + ["run", "paper", "--lockstep", "--port-base", "0", "--no-gcs", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            csv = out / "agent3.csv"
+            if csv.exists() and csv.read_text().count("\n") > 100:
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("the swarm did not start stepping")
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-2000:]
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["exit"] == "interrupted"
+    _assert_no_child_left(out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert 0.4 < summary["sim_s"] < 20.0
+    for k in range(4):
+        lines = (out / f"agent{k}.csv").read_text().splitlines()
+        assert len(lines) > 100 and lines[-1].count(",") == lines[0].count(",")  # no torn last row
+
+
+def test_a_ground_station_on_the_gcs_port_sees_every_vehicle(tmp_path):
+    from pymavlink import mavutil
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255)
+    port = gcs.port.getsockname()[1]
+    proc = subprocess.Popen(FORMATION + ["run", "paper", "--realtime", "--duration", "3", "--port-base", "0",
+                                         "--gcs", f"127.0.0.1:{port}", "--out", str(tmp_path / "run")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = {}
+    try:
+        deadline = time.monotonic() + 60
+        while len(seen) < 3 and time.monotonic() < deadline:
+            m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+            if m is not None:
+                seen[m.get_srcSystem()] = m
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        gcs.close()
+    assert set(seen) == {2, 3, 4}
+    assert all(m.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4 for m in seen.values())
+    assert proc.returncode == 0, err[-2000:]
+    _assert_no_child_left(tmp_path / "run")
+
+
+def test_a_broken_scenario_is_refused_before_anything_starts(tmp_path):
+    from importlib import resources
+    bad = tmp_path / "bad.toml"
+    bad.write_text(resources.files("scenarios").joinpath("paper.toml").read_text()
+                   .replace("position_m = [0.8, 0.0, -5.0]", "position_m = [0.8, 0.0]"))
+    proc = subprocess.run(FORMATION + ["run", str(bad), "--out", str(tmp_path / "run")], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "followers[0].position_m" in proc.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_port_in_use_gets_a_clear_error(tmp_path):
+    blocker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    blocker.bind(("127.0.0.1", 0))
+    base = blocker.getsockname()[1] - 14541  # vehicle 1's offboard API port = 14541 + base
+    try:
+        if base <= 0:
+            pytest.skip("the free port found is below 14541")
+        proc = subprocess.run(FORMATION + ["run", "paper", "--port-base", str(base), "--out", str(tmp_path / "run")],
+                              capture_output=True, text=True, timeout=60)
+    finally:
+        blocker.close()
+    assert proc.returncode == 1
+    assert f"udp port {base + 14541} (vehicle 1 offboard API) is already in use" in proc.stderr
