@@ -114,6 +114,9 @@ class Agent:
         self.step = -1
         self.stop_requested = False
         self._last_published: EstimateMessage | None = None
+        # (step, sim t, wall monotonic, oldest neighbour message age in sim s at use), per step
+        self.timing: list[tuple[int, float, float, float]] = []
+        self._timing_path = options.out_dir / f"agent{label}_timing.csv" if options.out_dir else None
 
     # -- helpers ---------------------------------------------------------------------------
     def _publish(self, msg: EstimateMessage) -> None:
@@ -153,6 +156,8 @@ class Agent:
         self.link.send_attitude_target(t_ms, out.att_d_rad, min(max(norm, 0.0), 1.0))
 
     def _compute(self, k: int, t: float, tel, inbox) -> OuterOutput:
+        age = max((t - m.t_s for m in inbox.values()), default=0.0)
+        self.timing.append((k, t, time.monotonic(), age))
         p, v, yaw = np.array(tel.p_enu_m), np.array(tel.v_enu_mps), tel.att_rad[1]
         if self.label == 0:
             return self.core.step(k, t, p, v, yaw)
@@ -211,6 +216,7 @@ class Agent:
             if k > 0:
                 self._pace_leader(k)
             msg = self.core.message(k, t)
+            self.timing.append((k, t, time.monotonic(), 0.0))
             self.series.row(k, t, msg.p_m, msg.v_mps, (0.0, 0.0, 0.0), None)
             self._publish(msg)
             self.step = k
@@ -271,6 +277,7 @@ class Agent:
             t = now()
             if self.link is None:
                 msg = self.core.message(k, t)
+                self.timing.append((k, t, time.monotonic(), 0.0))
                 self.series.row(k, t, msg.p_m, msg.v_mps, (0.0, 0.0, 0.0), None)
                 self._publish(msg)
             else:
@@ -295,3 +302,8 @@ class Agent:
 
     def close(self) -> None:
         self.series.close()
+        if self._timing_path is not None and self.timing:
+            with open(self._timing_path, "w") as f:
+                f.write("step,t_s,wall_s,neighbour_age_s\n")
+                for row in self.timing:
+                    f.write(",".join(repr(x) for x in row) + "\n")

@@ -27,3 +27,30 @@ def generated_scenario(n_followers: int, rng: np.random.Generator, base: Scenari
         followers.append(FollowerSpec(i, params, initial, offset, est0, np.zeros(3)))
     graph = connected_topology(n_followers, rng)
     return dataclasses.replace(base, name=f"generated-{n_followers}", followers=tuple(followers), graph=graph)
+
+
+def _vec(v) -> str:
+    return "[" + ", ".join(repr(float(c)) for c in v) + "]"
+
+
+def scenario_toml(s: Scenario) -> str:
+    """A scenario file for a generated scenario: paper.toml's settings with s's followers and graph
+    (the processes of `formation run` load their scenario from a file)."""
+    from importlib import resources
+    text = resources.files("scenarios").joinpath("paper.toml").read_text()
+    head = text[: text.index("[[followers]]")]
+    lines = []
+    for line in head.splitlines():
+        if line.startswith("edges = "):
+            line = "edges = [" + ", ".join(f"[{j}, {i}]" for j, i in s.graph.edges) + "]"
+        elif line.startswith("name = "):
+            line = f'name = "{s.name}"'
+        elif line.startswith("swarm_id = "):
+            line = f'swarm_id = "{s.name}"'
+        lines.append(line)
+    out = "\n".join(lines) + "\n"
+    for f in s.followers:
+        out += (f"[[followers]]\nlabel = {f.label}\noffset_m = {_vec(f.offset_m)}\nposition_m = {_vec(f.initial.p_enu_m)}\n"
+                f"velocity_mps = {_vec(f.initial.v_enu_mps)}\nattitude_rad = {_vec(f.initial.att_rad)}\n"
+                f"observer_position_m = {_vec(f.observer_p0_m)}\nobserver_velocity_mps = {_vec(f.observer_v0_mps)}\n\n")
+    return out

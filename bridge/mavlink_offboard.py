@@ -49,6 +49,7 @@ class OffboardLink:
         self.host = host
         self.conn = None
         self._pos = None  # last LOCAL_POSITION_NED
+        self._pos_by_stamp: dict[int, object] = {}
         self.telemetry: Telemetry | None = None
         self.heartbeat = None
         self.statustext: list[str] = []
@@ -79,9 +80,15 @@ class OffboardLink:
             self.heartbeat = msg
         elif t == "LOCAL_POSITION_NED":
             self._pos = msg
+            self._pos_by_stamp[msg.time_boot_ms] = msg
+            if len(self._pos_by_stamp) > 8:
+                self._pos_by_stamp.pop(next(iter(self._pos_by_stamp)))
         elif t == "ATTITUDE_QUATERNION" and self._pos is not None:
-            p = vector_enu_from_ned((self._pos.x, self._pos.y, self._pos.z))
-            v = vector_enu_from_ned((self._pos.vx, self._pos.vy, self._pos.vz))
+            # Pair with the position of the same stamp (the lockstep reply sends both); in real
+            # time, with the latest one if the streams are not aligned.
+            pos = self._pos_by_stamp.get(msg.time_boot_ms, self._pos)
+            p = vector_enu_from_ned((pos.x, pos.y, pos.z))
+            v = vector_enu_from_ned((pos.vx, pos.vy, pos.vz))
             att = euler_from_quaternion_ned_frd((msg.q1, msg.q2, msg.q3, msg.q4))
             self.telemetry = Telemetry(msg.time_boot_ms, tuple(p), tuple(v), tuple(att))
         elif t == "STATUSTEXT":

@@ -75,6 +75,7 @@ class Scenario:
     profile_name: str
     tolerance_m: float
     tolerance_rad: float
+    ground_z_m: float | None = None  # optional ground plane (ENU z): vehicles rest and land on it
 
     @property
     def profile(self) -> ActuatorProfile:
@@ -234,6 +235,7 @@ def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
     description = root.string("description", "")
     duration_s = root.number("duration_s", positive=True)
     swarm_id = root.string("swarm_id", name)
+    ground_z_m = root.number("ground_z_m") if root.has("ground_z_m") else None
     if not swarm_id or any(c in swarm_id for c in "/*?$# "):
         raise ScenarioError(f"swarm_id must be a non-empty Zenoh key chunk (no / * ? $ # or spaces), got {swarm_id!r}")
 
@@ -343,7 +345,7 @@ def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
     root.done()
     return Scenario(name, description, duration_s, swarm_id, inner_hz, outer_hz, origin, leader_kind,
                     trajectory, leader, tuple(followers), graph, observer, predict, position, attitude,
-                    yaw_d, diff, profiles, profile_name, tol_m, tol_rad)
+                    yaw_d, diff, profiles, profile_name, tol_m, tol_rad, ground_z_m)
 
 
 def builtin_names() -> list[str]:
