@@ -38,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.set_defaults(lockstep=False)
     p.add_argument("--profile", default=None, help="actuator profile (default: realistic; ideal cannot fly over MAVLink)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--leader", choices=("virtual", "vehicle"), default=None, help="override the scenario's leader kind")
     p.add_argument("--out", default=None, help="directory for agent<K>.csv")
     p.add_argument("--swarm", default=None, help="Zenoh swarm id (default: the scenario's)")
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
@@ -73,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     label = args.vehicle
     try:
-        s = load_scenario(args.scenario).with_overrides(profile=args.profile or "realistic", duration_s=args.duration)
+        s = load_scenario(args.scenario).with_overrides(profile=args.profile or "realistic", duration_s=args.duration,
+                                                        leader_kind=args.leader)
         s.vehicle(label)
     except ScenarioError as exc:
         print(f"formation agent: {exc}", file=sys.stderr)

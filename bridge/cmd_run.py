@@ -33,6 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
     p.add_argument("--profile", default="realistic",
                    help="actuator profile (default realistic: MAVLink's normalized thrust cannot carry the ideal one)")
+    p.add_argument("--leader", choices=("virtual", "vehicle"), help="the leader: the trajectory alone, or flown on a vehicle")
     p.add_argument("--out", metavar="DIR", help="run directory (default runs/<scenario>-<time>)")
     p.add_argument("--port-base", type=int, default=None, help="shift every port; 0 = free ports")
     p.add_argument("--gcs", default="default", metavar="HOST:PORT",
@@ -76,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
         overrides = {"profile": args.profile}
         if args.duration is not None:
             overrides["duration_s"] = args.duration
+        if args.leader is not None:
+            overrides["leader_kind"] = args.leader
         s = scenario.with_overrides(**overrides)
     except ScenarioError as exc:
         print(f"formation run: {exc}", file=sys.stderr)

@@ -16,6 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="built-in name (e.g. paper) or a TOML file")
     p.add_argument("--profile", help="actuator profile: ideal or realistic (default: the scenario's)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
+    p.add_argument("--leader", choices=("virtual", "vehicle"), help="the leader: the trajectory alone, or flown on a vehicle")
     p.add_argument("--outer-rate", type=float, metavar="HZ", help="override time.outer_rate_hz")
     p.add_argument("--inner-rate", type=float, metavar="HZ", help="override time.inner_rate_hz")
     p.add_argument("--plot", metavar="DIR", help="write PNGs of Figs. 3-6, thrust and tilt to DIR")
@@ -25,9 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def simulate(scenario_name: str, profile: str | None = None, duration_s: float | None = None,
              outer_rate_hz: float | None = None, inner_rate_hz: float | None = None, progress=None,
-             with_bounds: bool = True):
+             with_bounds: bool = True, leader_kind: str | None = None):
     """Run the reference simulator; returns (record, summary dict)."""
-    s = load_scenario(scenario_name).with_overrides(profile=profile, duration_s=duration_s,
+    s = load_scenario(scenario_name).with_overrides(profile=profile, duration_s=duration_s, leader_kind=leader_kind,
                                                     outer_rate_hz=outer_rate_hz, inner_rate_hz=inner_rate_hz)
     record = ReferenceSimulator(s).run(progress=progress)
     return record, summarize(record, record.wall_s, np.random.default_rng(0), with_bounds=with_bounds)
@@ -52,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     progress = _progress_bar(sys.stderr) if sys.stderr.isatty() and not args.json else None
     try:
         record, summary = simulate(args.scenario, args.profile, args.duration, args.outer_rate, args.inner_rate,
-                                   progress, not args.no_bounds)
+                                   progress, not args.no_bounds, args.leader)
     except ScenarioError as exc:
         print(f"formation simulate: {exc}", file=sys.stderr)
         return 2

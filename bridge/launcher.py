@@ -153,7 +153,7 @@ class Swarm:
             cfg = mesh[i]
             argv = ["agent", "--scenario", self.ref, "--vehicle", str(k), mode, "--out", str(self.out), "--go-stdin"]
             for name, value in self.overrides.items():
-                argv += [{"profile": "--profile", "duration_s": "--duration"}[name], str(value)]
+                argv += [{"profile": "--profile", "duration_s": "--duration", "leader_kind": "--leader"}[name], str(value)]
             if k in offboard_ports:
                 argv += ["--mavlink-port", str(offboard_ports[k])]
             for ep in cfg.listen:

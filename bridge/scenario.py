@@ -115,7 +115,7 @@ class Scenario:
 
     def with_overrides(self, *, profile: str | None = None, duration_s: float | None = None,
                        outer_rate_hz: float | None = None, inner_rate_hz: float | None = None,
-                       predict_neighbours: bool | None = None) -> "Scenario":
+                       predict_neighbours: bool | None = None, leader_kind: str | None = None) -> "Scenario":
         changes: dict = {}
         if profile is not None:
             if profile not in self.profiles:
@@ -129,6 +129,10 @@ class Scenario:
             changes["outer_rate_hz"] = float(outer_rate_hz)
         if inner_rate_hz is not None:
             changes["inner_rate_hz"] = float(inner_rate_hz)
+        if leader_kind is not None:
+            if leader_kind not in ("virtual", "vehicle"):
+                raise ScenarioError(f"leader must be virtual or vehicle, got {leader_kind!r}")
+            changes["leader_kind"] = leader_kind
         if predict_neighbours is not None:
             changes["predict_neighbours"] = bool(predict_neighbours)
         out = dataclasses.replace(self, **changes)

@@ -161,3 +161,14 @@ def test_a_port_in_use_gets_a_clear_error(tmp_path):
         blocker.close()
     assert proc.returncode == 1
     assert f"udp port {base + 14541} (vehicle 1 offboard API) is already in use" in proc.stderr
+
+
+def test_a_leader_flown_on_its_own_autopilot_reproduces_the_reference(tmp_path):
+    out = tmp_path / "run"
+    proc = _run(["--lockstep", "--leader", "vehicle", "--duration", "1", "--no-gcs", "--out", str(out), "--json"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout)
+    assert summary["max_deviation_from_reference_m"] < 1e-3
+    pids = json.loads((out / "run.json").read_text())["pids"]
+    assert len(pids) == 8 and not [p for p in pids if _alive(p)]
+    assert (out / "vehicle0.tlog").stat().st_size > 0
