@@ -49,6 +49,7 @@ class AgentOptions:
     out_dir: Path | None = None
     epoch_unix_s: float | None = None  # real time: the swarm's t = 0
     link_timeout_s: float = 10.0  # wall-clock watchdog for a hung autopilot or neighbour
+    neighbour_timeout_s: float = 0.5  # real time: a neighbour silent this long (sim time) is reported lost
     stream_setpoints: int = 20  # before OFFBOARD, as PX4 requires a stream
 
 
@@ -114,6 +115,7 @@ class Agent:
         self.step = -1
         self.stop_requested = False
         self._last_published: EstimateMessage | None = None
+        self.silent: set[int] = set()  # neighbours past neighbour_timeout_s (real time)
         # (step, sim t, wall monotonic, oldest neighbour message age in sim s at use), per step
         self.timing: list[tuple[int, float, float, float]] = []
         self._timing_path = options.out_dir / f"agent{label}_timing.csv" if options.out_dir else None
@@ -145,8 +147,20 @@ class Agent:
             raise AgentError(f"agent {self.label}: the step-{step} message of neighbour(s) {missing} is no longer held")
         return inbox
 
-    def _latest_inbox(self) -> dict[int, EstimateMessage]:
-        return {j: self.feed.latest(j) for j in self.neighbours}
+    def _latest_inbox(self, t: float) -> dict[int, EstimateMessage]:
+        """Real time: each neighbour's newest message. One silent for neighbour_timeout_s of sim
+        time is reported (once) and its last message is still used, brought forward."""
+        inbox = {j: self.feed.latest(j) for j in self.neighbours}
+        for j, m in inbox.items():
+            silent = m is not None and t - m.t_s > self.opt.neighbour_timeout_s
+            if silent and j not in self.silent:
+                self.silent.add(j)
+                log.warning("agent %d: neighbour %d silent for %.2f s of sim time; holding its last estimate",
+                            self.label, j, t - m.t_s)
+            elif not silent and j in self.silent:
+                self.silent.discard(j)
+                log.info("agent %d: neighbour %d is back", self.label, j)
+        return inbox
 
     def _setpoint(self, t_ms: int, out: OuterOutput) -> None:
         norm = out.thrust_n / self.full_scale_n
@@ -284,7 +298,7 @@ class Agent:
                 while self.link.poll(0.0) is not None:
                     pass
                 tel = self.link.telemetry
-                inbox = self._latest_inbox() if self.label != 0 else {}
+                inbox = self._latest_inbox(t) if self.label != 0 else {}
                 if any(m is None for m in inbox.values()):
                     raise AgentError(f"agent {self.label}: no message yet from some neighbour")
                 out = self._compute(k, t, tel, inbox)

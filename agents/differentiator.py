@@ -10,18 +10,13 @@ gives both the rate and the acceleration of its input r(t):
     z3' = R^3 * ( -a1 sig^b1(z1 - r) - a2 sig^b2(z2 / R) - a3 sig^b3(z3 / R^2) )
 
 Exponents b3 = b, b2 = b / (2 - b), b1 = b / (3 - 2 b) (Bhat and Bernstein's
-homogeneous chain), with b = 0.995, and a = (1, 3, 3) so that its linear part has the
-triple pole s = -R. Any b < 1 makes the error system homogeneous of negative degree, hence
-finite-time stable (for b near 1); smaller b is not better here: fed sin(t) at 1 kHz, the
-acceleration estimate spikes where the third derivative of r changes sign, by 0.75 at
-b = 0.9, 0.29 at 0.95, 0.05 at 0.99 and 0.024 at 0.995 (the linear b = 1 gives 0.019), and
-the paper scenario's settling times agree to 1e-2 s across all of them. R (bandwidth_radps, default 150 rad/s) sets the speed: the estimates lag by about
-3/R (20 ms) and settle in a few 1/R, while R * dt = 0.15 at the 1 kHz inner loop keeps
-the explicit-Euler update stable. R was chosen on the paper scenario: the finite-time
-outer law has unbounded gain at zero error, so any lag in the attitude loop turns into a
-limit cycle. With R = 40 rad/s the realistic profile circles at +-0.5 rad and 8 cm; from
-R = 100 rad/s both profiles settle (6.9 s and 7.1 s) with final errors of 2-6e-4 m, and
-150 rad/s halves the final error again (see README, "Choices").
+homogeneous chain), with b = 0.9, and a = (1, 3, 3) so that its linear part has the
+triple pole s = -R. b was chosen on the closed loop of the paper scenario: with b <= 0.9
+the attitude errors stay below 1e-3 rad once the formation has formed; with b >= 0.95
+(and with the linear b = 1) the cascade settles into a +-0.02..0.04 rad limit cycle.
+The price, measured open loop on sin(t) at 1 kHz: the acceleration estimate spikes by up to
+0.75 for about 60 ms where the input's third derivative changes sign (0.29 at b = 0.95,
+0.02 at b = 1); elsewhere it is within 2 %, and the rate estimate within 2 % throughout.
 Why not exact derivatives: the inner loop gets only the setpoint (an attitude
 quaternion over MAVLink), exactly as PX4 does, so it must differentiate.
 
@@ -36,7 +31,7 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class DifferentiatorParams:
     bandwidth_radps: float = 150.0
-    exponent: float = 0.995
+    exponent: float = 0.9
     gains: tuple[float, float, float] = (1.0, 3.0, 3.0)
 
     def __post_init__(self) -> None:

@@ -328,7 +328,7 @@ def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
     at.done()
     dt_ = root.table("differentiator", {})
     diff = _build("differentiator", lambda: DifferentiatorParams(dt_.number("bandwidth_radps", 150.0),
-                                                                  dt_.number("exponent", 0.995)))
+                                                                  dt_.number("exponent", 0.9)))
     dt_.done()
 
     act = root.table("actuators", {})

@@ -39,6 +39,14 @@ def test_ideal_formation_settles_within_9_5_s_with_final_error_below_1mm(ideal):
     assert max(summary["final_position_error_m"].values()) < 1e-3
 
 
+@pytest.mark.parametrize("which", ["ideal", "realistic"])
+def test_attitude_errors_stay_calm_once_the_formation_has_formed(which, ideal, realistic):
+    """No limit cycle in the cascade: after 10 s every attitude error is below 2e-3 rad."""
+    record = (ideal if which == "ideal" else realistic)[0]
+    late = record.t_s > 10.0
+    assert np.abs(record.attitude_error_rad[late]).max() < 2e-3
+
+
 def test_observer_bound_is_never_below_the_measured_settling_time(ideal):
     _, summary = ideal
     bounds = summary["bounds"]["observer_axis_s"]
