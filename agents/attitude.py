@@ -59,18 +59,34 @@ class AttitudeController:
         self.target = [float(a) for a in att_d_rad]
         self.rate_ff = None if rate_ff_radps is None else [float(w) for w in rate_ff_radps]
 
+    @property
+    def differentiator(self) -> FiniteTimeDifferentiator:
+        """The differentiator of the desired triple (its state z1, z2, z3 is live)."""
+        return self._diff
+
+    @property
+    def constants(self) -> tuple[float, ...]:
+        """(k3, k4, alpha3, alpha4, c_theta, c_psi, c_phi, J_theta, J_psi, J_phi), as ``moments`` uses them."""
+        return (self._k3, self._k4, self._a3, self._a4) + self._damping + self._inertia
+
     def moments(self, att_rad, att_rate_radps, h: float) -> tuple[float, float, float]:
-        """(M_theta, M_psi, M_phi) in N m for the current state; advances the differentiator by h."""
+        """(M_theta, M_psi, M_phi) in N m for the current state; advances the differentiator by h.
+
+        Per channel, with sig^a(x) = |x|^a sign(x) spelled out as in the differentiator
+        (bit for bit the copysign form); ``InnerLoop.advance`` inlines the same arithmetic.
+        """
         rate_d, accel_d = self._diff.update(self.target, h)
         if self.rate_ff is not None:
             rate_d = self.rate_ff
         k3, k4, a3, a4 = self._k3, self._k4, self._a3, self._a4
         cs, pi, tau = math.copysign, math.pi, 2.0 * math.pi
+        target, damping, inertia = self.target, self._damping, self._inertia
         out = []
         for c in range(3):
-            e = (self.target[c] - att_rad[c] + pi) % tau - pi  # (39), wrapped
+            e = (target[c] - att_rad[c] + pi) % tau - pi  # (39), wrapped
             de = rate_d[c] - att_rate_radps[c]
-            torque = (k3 * cs(abs(e) ** a3, e) + k4 * cs(abs(de) ** a4, de)
-                      + accel_d[c] + self._damping[c] * att_rate_radps[c])  # (36)-(38)
-            out.append(self._inertia[c] * torque)  # M = J tau, (35)
+            torque = (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
+                      + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
+                      + accel_d[c] + damping[c] * att_rate_radps[c])  # (36)-(38)
+            out.append(inertia[c] * torque)  # M = J tau, (35)
         return out[0], out[1], out[2]

@@ -49,7 +49,15 @@ class DifferentiatorParams:
 
 
 class FiniteTimeDifferentiator:
-    """Three-channel differentiator; ``update(r, h)`` returns (rates, accelerations)."""
+    """Three-channel differentiator; ``update(r, h)`` returns (rates, accelerations).
+
+    ``update`` is written out in scalars, channel by channel, because it runs once per
+    inner step per vehicle; ``sim.inner_loop.InnerLoop.advance`` inlines the same
+    arithmetic (same operations in the same order) and reads ``constants`` once.
+    sig^b(x) = |x|^b sign(x) is spelled ``x ** b`` for x > 0, ``-((-x) ** b)`` for x < 0
+    and ``copysign(abs(x) ** b, x)`` otherwise (zero, NaN): bit for bit the copysign
+    form, without its two calls in the common case.
+    """
 
     __slots__ = ("_r", "_a1", "_a2", "_a3", "_b1", "_b2", "_b3", "z1", "z2", "z3")
 
@@ -66,21 +74,27 @@ class FiniteTimeDifferentiator:
         self.z2 = [0.0, 0.0, 0.0]
         self.z3 = [0.0, 0.0, 0.0]
 
+    @property
+    def constants(self) -> tuple[float, ...]:
+        """(R, R^2, -R^3, a1, a2, a3, b1, b2, b3), as ``update`` uses them."""
+        R = self._r
+        return (R, R * R, -(R * R * R), self._a1, self._a2, self._a3, self._b1, self._b2, self._b3)
+
     def update(self, r: tuple[float, float, float], h: float) -> tuple[list[float], list[float]]:
         """One explicit-Euler step of length h with input r; returns (z2, z3) before the step."""
-        R = self._r
-        R2, R3 = R * R, R * R * R
-        a1, a2, a3, b1, b2, b3 = self._a1, self._a2, self._a3, self._b1, self._b2, self._b3
+        R, R2, nR3, a1, a2, a3, b1, b2, b3 = self.constants
+        cs = math.copysign
         z1, z2, z3 = self.z1, self.z2, self.z3
         rates, accels = z2[:], z3[:]
-        cs = math.copysign
         for c in range(3):
             e = z1[c] - r[c]
             s2 = z2[c] / R
             s3 = z3[c] / R2
-            dz3 = -R3 * (a1 * cs(abs(e) ** b1, e) + a2 * cs(abs(s2) ** b2, s2)
-                         + a3 * cs(abs(s3) ** b3, s3))
-            z1[c] += h * z2[c]
-            z2[c] += h * z3[c]
+            # z3' = -R^3 (a1 sig^b1(z1 - r) + a2 sig^b2(z2 / R) + a3 sig^b3(z3 / R^2))
+            dz3 = nR3 * (a1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
+                         + a2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
+                         + a3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
+            z1[c] += h * z2[c]  # z1' = z2
+            z2[c] += h * z3[c]  # z2' = z3
             z3[c] += h * dz3
         return rates, accels

@@ -3,8 +3,18 @@
 This is the core of the simulated autopilot and of the reference simulator (the same
 object in both). It holds the setpoint it was last given (zero-order hold) and reads
 no clock: ``advance(n)`` moves it n steps of ``dt_s``.
+
+``advance`` is the simulator's hot loop (one pass per inner step per vehicle), so it is
+written out in scalars: the differentiator (Remark 5), the attitude law (36)-(38) and the
+RK4 of (4)-(5) fused in one loop over local floats, with no per-step lists, tuples,
+slices, calls between the three or attribute lookups. It does exactly the floating-point
+operations, in the same order, of ``FiniteTimeDifferentiator.update``,
+``AttitudeController.moments`` and ``Rk4Integrator.step`` composed, so its states are bit
+for bit theirs (tests/test_inner_loop_speedup.py holds it to that).
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -25,6 +35,9 @@ class InnerLoop:
         self._x = [float(v) for v in initial.as_array()]
         self.controller = AttitudeController(gains, params.angular_damping_per_s, params.inertia_kgm2,
                                              diff, tuple(self._x[6:9]))
+        # Fixed at construction: plant coefficients, law gains, differentiator constants.
+        self._constants = (self._plant.coefficients + self.controller.constants
+                           + self.controller.differentiator.constants)
         self.thrust_n = 0.0
         self.steps = 0
 
@@ -63,10 +76,191 @@ class InnerLoop:
 
     def advance(self, n_steps: int) -> None:
         """n fixed steps: attitude law, then RK4 of the plant with thrust and moments held."""
-        x, h, thrust = self._x, self.dt_s, self.thrust_n
-        moments, step = self.controller.moments, self._plant.step
+        if n_steps <= 0:
+            self.steps += n_steps
+            return
+        h = self.dt_s
+        ctl = self.controller
+        diff = ctl.differentiator
+        (kx, ky, kz, g, pth, pps, pph, inv_m, inv_jth, inv_jps, inv_jph,
+         k3, k4, a3, a4, cth, cps, cph, jth, jps, jph,
+         R, R2, nR3, d1, d2, d3, b1, b2, b3) = self._constants
+        px, py, pz, vx, vy, vz, th, ps, ph, wth, wps, wph = self._x
+        z1, z2, z3 = diff.z1, diff.z2, diff.z3
+        z1t, z1p, z1f = z1
+        z2t, z2p, z2f = z2
+        z3t, z3p, z3f = z3
+        tt, tp, tf = ctl.target  # (theta_d, psi_d, phi_d), held
+        ff = ctl.rate_ff
+        use_ff = ff is not None
+        if use_ff:
+            ft, fp, ff_ = ff
+        a_t = self.thrust_n * inv_m  # T / m of (4), held
+        cs, sin, cos = math.copysign, math.sin, math.cos
+        pi = math.pi
+        tau = 2.0 * math.pi
+        hh = 0.5 * h
+        h6 = h / 6.0
         for _ in range(n_steps):
-            m_th, m_ps, m_ph = moments(x[6:9], x[9:12], h)
-            x = step(x, thrust, m_th, m_ps, m_ph, h)
-        self._x = x
+            # --- Differentiator (Remark 5), one Euler step; the law below uses z2, z3 from
+            # before it. sig^b(x) = |x|^b sign(x), spelled out as in FiniteTimeDifferentiator.
+            e = z1t - tt
+            s2 = z2t / R
+            s3 = z3t / R2
+            dz3t = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
+                          + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
+                          + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
+            e = z1p - tp
+            s2 = z2p / R
+            s3 = z3p / R2
+            dz3p = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
+                          + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
+                          + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
+            e = z1f - tf
+            s2 = z2f / R
+            s3 = z3f / R2
+            dz3f = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
+                          + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
+                          + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
+
+            # --- Attitude law (36)-(38): error (39) wrapped, rate error against the
+            # differentiator's rate (or the feed-forward), M = J tau (35).
+            e = (tt - th + pi) % tau - pi
+            de = (ft if use_ff else z2t) - wth
+            m_th = jth * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
+                          + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
+                          + z3t + cth * wth)
+            e = (tp - ps + pi) % tau - pi
+            de = (fp if use_ff else z2p) - wps
+            m_ps = jps * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
+                          + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
+                          + z3p + cps * wps)
+            e = (tf - ph + pi) % tau - pi
+            de = (ff_ if use_ff else z2f) - wph
+            m_ph = jph * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
+                          + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
+                          + z3f + cph * wph)
+
+            # Differentiator state update: z1' = z2, z2' = z3, z3' = dz3.
+            z1t += h * z2t
+            z1p += h * z2p
+            z1f += h * z2f
+            z2t += h * z3t
+            z2p += h * z3p
+            z2f += h * z3f
+            z3t += h * dz3t
+            z3p += h * dz3p
+            z3f += h * dz3f
+
+            # --- RK4 of (4)-(5) with T and M held, as Rk4Integrator.step.
+            b_th = m_th * inv_jth
+            b_ps = m_ps * inv_jps
+            b_ph = m_ph * inv_jph
+            # Stage 1. (4): thrust along the third row of (1), gravity, linear drag.
+            st = sin(th)
+            ct = cos(th)
+            sp = sin(ps)
+            cp = cos(ps)
+            sf = sin(ph)
+            cf = cos(ph)
+            cfst = cf * st
+            ax1 = a_t * (cfst * cp + sf * sp) - kx * vx
+            ay1 = a_t * (cfst * sp - sf * cp) - ky * vy
+            az1 = a_t * cf * ct - g - kz * vz
+            dth1 = b_th - pth * wth  # (5)
+            dps1 = b_ps - pps * wps
+            dph1 = b_ph - pph * wph
+            # Stage 2
+            vx2 = vx + hh * ax1
+            vy2 = vy + hh * ay1
+            vz2 = vz + hh * az1
+            wth2 = wth + hh * dth1
+            wps2 = wps + hh * dps1
+            wph2 = wph + hh * dph1
+            t = th + hh * wth
+            u = ps + hh * wps
+            f = ph + hh * wph
+            st = sin(t)
+            ct = cos(t)
+            sp = sin(u)
+            cp = cos(u)
+            sf = sin(f)
+            cf = cos(f)
+            cfst = cf * st
+            ax2 = a_t * (cfst * cp + sf * sp) - kx * vx2
+            ay2 = a_t * (cfst * sp - sf * cp) - ky * vy2
+            az2 = a_t * cf * ct - g - kz * vz2
+            dth2 = b_th - pth * wth2
+            dps2 = b_ps - pps * wps2
+            dph2 = b_ph - pph * wph2
+            # Stage 3
+            vx3 = vx + hh * ax2
+            vy3 = vy + hh * ay2
+            vz3 = vz + hh * az2
+            wth3 = wth + hh * dth2
+            wps3 = wps + hh * dps2
+            wph3 = wph + hh * dph2
+            t = th + hh * wth2
+            u = ps + hh * wps2
+            f = ph + hh * wph2
+            st = sin(t)
+            ct = cos(t)
+            sp = sin(u)
+            cp = cos(u)
+            sf = sin(f)
+            cf = cos(f)
+            cfst = cf * st
+            ax3 = a_t * (cfst * cp + sf * sp) - kx * vx3
+            ay3 = a_t * (cfst * sp - sf * cp) - ky * vy3
+            az3 = a_t * cf * ct - g - kz * vz3
+            dth3 = b_th - pth * wth3
+            dps3 = b_ps - pps * wps3
+            dph3 = b_ph - pph * wph3
+            # Stage 4
+            vx4 = vx + h * ax3
+            vy4 = vy + h * ay3
+            vz4 = vz + h * az3
+            wth4 = wth + h * dth3
+            wps4 = wps + h * dps3
+            wph4 = wph + h * dph3
+            t = th + h * wth3
+            u = ps + h * wps3
+            f = ph + h * wph3
+            st = sin(t)
+            ct = cos(t)
+            sp = sin(u)
+            cp = cos(u)
+            sf = sin(f)
+            cf = cos(f)
+            cfst = cf * st
+            ax4 = a_t * (cfst * cp + sf * sp) - kx * vx4
+            ay4 = a_t * (cfst * sp - sf * cp) - ky * vy4
+            az4 = a_t * cf * ct - g - kz * vz4
+            dth4 = b_th - pth * wth4
+            dps4 = b_ps - pps * wps4
+            dph4 = b_ph - pph * wph4
+            # Combination (position first: it uses the old v).
+            px += h6 * (vx + 2.0 * (vx2 + vx3) + vx4)
+            py += h6 * (vy + 2.0 * (vy2 + vy3) + vy4)
+            pz += h6 * (vz + 2.0 * (vz2 + vz3) + vz4)
+            th += h6 * (wth + 2.0 * (wth2 + wth3) + wth4)
+            ps += h6 * (wps + 2.0 * (wps2 + wps3) + wps4)
+            ph += h6 * (wph + 2.0 * (wph2 + wph3) + wph4)
+            vx += h6 * (ax1 + 2.0 * (ax2 + ax3) + ax4)
+            vy += h6 * (ay1 + 2.0 * (ay2 + ay3) + ay4)
+            vz += h6 * (az1 + 2.0 * (az2 + az3) + az4)
+            wth += h6 * (dth1 + 2.0 * (dth2 + dth3) + dth4)
+            wps += h6 * (dps1 + 2.0 * (dps2 + dps3) + dps4)
+            wph += h6 * (dph1 + 2.0 * (dph2 + dph3) + dph4)
+        self._x = [px, py, pz, vx, vy, vz, th, ps, ph, wth, wps, wph]
+        # The differentiator's state lists are updated in place, as update() does.
+        z1[0] = z1t
+        z1[1] = z1p
+        z1[2] = z1f
+        z2[0] = z2t
+        z2[1] = z2p
+        z2[2] = z2f
+        z3[0] = z3t
+        z3[1] = z3p
+        z3[2] = z3f
         self.steps += n_steps

@@ -163,9 +163,19 @@ class Rk4Integrator:
         self._inv_jps = 1.0 / params.inertia_psi_kgm2
         self._inv_jph = 1.0 / params.inertia_phi_kgm2
 
+    @property
+    def coefficients(self) -> tuple[float, ...]:
+        """(k_x/m, k_y/m, k_z/m, g, c_theta, c_psi, c_phi, 1/m, 1/J_theta, 1/J_psi, 1/J_phi), as ``step`` uses them."""
+        return (self._kx, self._ky, self._kz, self._g, self._cth, self._cps, self._cph,
+                self._inv_m, self._inv_jth, self._inv_jps, self._inv_jph)
+
     def step(self, x: list[float], thrust_n: float, m_theta: float, m_psi: float,
              m_phi: float, h: float) -> list[float]:
-        """Advance the 12-vector x = [p, v, att, att_rate] by h seconds; returns a new list."""
+        """Advance the 12-vector x = [p, v, att, att_rate] by h seconds; returns a new list.
+
+        The four evaluations of (4) are written out in place (no inner function, no
+        tuples); ``sim.inner_loop.InnerLoop.advance`` inlines the same arithmetic.
+        """
         kx, ky, kz, g = self._kx, self._ky, self._kz, self._g
         cth, cps, cph = self._cth, self._cps, self._cph
         a_t = thrust_n * self._inv_m
@@ -175,33 +185,70 @@ class Rk4Integrator:
         sin, cos = math.sin, math.cos
         px, py, pz, vx, vy, vz, th, ps, ph, wth, wps, wph = x
         hh = 0.5 * h
-
-        def accel(vx, vy, vz, th, ps, ph):
-            # (4): thrust along the third row of (1), gravity, linear drag.
-            st, ct, sp, cp, sf, cf = sin(th), cos(th), sin(ps), cos(ps), sin(ph), cos(ph)
-            cfst = cf * st
-            return (a_t * (cfst * cp + sf * sp) - kx * vx,
-                    a_t * (cfst * sp - sf * cp) - ky * vy,
-                    a_t * cf * ct - g - kz * vz)
-
+        # (4): thrust along the third row of (1), gravity, linear drag; (5): damped Euler rates.
         # Stage 1
-        ax1, ay1, az1 = accel(vx, vy, vz, th, ps, ph)
-        dth1, dps1, dph1 = b_th - cth * wth, b_ps - cps * wps, b_ph - cph * wph  # (5)
+        st, ct, sp, cp, sf, cf = sin(th), cos(th), sin(ps), cos(ps), sin(ph), cos(ph)
+        cfst = cf * st
+        ax1 = a_t * (cfst * cp + sf * sp) - kx * vx
+        ay1 = a_t * (cfst * sp - sf * cp) - ky * vy
+        az1 = a_t * cf * ct - g - kz * vz
+        dth1 = b_th - cth * wth
+        dps1 = b_ps - cps * wps
+        dph1 = b_ph - cph * wph
         # Stage 2
-        vx2, vy2, vz2 = vx + hh * ax1, vy + hh * ay1, vz + hh * az1
-        wth2, wps2, wph2 = wth + hh * dth1, wps + hh * dps1, wph + hh * dph1
-        ax2, ay2, az2 = accel(vx2, vy2, vz2, th + hh * wth, ps + hh * wps, ph + hh * wph)
-        dth2, dps2, dph2 = b_th - cth * wth2, b_ps - cps * wps2, b_ph - cph * wph2
+        vx2 = vx + hh * ax1
+        vy2 = vy + hh * ay1
+        vz2 = vz + hh * az1
+        wth2 = wth + hh * dth1
+        wps2 = wps + hh * dps1
+        wph2 = wph + hh * dph1
+        t = th + hh * wth
+        u = ps + hh * wps
+        f = ph + hh * wph
+        st, ct, sp, cp, sf, cf = sin(t), cos(t), sin(u), cos(u), sin(f), cos(f)
+        cfst = cf * st
+        ax2 = a_t * (cfst * cp + sf * sp) - kx * vx2
+        ay2 = a_t * (cfst * sp - sf * cp) - ky * vy2
+        az2 = a_t * cf * ct - g - kz * vz2
+        dth2 = b_th - cth * wth2
+        dps2 = b_ps - cps * wps2
+        dph2 = b_ph - cph * wph2
         # Stage 3
-        vx3, vy3, vz3 = vx + hh * ax2, vy + hh * ay2, vz + hh * az2
-        wth3, wps3, wph3 = wth + hh * dth2, wps + hh * dps2, wph + hh * dph2
-        ax3, ay3, az3 = accel(vx3, vy3, vz3, th + hh * wth2, ps + hh * wps2, ph + hh * wph2)
-        dth3, dps3, dph3 = b_th - cth * wth3, b_ps - cps * wps3, b_ph - cph * wph3
+        vx3 = vx + hh * ax2
+        vy3 = vy + hh * ay2
+        vz3 = vz + hh * az2
+        wth3 = wth + hh * dth2
+        wps3 = wps + hh * dps2
+        wph3 = wph + hh * dph2
+        t = th + hh * wth2
+        u = ps + hh * wps2
+        f = ph + hh * wph2
+        st, ct, sp, cp, sf, cf = sin(t), cos(t), sin(u), cos(u), sin(f), cos(f)
+        cfst = cf * st
+        ax3 = a_t * (cfst * cp + sf * sp) - kx * vx3
+        ay3 = a_t * (cfst * sp - sf * cp) - ky * vy3
+        az3 = a_t * cf * ct - g - kz * vz3
+        dth3 = b_th - cth * wth3
+        dps3 = b_ps - cps * wps3
+        dph3 = b_ph - cph * wph3
         # Stage 4
-        vx4, vy4, vz4 = vx + h * ax3, vy + h * ay3, vz + h * az3
-        wth4, wps4, wph4 = wth + h * dth3, wps + h * dps3, wph + h * dph3
-        ax4, ay4, az4 = accel(vx4, vy4, vz4, th + h * wth3, ps + h * wps3, ph + h * wph3)
-        dth4, dps4, dph4 = b_th - cth * wth4, b_ps - cps * wps4, b_ph - cph * wph4
+        vx4 = vx + h * ax3
+        vy4 = vy + h * ay3
+        vz4 = vz + h * az3
+        wth4 = wth + h * dth3
+        wps4 = wps + h * dps3
+        wph4 = wph + h * dph3
+        t = th + h * wth3
+        u = ps + h * wps3
+        f = ph + h * wph3
+        st, ct, sp, cp, sf, cf = sin(t), cos(t), sin(u), cos(u), sin(f), cos(f)
+        cfst = cf * st
+        ax4 = a_t * (cfst * cp + sf * sp) - kx * vx4
+        ay4 = a_t * (cfst * sp - sf * cp) - ky * vy4
+        az4 = a_t * cf * ct - g - kz * vz4
+        dth4 = b_th - cth * wth4
+        dps4 = b_ps - cps * wps4
+        dph4 = b_ph - cph * wph4
         h6 = h / 6.0
         return [
             px + h6 * (vx + 2.0 * (vx2 + vx3) + vx4),
