@@ -247,8 +247,6 @@ class Agent:
             return time.time() - epoch
 
         if self.link is not None:
-            self.link.set_message_interval(32, self.s.outer_rate_hz)  # LOCAL_POSITION_NED
-            self.link.set_message_interval(31, self.s.outer_rate_hz)  # ATTITUDE_QUATERNION
             tel = self.link.wait_telemetry(None, self.opt.link_timeout_s)
         else:
             tel = None
@@ -277,27 +275,31 @@ class Agent:
             self.link.arm()
             self.link.keepalive = None
             log.info("agent %d: engaged in OFFBOARD at t = %.3f s (real time)", self.label, now())
+        # The vehicle's agent steps on each new state its autopilot pushes (once per outer
+        # period in OFFBOARD); the virtual leader, and a vehicle whose push is late by two
+        # periods, step on the clock.
         k = 0
+        last_stamp = tel.time_boot_ms if tel is not None else None
         next_t = 0.0
-        while k <= self.n_steps and not self.stop_requested:
-            while True:
-                wait = next_t - now()
-                if wait <= 0:
-                    break
-                if self.link is not None:
-                    self.link.poll(min(wait, 0.002))
-                else:
+        while not self.stop_requested:
+            if self.link is None:
+                while (wait := next_t - now()) > 0:
                     time.sleep(min(wait, 0.002))
+            else:
+                give_up = now() + 2.0 * self.dt
+                while self.link.telemetry.time_boot_ms == last_stamp and now() < give_up:
+                    self.link.poll(0.002)
+                tel = self.link.telemetry
+                last_stamp = tel.time_boot_ms
             t = now()
+            if t > self.opt.duration_s + 0.5 * self.dt:
+                break
             if self.link is None:
                 msg = self.core.message(k, t)
                 self.timing.append((k, t, time.monotonic(), 0.0))
                 self.series.row(k, t, msg.p_m, msg.v_mps, (0.0, 0.0, 0.0), None)
                 self._publish(msg)
             else:
-                while self.link.poll(0.0) is not None:
-                    pass
-                tel = self.link.telemetry
                 inbox = self._latest_inbox(t) if self.label != 0 else {}
                 if any(m is None for m in inbox.values()):
                     raise AgentError(f"agent {self.label}: no message yet from some neighbour")
@@ -307,7 +309,7 @@ class Agent:
                 self._publish(out.message)
             self.step = k
             if progress:
-                progress(k, self.n_steps)
+                progress(min(k, self.n_steps), self.n_steps)
             k += 1
             next_t = k * self.dt
 

@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def connect_autopilot(link: OffboardLink, total_s: float) -> None:
     """Wait for the heartbeat, retrying with back-off and saying so."""
-    wait, deadline = 0.5, time.monotonic() + total_s
+    wait, deadline = 1.5, time.monotonic() + total_s  # first try: one heartbeat period (1 Hz) and a half
     while True:
         try:
             link.wait_heartbeat(min(wait, max(deadline - time.monotonic(), 0.1)))

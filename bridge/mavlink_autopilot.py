@@ -838,6 +838,13 @@ class AutopilotNode:
             self.stats.late_steps += late * n_out
             self.stats.steps += due_steps - first
             self._flush_events()
+            # In OFFBOARD, push the new state to the offboard program at once (as the lockstep
+            # reply does): an agent that steps on its arrival (PX4 modules run on their main
+            # input) gets its setpoint into the very next outer period.
+            link = self.offboard_link
+            if core.mode is Mode.OFFBOARD and core.armed and link is not None and link.remote is not None:
+                link.send(self._msg_local_position_ned(link))
+                link.send(self._msg_attitude_quaternion(link))
         nxt = self.send_due_telemetry(self._clock())
         next_outer = self._t0_wall + (core.steps // n_out + 1) * period
         return min(nxt, next_outer) - self._clock()

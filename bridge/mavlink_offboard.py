@@ -9,6 +9,7 @@ handshake written down in bridge/mavlink_autopilot.py.
 """
 from __future__ import annotations
 
+import logging
 import math
 import os
 import time
@@ -20,6 +21,7 @@ from pymavlink import mavutil  # noqa: E402
 from bridge.frames import euler_from_quaternion_ned_frd, quaternion_ned_frd_from_euler, vector_enu_from_ned  # noqa: E402
 
 mavlink = mavutil.mavlink
+log = logging.getLogger("formation.link")
 ONBOARD_COMPUTER_COMPID = 191
 PX4_MAIN_MODE_OFFBOARD = 6
 TYPEMASK_IGNORE_BODY_RATES = 0b0000_0111
@@ -95,8 +97,14 @@ class OffboardLink:
             self.statustext.append(msg.text)
 
     def poll(self, timeout_s: float) -> object | None:
-        """Receive and handle at most one message; returns it (None on timeout)."""
-        msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
+        """Receive and handle at most one message; returns it (None on timeout).
+
+        timeout_s <= 0 reads without blocking (pymavlink's recv_match with a zero timeout
+        returns before reading anything)."""
+        if timeout_s <= 0.0:
+            msg = self.conn.recv_match(blocking=False)
+        else:
+            msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
         if msg is not None and msg.get_type() != "BAD_DATA":
             self._handle(msg)
             return msg
@@ -140,7 +148,11 @@ class OffboardLink:
         While it waits, ``keepalive`` (if set) is called every 20 ms: in real time an offboard
         program must keep its setpoints streaming across mode changes, as with PX4."""
         p = list(params) + [0.0] * (7 - len(params))
+        seen: list[str] = []
         for attempt in range(retries):
+            if attempt:
+                log.warning("vehicle %d: command %d not acknowledged within %.1f s (received %s), retrying",
+                            self.label, command, timeout_s, ", ".join(seen[:12]) or "nothing")
             self.conn.mav.command_long_send(self.sysid, 1, command, attempt, *p)
             deadline = time.monotonic() + timeout_s
             next_keepalive = 0.0
@@ -149,6 +161,8 @@ class OffboardLink:
                     self.keepalive()
                     next_keepalive = time.monotonic() + 0.02
                 msg = self.poll(min(deadline - time.monotonic(), 0.02))
+                if msg is not None:
+                    seen.append(f"{msg.get_type()}{'(' + str(msg.command) + ')' if msg.get_type() == 'COMMAND_ACK' else ''}")
                 if msg is not None and msg.get_type() == "COMMAND_ACK" and msg.command == command:
                     if msg.result == mavlink.MAV_RESULT_ACCEPTED:
                         return

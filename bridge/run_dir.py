@@ -45,9 +45,9 @@ def load_record(run_dir: str | Path) -> RunRecord:
     labels = [f.label for f in s.followers]
     series = {l: read_series(run_dir / f"agent{l}.csv") for l in labels}
     leader = read_series(run_dir / "agent0.csv") if (run_dir / "agent0.csv").exists() else None
-    k_max = min(int(sr["step"][-1]) for sr in series.values())
     dt = 1.0 / s.outer_rate_hz
-    grid = np.arange(k_max + 1) * dt
+    t_end = min(float(sr["t_s"][-1]) for sr in series.values())  # real time steps at irregular instants
+    grid = np.arange(int(np.floor(t_end / dt + 1e-9)) + 1) * dt
 
     def on_grid(sr, cols):
         return np.stack([np.interp(grid, sr["t_s"], sr[c]) for c in cols], axis=-1)
