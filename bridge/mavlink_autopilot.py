@@ -826,17 +826,14 @@ class AutopilotNode:
         n_out = core.steps_per_outer
         period = n_out * core.dt_s
         due_steps = int((now - self._t0_wall) / period) * n_out
-        if due_steps > core.steps:
-            first = core.steps
-            core.step(due_steps - first)
-            done = self._clock()
-            # period j (steps j*n_out .. j*n_out+n_out-1) is due at t0 + (j+1) period
-            # period j is late iff done > t0 + (j + 2) period, i.e. j < y
-            y = (done - self._t0_wall) / period - 2.0
-            first_j, end_j = first // n_out, due_steps // n_out
-            late = max(0, min(end_j, math.ceil(y)) - first_j)
-            self.stats.late_steps += late * n_out
-            self.stats.steps += due_steps - first
+        first = core.steps
+        # One outer period at a time: after a stall, the setpoints that queued up meanwhile are
+        # read between periods and applied to the periods they were meant for, instead of the
+        # whole backlog being flown open loop on the last setpoint.
+        while core.steps < due_steps:
+            if core.steps > first:
+                self.poll(0.0)
+            core.step(n_out)
             self._flush_events()
             # In OFFBOARD, push the new state to the offboard program at once (as the lockstep
             # reply does): an agent that steps on its arrival (PX4 modules run on their main
@@ -845,6 +842,15 @@ class AutopilotNode:
             if core.mode is Mode.OFFBOARD and core.armed and link is not None and link.remote is not None:
                 link.send(self._msg_local_position_ned(link))
                 link.send(self._msg_attitude_quaternion(link))
+        if due_steps > first:
+            done = self._clock()
+            # period j (steps j*n_out .. j*n_out+n_out-1) is due at t0 + (j+1) period
+            # period j is late iff done > t0 + (j + 2) period, i.e. j < y
+            y = (done - self._t0_wall) / period - 2.0
+            first_j, end_j = first // n_out, due_steps // n_out
+            late = max(0, min(end_j, math.ceil(y)) - first_j)
+            self.stats.late_steps += late * n_out
+            self.stats.steps += due_steps - first
         nxt = self.send_due_telemetry(self._clock())
         next_outer = self._t0_wall + (core.steps // n_out + 1) * period
         return min(nxt, next_outer) - self._clock()
