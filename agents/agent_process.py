@@ -35,7 +35,8 @@ log = logging.getLogger("formation.agent")
 
 CSV_COLUMNS = (["step", "t_s"] + [f"p_{c}" for c in "xyz"] + [f"v_{c}" for c in "xyz"]
                + ["theta", "psi", "phi", "theta_d", "psi_d", "phi_d", "thrust_n", "saturated"]
-               + [f"p_est_{c}" for c in "xyz"] + [f"v_est_{c}" for c in "xyz"])
+               + [f"p_est_{c}" for c in "xyz"] + [f"v_est_{c}" for c in "xyz"]
+               + [f"e_est_{c}" for c in "xyz"])  # (22): xhat_i - x_i + d_i0, the error the agent steers by
 
 
 class AgentError(RuntimeError):
@@ -56,8 +57,9 @@ class AgentOptions:
 class SeriesWriter:
     """agent<k>.csv, line-buffered so that an interrupted run leaves every completed step."""
 
-    def __init__(self, path: Path | None) -> None:
+    def __init__(self, path: Path | None, offset_m=(0.0, 0.0, 0.0)) -> None:
         self._f = None
+        self.offset_m = tuple(float(c) for c in offset_m)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._f = open(path, "w", buffering=1)  # noqa: SIM115
@@ -67,10 +69,11 @@ class SeriesWriter:
         if self._f is None:
             return
         if out is None:
-            vals = [k, t, *p, *v, *att] + [math.nan] * 4 + [0] + [math.nan] * 6
+            vals = [k, t, *p, *v, *att] + [math.nan] * 4 + [0] + [math.nan] * 9
         else:
+            pe = out.message.p_est_m
             vals = [k, t, *p, *v, *att, *out.att_d_rad, out.thrust_n, int(out.saturated),
-                    *out.message.p_est_m, *out.message.v_est_mps]
+                    *pe, *out.message.v_est_mps, *(pe[c] - p[c] + self.offset_m[c] for c in range(3))]
         self._f.write(",".join(repr(float(x)) if not isinstance(x, int) else str(x) for x in vals) + "\n")
 
     def close(self) -> None:
@@ -111,7 +114,7 @@ class Agent:
         self.neighbours = list(getattr(self.core, "neighbour_labels", ()))
         self.full_scale_n = scenario.mavlink_thrust_full_scale_n(label)
         name = f"agent{label}.csv"
-        self.series = SeriesWriter(options.out_dir / name if options.out_dir else None)
+        self.series = SeriesWriter(options.out_dir / name if options.out_dir else None, scenario.offsets()[label])
         self.step = -1
         self.stop_requested = False
         self._last_published: EstimateMessage | None = None
