@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.finite_time import sig_list
 from agents.messages import EstimateMessage
 from agents.position import PositionGains
-from agents.finite_time import sig
-from agents.follower import OuterOutput, commanded_acceleration
-from agents.thrust_attitude import ActuatorProfile, desired_thrust_attitude, limit_command
+from agents.follower import OuterOutput, commanded_acceleration_xyz, floats3
+from agents.thrust_attitude import ActuatorProfile, desired_thrust_attitude_xyz, limit_command_xyz
 from sim.vehicle import VehicleParams
 
 
@@ -32,19 +32,29 @@ class Helix:
 
     def state(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p_m, v_mps, a_mps2) at t."""
+        p, v, acc = self.state_xyz(t_s)
+        return np.array(p), np.array(v), np.array(acc)
+
+    def state_xyz(self, t_s: float) -> tuple[tuple[float, float, float], ...]:
+        """``state`` as (x, y, z) tuples of floats."""
         r, w = self.radius_m, self.rate_radps
         a = w * t_s + self.phase_rad
         s, c = math.sin(a), math.cos(a)
         cx, cy, cz = self.center_m
-        p = np.array([cx + r * s, cy + r * c, cz + self.climb_mps * t_s])
-        v = np.array([r * w * c, -r * w * s, self.climb_mps])
-        acc = np.array([-r * w * w * s, -r * w * w * c, 0.0])
+        p = (cx + r * s, cy + r * c, cz + self.climb_mps * t_s)
+        v = (r * w * c, -r * w * s, float(self.climb_mps))
+        acc = (-r * w * w * s, -r * w * w * c, 0.0)
         return p, v, acc
 
 
 def leader_message(k: int, t_s: float, p_m, v_mps, a_mps2) -> EstimateMessage:
     """The leader's state in the shape of an estimate (see agents/messages.py)."""
     return EstimateMessage(0, k, t_s, p_m, v_mps, v_mps, a_mps2, p_m, v_mps, a_mps2)
+
+
+def leader_message_xyz(k: int, t_s: float, p_m, v_mps, a_mps2) -> EstimateMessage:
+    """``leader_message`` from (x, y, z) tuples of floats."""
+    return EstimateMessage.from_xyz(0, k, t_s, (p_m, v_mps, v_mps, a_mps2, p_m, v_mps, a_mps2))
 
 
 class VirtualLeader:
@@ -54,7 +64,7 @@ class VirtualLeader:
         self.trajectory = trajectory
 
     def message(self, k: int, t_s: float) -> EstimateMessage:
-        return leader_message(k, t_s, *self.trajectory.state(t_s))
+        return leader_message_xyz(k, t_s, *self.trajectory.state_xyz(t_s))
 
 
 class LeaderVehicleCore:
@@ -68,16 +78,23 @@ class LeaderVehicleCore:
         self.profile = profile
         self.yaw_d_rad = float(yaw_d_rad)
         self.drag_per_s = np.array([params.drag_x_kgps, params.drag_y_kgps, params.drag_z_kgps]) / params.mass_kg
+        self._drag = floats3(self.drag_per_s)
 
     def step(self, k: int, t_s: float, p_m: np.ndarray, v_mps: np.ndarray,
              yaw_rad: float | None = None) -> OuterOutput:
-        p_ref, v_ref, a_ref = self.trajectory.state(t_s)
+        p_ref, v_ref, a_ref = self.trajectory.state_xyz(t_s)
+        p, v = floats3(p_m), floats3(v_mps)
         g = self.params.gravity_mps2
-        u = (self.gains.k1 * sig(p_ref - p_m, self.gains.alpha1) + self.gains.k2 * sig(v_ref - v_mps, self.gains.alpha2)
-             + a_ref + self.drag_per_s * v_mps)
-        u[2] += g
-        u_lim, saturated = limit_command(u, self.profile, g)
-        thrust_n, att_d = desired_thrust_attitude(u_lim, self.yaw_d_rad, self.params.mass_kg, yaw_rad)
-        accel = commanded_acceleration(u_lim, np.asarray(v_mps, float), self.drag_per_s, g)
-        msg = leader_message(k, t_s, np.asarray(p_m, float), np.asarray(v_mps, float), accel)
-        return OuterOutput(thrust_n, att_d, msg, u, saturated)
+        k1, k2, a1, a2 = self.gains.k1, self.gains.k2, self.gains.alpha1, self.gains.alpha2
+        s = sig_list([p_ref[0] - p[0], p_ref[1] - p[1], p_ref[2] - p[2],
+                      v_ref[0] - v[0], v_ref[1] - v[1], v_ref[2] - v[2]], [a1, a1, a1, a2, a2, a2])
+        kx, ky, kz = self._drag
+        u = (k1 * s[0] + k2 * s[3] + a_ref[0] + kx * v[0],
+             k1 * s[1] + k2 * s[4] + a_ref[1] + ky * v[1],
+             k1 * s[2] + k2 * s[5] + a_ref[2] + kz * v[2] + g)
+        ux, uy, uz, saturated = limit_command_xyz(*u, self.profile, g)
+        thrust_n, theta_d, psi_d, phi_d = desired_thrust_attitude_xyz(ux, uy, uz, self.yaw_d_rad,
+                                                                      self.params.mass_kg, yaw_rad)
+        accel = commanded_acceleration_xyz((ux, uy, uz), v, self._drag, g)
+        msg = leader_message_xyz(k, t_s, p, v, accel)
+        return OuterOutput(thrust_n, np.array([theta_d, psi_d, phi_d]), msg, np.array(u), saturated)

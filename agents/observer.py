@@ -9,7 +9,8 @@ acceleration in place of its velocity (DESIGN.md item 4). For the leader as a ne
 (j = 0): xhat_0 = x_0, xhat_0' = v_0, vhat_0 = v_0, vhat_0' = a_0.
 
 It needs each neighbour's estimate and its rate (DESIGN.md item 5): the caller passes
-them in, already brought to the current time. Pure numpy, no state of its own.
+them in, already brought to the current time. No state of its own; the law is written once
+in floats per axis (``consensus_rate_xyz``, the hot path) and ``consensus_rate`` is its numpy form.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.finite_time import finite_time_decay_rate
+from agents.finite_time import finite_time_decay_rates
 
 
 @dataclass(frozen=True)
@@ -47,10 +48,32 @@ def consensus_rate(own: np.ndarray, weights: np.ndarray, neighbour_values: np.nd
     (at 100 Hz the plain term limit-cycles at |Delta| ~ (eta dt)^(1/(1-alpha)) ~ 5e-4 m and
     its rate noise, ~0.05 m/s^2, goes straight into (19)-(21) as vhat'). None: the
     continuous law as printed.
+
+    The numpy form of ``consensus_rate_xyz``, which holds the law.
     """
-    total = float(weights.sum())
+    return np.array(consensus_rate_xyz(np.asarray(own, dtype=float).tolist(),
+                                       np.asarray(weights, dtype=float).tolist(),
+                                       np.asarray(neighbour_values, dtype=float).tolist(),
+                                       np.asarray(neighbour_rates, dtype=float).tolist(), gains, dt_s))
+
+
+def consensus_rate_xyz(own, weights, neighbour_values, neighbour_rates, gains: ObserverGains,
+                       dt_s: float | None = None) -> tuple[float, float, float]:
+    """``consensus_rate`` in floats (the outer loop's hot path): own a 3-sequence, weights n
+    floats, neighbour_values and neighbour_rates n 3-sequences each; returns the rate (x, y, z)."""
+    total = 0.0
+    dx = dy = dz = 0.0  # Delta_i = sum_j a_ij (xhat_i - xhat_j)
+    rx = ry = rz = 0.0  # sum_j a_ij xhat_j'
+    ox, oy, oz = own
+    for w, value, rate in zip(weights, neighbour_values, neighbour_rates):
+        total += w
+        dx += w * (ox - value[0])
+        dy += w * (oy - value[1])
+        dz += w * (oz - value[2])
+        rx += w * rate[0]
+        ry += w * rate[1]
+        rz += w * rate[2]
     if total <= 0.0:
         raise ValueError("a follower observer needs at least one neighbour")
-    disagreement = weights @ (own[None, :] - neighbour_values)  # sum_j a_ij (xhat_i - xhat_j)
-    decay = finite_time_decay_rate(disagreement, gains.eta, gains.alpha, dt_s)  # (14)
-    return (weights @ neighbour_rates + decay) / total
+    decay = finite_time_decay_rates([dx, dy, dz], gains.eta, gains.alpha, dt_s)  # (14)
+    return (rx + decay[0]) / total, (ry + decay[1]) / total, (rz + decay[2]) / total

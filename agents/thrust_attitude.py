@@ -61,17 +61,25 @@ def limit_command(u_mps2: np.ndarray, profile: ActuatorProfile, gravity_mps2: fl
     """Apply the profile's limits to the acceleration command; returns (u_limited, saturated)."""
     if not profile.limited:
         return u_mps2, False
+    ux, uy, uz = (float(c) for c in u_mps2)
+    ux, uy, uz, saturated = limit_command_xyz(ux, uy, uz, profile, gravity_mps2)
+    return np.array([ux, uy, uz]), saturated
+
+
+def limit_command_xyz(ux: float, uy: float, uz: float, profile: ActuatorProfile,
+                      gravity_mps2: float) -> tuple[float, float, float, bool]:
+    """``limit_command`` in floats: (u_x, u_y, u_z, saturated), the command itself if unlimited."""
+    if not profile.limited:
+        return ux, uy, uz, False
     a_max = profile.thrust_to_weight_max * gravity_mps2
     a_z_min = max(profile.vertical_thrust_min_ratio * gravity_mps2, 0.0)
-    ux, uy, uz = (float(c) for c in u_mps2)
     az = min(max(uz, a_z_min), a_max)
     h = math.hypot(ux, uy)
     h_max = az * math.tan(profile.tilt_max_rad) if profile.tilt_max_rad < math.pi / 2 else math.inf
     if math.isfinite(a_max):
         h_max = min(h_max, math.sqrt(max(a_max * a_max - az * az, 0.0)))
     scale = h_max / h if h > h_max else 1.0
-    out = np.array([ux * scale, uy * scale, az])
-    return out, (az != uz or scale != 1.0)
+    return ux * scale, uy * scale, az, (az != uz or scale != 1.0)
 
 
 def desired_thrust_attitude(u_mps2: np.ndarray, yaw_d_rad: float, mass_kg: float,
@@ -86,13 +94,20 @@ def desired_thrust_attitude(u_mps2: np.ndarray, yaw_d_rad: float, mass_kg: float
     the vehicle has, while psi_d is still the yaw it is steered to. None: (34) as printed.
     """
     ux, uy, uz = (float(c) for c in u_mps2)
+    thrust_n, theta, psi, phi = desired_thrust_attitude_xyz(ux, uy, uz, yaw_d_rad, mass_kg, yaw_rad)
+    return thrust_n, np.array([theta, psi, phi])
+
+
+def desired_thrust_attitude_xyz(ux: float, uy: float, uz: float, yaw_d_rad: float, mass_kg: float,
+                                yaw_rad: float | None = None) -> tuple[float, float, float, float]:
+    """``desired_thrust_attitude`` in floats: (T_d, theta_d, psi_d, phi_d)."""
     norm = math.sqrt(ux * ux + uy * uy + uz * uz)
     if norm < 1e-12:
-        return 0.0, np.array([0.0, yaw_d_rad, 0.0])
+        return 0.0, 0.0, yaw_d_rad, 0.0
     frame_yaw = yaw_d_rad if yaw_rad is None else float(yaw_rad)
     c, s = math.cos(frame_yaw), math.sin(frame_yaw)
     wx = ux * c + uy * s
     wy = -ux * s + uy * c
     phi = math.asin(max(-1.0, min(1.0, -wy / norm)))
     theta = math.atan2(wx, uz)
-    return mass_kg * norm, np.array([theta, yaw_d_rad, phi])
+    return mass_kg * norm, theta, yaw_d_rad, phi
