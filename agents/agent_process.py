@@ -13,8 +13,14 @@ Kinds: ``follower`` (label >= 1), ``leader`` (label 0 on its own autopilot), ``v
 Lockstep (DESIGN.md "Time"): step k at t_k = k / outer_rate needs the vehicle's telemetry
 stamped t_k and every neighbour's message of step k-1; the setpoint for t_k advances the
 autopilot to t_k+1. The virtual leader has no vehicle to pace it, so it publishes step k
-only once the followers it feeds have published step k-1. Real time: t is the wall clock
-since the swarm epoch (shared by all agents), messages are brought to t by their time stamps.
+only once the followers it feeds have published step k-1 (a vehicle leader too: nothing else
+keeps it within the few steps of history a follower's bus holds).
+
+Real time: t is the wall clock since the swarm epoch (shared by all agents, handed out by the
+launcher); a vehicle's agent steps when its autopilot pushes the state of a new outer period
+(PX4 modules run on their main input), the virtual leader steps on the clock, and neighbours'
+messages are brought to t by their time stamps. A neighbour silent for neighbour_timeout_s of
+sim time is reported; wall-clock timeouts only catch dead or hung processes.
 """
 from __future__ import annotations
 

@@ -57,13 +57,12 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 import select
 import socket
 import struct
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink

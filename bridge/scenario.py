@@ -232,6 +232,12 @@ def _check_rates(inner_hz: float, outer_hz: float) -> None:
         raise ScenarioError(f"time.inner_rate_hz ({inner_hz}) must be a whole multiple of time.outer_rate_hz ({outer_hz})")
 
 
+def _estimate(t: _Table, key: str, leader_value: np.ndarray) -> np.ndarray:
+    """An observer's initial estimate: a vector, or "leader" for the leader's initial value (Table 4)."""
+    v = t.raw(key, "leader")
+    return leader_value.copy() if v == "leader" else t.vector(key)
+
+
 def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
     """Validate a parsed TOML document and build the Scenario."""
     root = _Table(data, "")
@@ -285,12 +291,8 @@ def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
         initial = VehicleState(ft.vector("position_m"), ft.vector("velocity_mps", 3, [0.0] * 3),
                                ft.vector("attitude_rad", 3, [0.0] * 3), ft.vector("attitude_rate_radps", 3, [0.0] * 3))
 
-        def _estimate(key: str, leader_value: np.ndarray) -> np.ndarray:
-            v = ft.raw(key, "leader")
-            return leader_value.copy() if v == "leader" else ft.vector(key)
-
         followers.append(FollowerSpec(label, params, initial, ft.vector("offset_m"),
-                                      _estimate("observer_position_m", p0), _estimate("observer_velocity_mps", v0)))
+                                      _estimate(ft, "observer_position_m", p0), _estimate(ft, "observer_velocity_mps", v0)))
         ft.done()
 
     gt = root.table("graph")

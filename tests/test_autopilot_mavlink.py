@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot_procs import (PX4_HOLD, PX4_LAND, PX4_OFFBOARD, command, connect, q_from_rpy,
