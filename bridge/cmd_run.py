@@ -51,6 +51,17 @@ def reference_deviation_m(record) -> float:
     return float(np.abs(ref.p_m[:n] - record.p_m[:n]).max())
 
 
+def stepping_rate(run_dir: Path) -> float | None:
+    """Sim seconds per wall second while the swarm stepped (start-up and report excluded): the
+    slowest agent's, from its step clock (agent<k>_timing.csv)."""
+    rates = []
+    for f in sorted(run_dir.glob("agent*_timing.csv")):
+        t = np.atleast_1d(np.genfromtxt(f, delimiter=",", names=True))
+        if t.size > 10 and t["wall_s"][-1] > t["wall_s"][1]:
+            rates.append((t["t_s"][-1] - t["t_s"][1]) / (t["wall_s"][-1] - t["wall_s"][1]))
+    return min(rates) if rates else None
+
+
 def build_summary(run_dir: Path, wall_s: float | None = None) -> tuple[object, dict]:
     record = load_record(run_dir)
     s, meta = scenario_of(run_dir)
@@ -59,6 +70,7 @@ def build_summary(run_dir: Path, wall_s: float | None = None) -> tuple[object, d
     summary["run_dir"] = str(run_dir)
     summary["max_deviation_from_reference_m"] = reference_deviation_m(record)
     summary["exit"] = meta.get("exit", "completed")
+    summary["stepping_x_real_time"] = stepping_rate(run_dir)
     return record, summary
 
 
@@ -67,8 +79,10 @@ def print_summary(summary: dict, as_json: bool) -> None:
         print(json.dumps(summary, indent=2))
         return
     print(format_report(summary))
-    print(f"  mode {summary['mode']}; largest position difference from the reference simulator: "
-          f"{summary['max_deviation_from_reference_m']:.3e} m")
+    rate = summary.get("stepping_x_real_time")
+    print(f"  mode {summary['mode']}" + (f", stepping at {rate:.2f}x real time" if rate else "")
+          + f" (the wall time above includes start-up); largest position difference from the reference "
+          f"simulator: {summary['max_deviation_from_reference_m']:.3e} m")
 
 
 def run(args: argparse.Namespace) -> int:
