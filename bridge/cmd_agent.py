@@ -47,6 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--go-stdin", action="store_true", help="wait for 'GO <epoch>' on stdin after READY")
     p.add_argument("--epoch", type=float, default=None, help="real time: the swarm's t = 0 (unix seconds)")
     p.add_argument("--link-timeout", type=float, default=10.0, help="wall seconds before a silent peer is an error")
+    p.add_argument("--autopilot-timeout", type=float, default=30.0,
+                   help="wall seconds to keep retrying (with back-off) an autopilot that does not answer")
 
 
 def connect_autopilot(link: OffboardLink, total_s: float) -> None:
@@ -98,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         bus.open()
         if link is not None:
             link.open()
-            connect_autopilot(link, 30.0)
+            connect_autopilot(link, args.autopilot_timeout)
         print(f"READY label={label}", flush=True)
         epoch = args.epoch
         if args.go_stdin:

@@ -39,6 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs", default="default", metavar="HOST:PORT",
                    help="where the autopilots send ground-station traffic (default 127.0.0.1:14550 + port base)")
     p.add_argument("--no-gcs", action="store_true", help="no ground-station link")
+    p.add_argument("--zenoh-router", metavar="ENDPOINT",
+                   help="agents connect to this Zenoh router (e.g. tcp/127.0.0.1:7447) instead of a local peer mesh")
     p.add_argument("--plot", action="store_true", help="write the figures into the run directory")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
 
@@ -104,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
     ref = str(Path(args.scenario).resolve()) if Path(args.scenario).exists() else args.scenario
     out = Path(args.out or f"runs/{s.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     swarm = Swarm(ref, s, lockstep=args.lockstep, out_dir=out, overrides=overrides, port_base=args.port_base,
-                  gcs=None if args.no_gcs else args.gcs)
+                  gcs=None if args.no_gcs else args.gcs, zenoh_router=args.zenoh_router)
     interrupted = {"flag": False}
 
     def on_sigint(_sig, _frame):

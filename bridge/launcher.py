@@ -77,7 +77,8 @@ def check_udp_ports_free(ports: dict[int, str]) -> None:
 class Swarm:
     def __init__(self, scenario_ref: str, scenario: Scenario, *, lockstep: bool, out_dir: Path,
                  overrides: dict, port_base: int | None = None, gcs: str | None = "default",
-                 ready_timeout_s: float = 30.0, python: str = sys.executable) -> None:
+                 ready_timeout_s: float = 30.0, python: str = sys.executable,
+                 zenoh_router: str | None = None) -> None:
         self.ref = scenario_ref
         self.s = scenario
         self.lockstep = lockstep
@@ -90,8 +91,16 @@ class Swarm:
         self.children: list[Child] = []
         self.gcs_port: int | None = None
         self.failure: str | None = None
+        self.zenoh_router = zenoh_router  # None: a peer mesh on 127.0.0.1; else every agent a client of it
 
     # -- starting --------------------------------------------------------------------------
+    def _record_pids(self) -> None:
+        """run.json lists every child's PID as soon as it starts (so a watcher can check them)."""
+        path = self.out / "run.json"
+        meta = json.loads(path.read_text())
+        meta["pids"] = self.pids()
+        path.write_text(json.dumps(meta, indent=2))
+
     def _spawn(self, name: str, argv: list[str]) -> Child:
         err = self.out / f"{name}.stderr"
         proc = subprocess.Popen([self.python, "-m", "bridge.cli", *argv], stdin=subprocess.PIPE,
@@ -100,6 +109,7 @@ class Swarm:
         child = Child(name, proc, err)
         threading.Thread(target=_reader, args=(child,), daemon=True).start()
         self.children.append(child)
+        self._record_pids()
         return child
 
     def _await_line(self, child: Child, prefix: str, timeout_s: float) -> str:
@@ -147,19 +157,21 @@ class Swarm:
             line = self._await_line(child, "READY", self.ready_timeout_s)
             fields = dict(f.split("=", 1) for f in line.split()[1:] if "=" in f)
             offboard_ports[k] = int(fields["offboard_port"])
-        mesh = peer_mesh_configs(len(labels), self.s.swarm_id)
+        mesh = None if self.zenoh_router else peer_mesh_configs(len(labels), self.s.swarm_id)
         agents = []
         for i, k in enumerate(labels):
-            cfg = mesh[i]
             argv = ["agent", "--scenario", self.ref, "--vehicle", str(k), mode, "--out", str(self.out), "--go-stdin"]
             for name, value in self.overrides.items():
                 argv += [{"profile": "--profile", "duration_s": "--duration", "leader_kind": "--leader"}[name], str(value)]
             if k in offboard_ports:
                 argv += ["--mavlink-port", str(offboard_ports[k])]
-            for ep in cfg.listen:
-                argv += ["--zenoh-listen", ep]
-            for ep in cfg.connect:
-                argv += ["--zenoh-connect", ep]
+            if mesh is None:
+                argv += ["--zenoh-router", self.zenoh_router]
+            else:
+                for ep in mesh[i].listen:
+                    argv += ["--zenoh-listen", ep]
+                for ep in mesh[i].connect:
+                    argv += ["--zenoh-connect", ep]
             agents.append(self._spawn(f"agent{k}", argv))
         for child in agents:
             self._await_line(child, "READY", self.ready_timeout_s)

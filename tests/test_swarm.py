@@ -172,3 +172,68 @@ def test_a_leader_flown_on_its_own_autopilot_reproduces_the_reference(tmp_path):
     pids = json.loads((out / "run.json").read_text())["pids"]
     assert len(pids) == 8 and not [p for p in pids if _alive(p)]
     assert (out / "vehicle0.tlog").stat().st_size > 0
+
+
+def _free_port(kind=socket.SOCK_DGRAM) -> int:
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_an_agent_whose_autopilot_does_not_answer_retries_with_back_off_and_says_so():
+    t0 = time.monotonic()
+    proc = subprocess.run(FORMATION + ["agent", "--scenario", "paper", "--vehicle", "1", "--mavlink-port",
+                                       str(_free_port()), "--autopilot-timeout", "4", "--zenoh-listen",
+                                       f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert proc.stderr.count("not answering") >= 1 and "retrying" in proc.stderr
+    assert "no heartbeat from vehicle 1" in proc.stderr
+    assert time.monotonic() - t0 < 30
+
+
+def test_a_killed_launcher_leaves_no_process_behind(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(FORMATION + ["run", "paper", "--lockstep", "--port-base", "0", "--no-gcs", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            csv = out / "agent3.csv"
+            if csv.exists() and csv.read_text().count("\n") > 50:
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("the swarm did not start stepping")
+        pids = json.loads((out / "run.json").read_text())["pids"]
+        assert len(pids) == 7 and all(_alive(p) for p in pids)
+        proc.kill()  # SIGKILL: the launcher cannot clean up; the children must go by themselves
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 15
+        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [p for p in pids if _alive(p)]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_the_swarm_runs_through_a_zenoh_router(tmp_path):
+    import zenoh
+    port = _free_port(socket.SOCK_STREAM)
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"router"')
+    cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    router = zenoh.open(cfg)
+    try:
+        out = tmp_path / "run"
+        proc = _run(["--lockstep", "--duration", "1", "--no-gcs", "--zenoh-router", f"tcp/127.0.0.1:{port}",
+                     "--out", str(out), "--json"])
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert json.loads(proc.stdout)["max_deviation_from_reference_m"] < 1e-3
+        _assert_no_child_left(out)
+    finally:
+        router.close()
