@@ -60,6 +60,18 @@ class AgentOptions:
     stream_setpoints: int = 20  # before OFFBOARD, as PX4 requires a stream
 
 
+class StampClock:
+    """Maps an autopilot's time_boot_ms to the swarm clock: offset = the smallest
+    (receipt time - stamp) seen, i.e. the stamp's time plus the fastest delivery observed."""
+
+    def __init__(self) -> None:
+        self.offset_s = math.inf
+
+    def state_time(self, time_boot_ms: int, received_s: float) -> float:
+        self.offset_s = min(self.offset_s, received_s - time_boot_ms / 1000.0)
+        return time_boot_ms / 1000.0 + self.offset_s
+
+
 class SeriesWriter:
     """agent<k>.csv, line-buffered so that an interrupted run leaves every completed step."""
 
@@ -125,6 +137,7 @@ class Agent:
         self.stop_requested = False
         self._last_published: EstimateMessage | None = None
         self.silent: set[int] = set()  # neighbours past neighbour_timeout_s (real time)
+        self.clock = StampClock()  # real time: autopilot stamps -> swarm time
         # (step, sim t, wall monotonic, oldest neighbour message age in sim s at use), per step
         self.timing: list[tuple[int, float, float, float]] = []
         self._timing_path = options.out_dir / f"agent{label}_timing.csv" if options.out_dir else None
@@ -273,7 +286,7 @@ class Agent:
             self._publish(initial)
             if self.link is not None:
                 while self.link.poll(0.0) is not None:
-                    pass
+                    self.clock.state_time(self.link.telemetry.time_boot_ms, now())
                 self.link.send_attitude_target(0, (0.0, tel.att_rad[1], 0.0), self.link_hover_norm())
                 sent += 1
             time.sleep(0.02 if now() < -0.02 or self.link is not None else max(-now(), 0.0))
@@ -287,6 +300,11 @@ class Agent:
         # The vehicle's agent steps on each new state its autopilot pushes (once per outer
         # period in OFFBOARD); the virtual leader, and a vehicle whose push is late by two
         # periods, step on the clock.
+        # A step is stamped with the time its own state was sampled, on the swarm clock: the
+        # autopilot's clock (time_boot_ms) plus an offset learnt as the smallest receipt-minus-
+        # stamp seen. Stamping with the wall time of the step instead gives each agent's state a
+        # random lag of up to an outer period, and neighbours' relative positions a noise of
+        # |v| x lag that sig^a1 of (19) turns into thrust chatter.
         k = 0
         last_stamp = tel.time_boot_ms if tel is not None else None
         next_t = 0.0
@@ -294,13 +312,14 @@ class Agent:
             if self.link is None:
                 while (wait := next_t - now()) > 0:
                     time.sleep(min(wait, 0.002))
+                t = now()
             else:
                 give_up = now() + 2.0 * self.dt
                 while self.link.telemetry.time_boot_ms == last_stamp and now() < give_up:
                     self.link.poll(0.002)
                 tel = self.link.telemetry
                 last_stamp = tel.time_boot_ms
-            t = now()
+                t = self.clock.state_time(tel.time_boot_ms, now())
             if t > self.opt.duration_s + 0.5 * self.dt:
                 break
             if self.link is None:
