@@ -35,6 +35,17 @@ def _run(args, timeout=240):
                           timeout=timeout)
 
 
+def _wait_until_stepping(run_dir: Path, rows: int, timeout_s: float = 60.0) -> None:
+    """Until follower 3's series has this many steps (the swarm is up and stepping)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        csv = run_dir / "agent3.csv"
+        if csv.exists() and csv.read_text().count("\n") > rows:
+            return
+        time.sleep(0.2)
+    pytest.fail("the swarm did not start stepping")
+
+
 def _assert_no_child_left(run_dir: Path) -> None:
     pids = json.loads((run_dir / "run.json").read_text())["pids"]
     assert len(pids) == 7  # 3 autopilots, 4 agents (the virtual leader has no vehicle)
@@ -87,14 +98,7 @@ def test_ctrl_c_mid_run_stops_every_process_and_keeps_the_run_directory(tmp_path
     proc = subprocess.Popen(FORMATION + ["run", "paper", "--lockstep", "--port-base", "0", "--no-gcs", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            csv = out / "agent3.csv"
-            if csv.exists() and csv.read_text().count("\n") > 100:
-                break
-            time.sleep(0.2)
-        else:
-            pytest.fail("the swarm did not start stepping")
+        _wait_until_stepping(out, rows=100)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -199,14 +203,7 @@ def test_a_killed_launcher_leaves_no_process_behind(tmp_path):
     proc = subprocess.Popen(FORMATION + ["run", "paper", "--lockstep", "--port-base", "0", "--no-gcs", "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            csv = out / "agent3.csv"
-            if csv.exists() and csv.read_text().count("\n") > 50:
-                break
-            time.sleep(0.2)
-        else:
-            pytest.fail("the swarm did not start stepping")
+        _wait_until_stepping(out, rows=50)
         pids = json.loads((out / "run.json").read_text())["pids"]
         assert len(pids) == 7 and all(_alive(p) for p in pids)
         proc.kill()  # SIGKILL: the launcher cannot clean up; the children must go by themselves
