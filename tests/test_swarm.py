@@ -88,9 +88,13 @@ def test_lockstep_run_writes_a_complete_run_directory_and_leaves_no_process(lock
         types.add(m.get_type())
     assert {"HEARTBEAT", "SET_ATTITUDE_TARGET", "LOCAL_POSITION_NED"} <= types
     _assert_no_child_left(out)
-    again = subprocess.run(FORMATION + ["report", str(out), "--json"], capture_output=True, text=True, timeout=120)
+    again = subprocess.run(FORMATION + ["report", str(out), "--json", "--plot"], capture_output=True, text=True,
+                           timeout=120)
     assert again.returncode == 0, again.stderr
-    assert json.loads(again.stdout)["observer_settling_s"] == summary["observer_settling_s"]
+    rendered = json.loads(again.stdout)
+    assert rendered["observer_settling_s"] == summary["observer_settling_s"]
+    assert {Path(p).name for p in rendered["plots"]} >= {"fig3_trajectories.png", "fig5_position_errors.png"}
+    assert all(Path(p).stat().st_size > 10_000 for p in rendered["plots"])
 
 
 def test_ctrl_c_mid_run_stops_every_process_and_keeps_the_run_directory(tmp_path):
@@ -234,3 +238,17 @@ def test_the_swarm_runs_through_a_zenoh_router(tmp_path):
         _assert_no_child_left(out)
     finally:
         router.close()
+
+
+def test_a_real_time_run_of_the_paper_scenario_forms_the_formation(tmp_path):
+    out = tmp_path / "run"
+    proc = _run(["--realtime", "--no-gcs", "--out", str(out), "--json"], timeout=180)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout)
+    assert summary["sim_s"] > 19.0
+    for label, vals in summary["formation_settling_s"].items():
+        assert all(t is not None and t < 9.5 for t in vals[:3]), (label, vals)
+    assert max(summary["final_position_error_m"].values()) < 0.01
+    assert all(max(v) < 0.6 for v in summary["observer_settling_s"].values())
+    assert max(summary["max_thrust_n"].values()) <= 24.5 + 1e-6
+    _assert_no_child_left(out)
