@@ -252,3 +252,21 @@ def test_a_real_time_run_of_the_paper_scenario_forms_the_formation(tmp_path):
     assert all(max(v) < 0.6 for v in summary["observer_settling_s"].values())
     assert max(summary["max_thrust_n"].values()) <= 24.5 + 1e-6
     _assert_no_child_left(out)
+
+
+def test_a_child_that_dies_fails_the_run_naming_it_and_stops_the_others(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(FORMATION + ["run", "paper", "--lockstep", "--port-base", "0", "--no-gcs", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_until_stepping(out, rows=50)
+        meta = json.loads((out / "run.json").read_text())
+        os.kill(meta["pids"][1], signal.SIGKILL)  # the children start in order: autopilot1, autopilot2, ...
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1
+    assert "autopilot2 exited with code -9" in err
+    assert json.loads((out / "run.json").read_text())["exit"].startswith("failed: autopilot2")
+    _assert_no_child_left(out)
