@@ -130,6 +130,7 @@ class Agent:
         self.dt = 1.0 / scenario.outer_rate_hz
         self.n_steps = int(round(options.duration_s / self.dt))
         self.neighbours = list(getattr(self.core, "neighbour_labels", ()))
+        self.children = leader_children(scenario) if label == 0 else []  # whom the leader paces on
         self.full_scale_n = scenario.mavlink_thrust_full_scale_n(label)
         name = f"agent{label}.csv"
         self.series = SeriesWriter(options.out_dir / name if options.out_dir else None, scenario.offsets()[label])
@@ -243,7 +244,7 @@ class Agent:
 
     def _pace_leader(self, k: int) -> None:
         if self.label == 0:
-            self._wait_steps({j: k - 1 for j in leader_children(self.s)}, f"pacing step {k}")
+            self._wait_steps({j: k - 1 for j in self.children}, f"pacing step {k}")
 
     def _run_virtual_lockstep(self, progress=None) -> None:
         self._publish(self.core.message(-1, 0.0))

@@ -40,15 +40,6 @@ def rotation_from_euler(att_rad) -> np.ndarray:
     return r_i_to_b.T
 
 
-def euler_from_rotation(r_b_to_i: np.ndarray) -> np.ndarray:
-    """The paper's triple (theta, psi, phi) with theta in [-pi/2, pi/2] (ZYX decomposition)."""
-    r = np.asarray(r_b_to_i, dtype=float)
-    theta = math.asin(max(-1.0, min(1.0, -r[2, 0])))
-    psi = math.atan2(r[1, 0], r[0, 0])
-    phi = math.atan2(r[2, 1], r[2, 2])
-    return np.array([theta, psi, phi])
-
-
 def quaternion_from_rotation(r: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (Shepperd's method)."""
     r = np.asarray(r, dtype=float)
@@ -84,11 +75,6 @@ def rotation_from_quaternion(q) -> np.ndarray:
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
     ])
-
-
-def quaternion_enu_flu_from_euler(att_rad) -> np.ndarray:
-    """Quaternion of R_B->I (paper frames) of the triple (theta, psi, phi)."""
-    return quaternion_from_rotation(rotation_from_euler(att_rad))
 
 
 def rotation_ned_frd_from_enu_flu(r_enu_flu: np.ndarray) -> np.ndarray:

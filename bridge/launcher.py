@@ -90,7 +90,6 @@ class Swarm:
         self.python = python
         self.children: list[Child] = []
         self.gcs_port: int | None = None
-        self.failure: str | None = None
         self.zenoh_router = zenoh_router  # None: a peer mesh on 127.0.0.1; else every agent a client of it
 
     # -- starting --------------------------------------------------------------------------

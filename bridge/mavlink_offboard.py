@@ -175,6 +175,3 @@ class OffboardLink:
 
     def arm(self) -> None:
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,))
-
-    def set_message_interval(self, msg_id: int, rate_hz: float) -> None:
-        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, 1e6 / rate_hz))

@@ -106,12 +106,10 @@ class Scenario:
         """The thrust in N that normalized thrust 1.0 means on the wire.
 
         T_max of the active profile; the ideal profile has none, so the realistic profile's
-        T_max is used if the scenario has one, else 2.5 m g."""
+        (every scenario has one, with a finite T_max: 2.5 m g by default)."""
         params = self.vehicle(label).params
-        for prof in (self.profile, self.profiles.get("realistic")):
-            if prof is not None and math.isfinite(prof.thrust_to_weight_max):
-                return prof.thrust_max_n(params.mass_kg, params.gravity_mps2)
-        return 2.5 * params.weight_n
+        prof = self.profile if math.isfinite(self.profile.thrust_to_weight_max) else self.profiles["realistic"]
+        return prof.thrust_max_n(params.mass_kg, params.gravity_mps2)
 
     def with_overrides(self, *, profile: str | None = None, duration_s: float | None = None,
                        outer_rate_hz: float | None = None, inner_rate_hz: float | None = None,
@@ -238,7 +236,7 @@ def _estimate(t: _Table, key: str, leader_value: np.ndarray) -> np.ndarray:
     return leader_value.copy() if v == "leader" else t.vector(key)
 
 
-def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
+def parse_scenario(data: dict) -> Scenario:
     """Validate a parsed TOML document and build the Scenario."""
     root = _Table(data, "")
     name = root.string("name")
@@ -378,6 +376,6 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
     try:
-        return parse_scenario(data, source)
+        return parse_scenario(data)
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
