@@ -4,6 +4,10 @@ The core of the follower agent process and of the reference simulator (the same 
 Inputs each step: the step index and sim time, the vehicle's own position and velocity,
 and the latest message of each neighbour (from the previous step). Output: the attitude
 and thrust setpoint, and the message to publish. Nothing global, no I/O.
+
+The step's arithmetic is one compiled function, ``outer_step_kernel``, composed of the
+compiled laws (agents/observer.py, position.py, thrust_attitude.py); ``FollowerCore`` holds
+its state and constants as float arrays and turns messages into rows and back.
 """
 from __future__ import annotations
 
@@ -11,23 +15,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from numba import njit
+
 from agents.messages import EstimateMessage
 from agents.observer import ObserverGains, consensus_rate_xyz
 from agents.position import PositionGains, position_command_xyz
-from agents.thrust_attitude import ActuatorProfile, desired_thrust_attitude_xyz, limit_command_xyz
+from agents.thrust_attitude import (ActuatorProfile, desired_thrust_attitude_xyz, limit_command_xyz,
+                                    limit_constants)
 from sim.vehicle import VehicleParams
 
 
 def commanded_acceleration(u_mps2: np.ndarray, v_mps: np.ndarray, drag_per_s: np.ndarray,
                            gravity_mps2: float) -> np.ndarray:
     """The acceleration (17) gives for the (limited) command u: u - (k/m) v - g e_z."""
-    return np.array(commanded_acceleration_xyz(*(np.asarray(a, dtype=float).tolist() for a in (u_mps2, v_mps, drag_per_s)),
-                                               gravity_mps2))
+    (ux, uy, uz), (vx, vy, vz), (kx, ky, kz) = (np.asarray(a, dtype=float).tolist() for a in (u_mps2, v_mps, drag_per_s))
+    return np.array(commanded_acceleration_xyz(ux, uy, uz, vx, vy, vz, kx, ky, kz, float(gravity_mps2)))
 
 
-def commanded_acceleration_xyz(u_mps2, v_mps, drag_per_s, gravity_mps2: float) -> tuple[float, float, float]:
-    """``commanded_acceleration`` in floats, from 3-sequences."""
-    (ux, uy, uz), (vx, vy, vz), (kx, ky, kz) = u_mps2, v_mps, drag_per_s
+@njit(cache=True)
+def commanded_acceleration_xyz(ux, uy, uz, vx, vy, vz, kx, ky, kz, gravity_mps2):
+    """``commanded_acceleration`` compiled, on floats: (a_x, a_y, a_z)."""
     return ux - kx * vx, uy - ky * vy, uz - kz * vz - gravity_mps2
 
 
@@ -49,9 +56,99 @@ class OuterOutput:
     saturated: bool
 
 
+# outer_step_kernel's vectors. Constants c: outer step dt (0: the continuous observer), g,
+# mass, psi_d, observer eta (3) and alpha (3), k1, k2, alpha1, alpha2, drag k/m (3), the
+# profile's limit_constants (4), predict_neighbours.
+C_SIZE = 22
+# State: p_est (3), v_est (3), their rates of the last step (3 + 3), t of the last step, and
+# whether there was one.
+STATE_SIZE = 14
+# Output: t_s, the message's vectors in the order of FIELDS_3 (21) (so out[0:22] is the
+# message's row), u before limits (3), thrust, theta_d, psi_d, phi_d, saturated (1.0 or 0.0).
+OUT_SIZE = 30
+
+
+@njit(cache=True)
+def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad):
+    """One outer step of one follower, compiled: observer (10)-(12), position law (19)-(21),
+    limits, (34). Updates state in place and returns the OUT_SIZE output vector.
+
+    nbc (n, 4): per neighbour a_ij and d_ij = d_i0 - d_j0 (3); rows: a tuple of n float
+    arrays, each neighbour's EstimateMessage.row (its t_s, then its flat values); t_s the
+    step's time; p_m, v_mps (3,) the vehicle's; yaw_rad the frame of (34) (the vehicle's yaw).
+    """
+    n = len(rows)
+    weights = np.ascontiguousarray(nbc[:, 0])
+    offset_diffs = nbc[:, 1:4]
+    nb_t = np.empty(n)
+    nb = np.empty((n, 21))
+    for j in range(n):
+        r = rows[j]
+        nb_t[j] = r[0]
+        for i in range(21):
+            nb[j, i] = r[1 + i]
+    dt_s, g, mass, yaw_d = c[0], c[1], c[2], c[3]
+    eta, alpha = c[4:7], c[7:10]
+    k1, k2, a1, a2 = c[10], c[11], c[12], c[13]
+    kx, ky, kz = c[14], c[15], c[16]
+    a_max, a_z_min, tan_tilt, limited = c[17], c[18], c[19], c[20] != 0.0
+    predict = c[21] != 0.0
+    pe, ve = state[0:3], state[3:6]
+    if state[13] != 0.0:
+        # Bring the estimate to t with the rate of the last step (explicit Euler of (10)-(12)).
+        dt = t_s - state[12]
+        for a in range(3):
+            pe[a] = pe[a] + dt * state[6 + a]
+            ve[a] = ve[a] + dt * state[9 + a]
+    state[12] = t_s
+    state[13] = 1.0
+    # The neighbours' messages (of the last step), brought to t (EstimateMessage.predicted).
+    nb_pe = np.empty((n, 3))
+    nb_ve = np.empty((n, 3))
+    nb_p = np.empty((n, 3))
+    nb_v = np.empty((n, 3))
+    for j in range(n):
+        dt = t_s - nb_t[j] if predict else 0.0
+        h = 0.5 * dt * dt
+        for a in range(3):
+            if predict:
+                nb_pe[j, a] = nb[j, 0 + a] + dt * nb[j, 3 + a]
+                nb_ve[j, a] = nb[j, 6 + a] + dt * nb[j, 9 + a]
+                nb_p[j, a] = nb[j, 12 + a] + dt * nb[j, 15 + a] + h * nb[j, 18 + a]
+                nb_v[j, a] = nb[j, 15 + a] + dt * nb[j, 18 + a]
+            else:
+                nb_pe[j, a] = nb[j, 0 + a]
+                nb_ve[j, a] = nb[j, 6 + a]
+                nb_p[j, a] = nb[j, 12 + a]
+                nb_v[j, a] = nb[j, 15 + a]
+    p_rate = consensus_rate_xyz(pe, weights, nb_pe, nb[:, 3:6], eta, alpha, dt_s)  # (10)-(12)
+    v_rate = consensus_rate_xyz(ve, weights, nb_ve, nb[:, 9:12], eta, alpha, dt_s)
+    v_rate_arr = np.array(v_rate)
+    u = position_command_xyz(k1, k2, a1, a2, weights, pe, ve, v_rate_arr, p_m, v_mps, offset_diffs,
+                             nb_pe, nb_ve, nb_p, nb_v, c[14:17], g)  # (19)-(21)
+    ux, uy, uz, saturated = limit_command_xyz(u[0], u[1], u[2], a_max, a_z_min, tan_tilt, limited)
+    thrust_n, theta_d, psi_d, phi_d = desired_thrust_attitude_xyz(ux, uy, uz, yaw_d, mass, yaw_rad)  # (34)
+    accel = commanded_acceleration_xyz(ux, uy, uz, v_mps[0], v_mps[1], v_mps[2], kx, ky, kz, g)
+    out = np.empty(OUT_SIZE)
+    out[0] = t_s
+    for a in range(3):
+        state[6 + a] = p_rate[a]
+        state[9 + a] = v_rate[a]
+        out[1 + a] = pe[a]
+        out[4 + a] = p_rate[a]
+        out[7 + a] = ve[a]
+        out[10 + a] = v_rate[a]
+        out[13 + a] = p_m[a]
+        out[16 + a] = v_mps[a]
+        out[19 + a] = accel[a]
+        out[22 + a] = u[a]
+    out[25], out[26], out[27], out[28] = thrust_n, theta_d, psi_d, phi_d
+    out[29] = 1.0 if saturated else 0.0
+    return out
+
+
 class FollowerCore:
-    """One follower's outer loop. All per-step arithmetic is in Python floats per axis (the
-    ``*_xyz`` forms of the laws): on 3-vectors that is several times faster than numpy."""
+    """One follower's outer loop around ``outer_step_kernel``."""
 
     def __init__(self, label: int, neighbours: dict[int, float], offsets_m: dict[int, np.ndarray],
                  params: VehicleParams, observer: ObserverGains, position: PositionGains,
@@ -61,7 +158,7 @@ class FollowerCore:
             raise ValueError(f"follower {label} has no neighbours")
         self.label = label
         self.neighbour_labels = tuple(sorted(neighbours))
-        self.weights = np.array([neighbours[j] for j in self.neighbour_labels])
+        self.weights = np.array([neighbours[j] for j in self.neighbour_labels], dtype=float)
         self.offset_m = np.asarray(offsets_m[label], dtype=float)
         self.nb_offset_m = np.array([offsets_m[j] for j in self.neighbour_labels], dtype=float)
         self.params = params
@@ -72,70 +169,50 @@ class FollowerCore:
         self.predict_neighbours = predict_neighbours
         self.dt_s = dt_s  # the outer step: the observer's sig term is integrated exactly over it
         self.drag_per_s = np.array([params.drag_x_kgps, params.drag_y_kgps, params.drag_z_kgps]) / params.mass_kg
-        # The same, as floats for step(): a_ij and d_ij = d_i0 - d_j0 per neighbour.
-        self._weights = tuple(self.weights.tolist())
-        self._offset_diffs = tuple(tuple(row) for row in (self.offset_m - self.nb_offset_m).tolist())
-        self._drag = floats3(self.drag_per_s)
-        self._p_est = floats3(np.array(p_est0_m, dtype=float))
-        self._v_est = floats3(np.array(v_est0_mps, dtype=float))
-        self._rates = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        self._t_last: float | None = None
+        g = params.gravity_mps2
+        self._c = np.array([float(dt_s or 0.0), g, params.mass_kg, self.yaw_d_rad, *observer.eta, *observer.alpha,
+                            position.k1, position.k2, position.alpha1, position.alpha2, *self.drag_per_s.tolist(),
+                            *limit_constants(profile, g), float(predict_neighbours)], dtype=float)
+        assert self._c.shape == (C_SIZE,)
+        # Per neighbour: a_ij, d_ij = d_i0 - d_j0
+        self._nbc = np.column_stack([self.weights, self.offset_m - self.nb_offset_m])
+        self._state = np.zeros(STATE_SIZE)
+        self._state[0:3] = np.asarray(p_est0_m, dtype=float)
+        self._state[3:6] = np.asarray(v_est0_mps, dtype=float)
+
 
     @property
     def p_est_m(self) -> np.ndarray:
         """The observer's estimate of the leader's position (as of the last step)."""
-        return np.array(self._p_est)
+        return self._state[0:3].copy()
 
     @property
     def v_est_mps(self) -> np.ndarray:
-        return np.array(self._v_est)
+        return self._state[3:6].copy()
 
     def initial_message(self, t_s: float, p_m, v_mps) -> EstimateMessage:
         """What the follower publishes before its first step (step -1): estimate, zero rates."""
-        self._t_last = t_s
+        self._state[12] = t_s
+        self._state[13] = 1.0
         zero = (0.0, 0.0, 0.0)
-        return EstimateMessage(self.label, -1, t_s, self._p_est, zero, self._v_est, zero,
+        st = self._state.tolist()
+        return EstimateMessage(self.label, -1, t_s, st[0:3], zero, st[3:6], zero,
                                floats3(p_m), floats3(v_mps), zero)
 
-    def step(self, k: int, t_s: float, p_m: np.ndarray, v_mps: np.ndarray,
-             inbox: dict[int, EstimateMessage], yaw_rad: float | None = None) -> OuterOutput:
+    def step(self, k: int, t_s: float, p_m, v_mps, inbox: dict[int, EstimateMessage],
+             yaw_rad: float | None = None) -> OuterOutput:
         """One outer step at t_s; yaw_rad is the vehicle's current yaw (see (34) in thrust_attitude)."""
-        # Bring the estimate to t with the rate of the last step (explicit Euler of (10)-(12)).
-        pe, ve = self._p_est, self._v_est
-        if self._t_last is not None:
-            dt = t_s - self._t_last
-            (prx, pry, prz), (vrx, vry, vrz) = self._rates
-            pe = (pe[0] + dt * prx, pe[1] + dt * pry, pe[2] + dt * prz)
-            ve = (ve[0] + dt * vrx, ve[1] + dt * vry, ve[2] + dt * vrz)
-            self._p_est, self._v_est = pe, ve
-        self._t_last = t_s
-        # The neighbours' messages (of the last step), brought to t.
-        nb_pe, nb_pr, nb_ve, nb_vr, nb_p, nb_v = [], [], [], [], [], []
-        for j in self.neighbour_labels:
-            msg = inbox.get(j)
-            if msg is None:
-                raise KeyError(f"follower {self.label}: no message yet from neighbour {j}")
-            if self.predict_neighbours:
-                pe_j, ve_j, p_j, v_j = msg.predicted_xyz(t_s)
-            else:
-                pe_j, _, ve_j, _, p_j, v_j, _ = msg.xyz
-            xyz = msg.xyz
-            nb_pe.append(pe_j)
-            nb_pr.append(xyz[1])
-            nb_ve.append(ve_j)
-            nb_vr.append(xyz[3])
-            nb_p.append(p_j)
-            nb_v.append(v_j)
-        p, v = floats3(p_m), floats3(v_mps)
-        g = self.params.gravity_mps2
-        p_rate = consensus_rate_xyz(pe, self._weights, nb_pe, nb_pr, self.observer, self.dt_s)  # (10)-(12)
-        v_rate = consensus_rate_xyz(ve, self._weights, nb_ve, nb_vr, self.observer, self.dt_s)
-        u = position_command_xyz(self.position, self._weights, pe, ve, v_rate, p, v, self._offset_diffs,
-                                 nb_pe, nb_ve, nb_p, nb_v, self._drag, g)  # (19)-(21)
-        ux, uy, uz, saturated = limit_command_xyz(*u, self.profile, g)
-        thrust_n, theta_d, psi_d, phi_d = desired_thrust_attitude_xyz(ux, uy, uz, self.yaw_d_rad,
-                                                                      self.params.mass_kg, yaw_rad)  # (34)
-        self._rates = (p_rate, v_rate)
-        accel = commanded_acceleration_xyz((ux, uy, uz), v, self._drag, g)
-        msg = EstimateMessage.from_xyz(self.label, k, t_s, (pe, p_rate, ve, v_rate, p, v, accel))
-        return OuterOutput(thrust_n, np.array([theta_d, psi_d, phi_d]), msg, np.array(u), saturated)
+        try:
+            rows = tuple([inbox[j].row for j in self.neighbour_labels])
+        except KeyError as exc:
+            raise KeyError(f"follower {self.label}: no message yet from neighbour {exc.args[0]}") from None
+        p, v = np.asarray(p_m, dtype=float), np.asarray(v_mps, dtype=float)
+        if p.shape != (3,) or v.shape != (3,):
+            raise ValueError(f"follower {self.label}: position and velocity must have 3 components")
+        out = outer_step_kernel(self._c, self._nbc, self._state, rows, float(t_s), p, v,
+                                self.yaw_d_rad if yaw_rad is None else float(yaw_rad))
+        o = out.tolist()
+        row = out[0:22]
+        row.flags.writeable = False
+        msg = EstimateMessage.from_flat(self.label, k, t_s, tuple(o[1:22]), row)
+        return OuterOutput(o[25], out[26:29], msg, out[22:25], o[29] != 0.0)

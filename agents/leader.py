@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.finite_time import sig_list
+from agents.finite_time import sig_scalar
+from agents.follower import OuterOutput, commanded_acceleration_xyz, floats3
 from agents.messages import EstimateMessage
 from agents.position import PositionGains
-from agents.follower import OuterOutput, commanded_acceleration_xyz, floats3
-from agents.thrust_attitude import ActuatorProfile, desired_thrust_attitude_xyz, limit_command_xyz
+from agents.thrust_attitude import ActuatorProfile, desired_thrust_attitude_xyz, limit_command_xyz, limit_constants
 from sim.vehicle import VehicleParams
 
 
@@ -79,6 +79,7 @@ class LeaderVehicleCore:
         self.yaw_d_rad = float(yaw_d_rad)
         self.drag_per_s = np.array([params.drag_x_kgps, params.drag_y_kgps, params.drag_z_kgps]) / params.mass_kg
         self._drag = floats3(self.drag_per_s)
+        self._limits = limit_constants(profile, params.gravity_mps2)
 
     def step(self, k: int, t_s: float, p_m: np.ndarray, v_mps: np.ndarray,
              yaw_rad: float | None = None) -> OuterOutput:
@@ -86,15 +87,14 @@ class LeaderVehicleCore:
         p, v = floats3(p_m), floats3(v_mps)
         g = self.params.gravity_mps2
         k1, k2, a1, a2 = self.gains.k1, self.gains.k2, self.gains.alpha1, self.gains.alpha2
-        s = sig_list([p_ref[0] - p[0], p_ref[1] - p[1], p_ref[2] - p[2],
-                      v_ref[0] - v[0], v_ref[1] - v[1], v_ref[2] - v[2]], [a1, a1, a1, a2, a2, a2])
         kx, ky, kz = self._drag
-        u = (k1 * s[0] + k2 * s[3] + a_ref[0] + kx * v[0],
-             k1 * s[1] + k2 * s[4] + a_ref[1] + ky * v[1],
-             k1 * s[2] + k2 * s[5] + a_ref[2] + kz * v[2] + g)
-        ux, uy, uz, saturated = limit_command_xyz(*u, self.profile, g)
+        u = tuple(k1 * sig_scalar(p_ref[c] - p[c], a1) + k2 * sig_scalar(v_ref[c] - v[c], a2) + a_ref[c]
+                  + self._drag[c] * v[c] for c in range(3))
+        u = (u[0], u[1], u[2] + g)
+        ux, uy, uz, saturated = limit_command_xyz(*u, *self._limits)
+        frame_yaw = self.yaw_d_rad if yaw_rad is None else float(yaw_rad)
         thrust_n, theta_d, psi_d, phi_d = desired_thrust_attitude_xyz(ux, uy, uz, self.yaw_d_rad,
-                                                                      self.params.mass_kg, yaw_rad)
-        accel = commanded_acceleration_xyz((ux, uy, uz), v, self._drag, g)
+                                                                      self.params.mass_kg, frame_yaw)
+        accel = commanded_acceleration_xyz(ux, uy, uz, *v, kx, ky, kz, g)
         msg = leader_message_xyz(k, t_s, p, v, accel)
         return OuterOutput(thrust_n, np.array([theta_d, psi_d, phi_d]), msg, np.array(u), saturated)

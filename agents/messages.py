@@ -24,45 +24,59 @@ def _vector(name: str, value) -> tuple[float, float, float]:
 
 def _field(index: int, name: str) -> property:
     def get(self) -> np.ndarray:
-        return np.array(self.xyz[index])
+        return np.array(self.flat[3 * index:3 * index + 3])
     return property(get, doc=f"{name}: a new (3,) float array (``xyz[{index}]``).")
 
 
 class EstimateMessage:
     """One publication: label, step, t_s and the vectors of FIELDS_3. Immutable.
 
-    The vectors are held as ``xyz``, one (x, y, z) tuple of floats per name of FIELDS_3 in
-    that order (what the outer loop computes with); reading a field by name (``msg.p_m``)
-    gives it as a new (3,) float array. Every vector must have 3 components and every value
-    must be finite, or the constructor raises a ValueError naming the field.
+    The vectors are held as ``flat``, one tuple of 21 floats (the vectors of FIELDS_3 in
+    that order, x, y, z each: what the compiled outer loop and the wire payload take);
+    ``xyz`` gives them as one (x, y, z) tuple per name, and reading a field by name
+    (``msg.p_m``) as a new (3,) float array. Every vector must have 3 components and every
+    value must be finite, or the constructor raises a ValueError naming the field.
     """
 
-    __slots__ = ("label", "step", "t_s", "xyz")
+    __slots__ = ("_row", "flat", "label", "step", "t_s")
 
     label: int
     step: int  # outer step index; the initial publication is step -1
     t_s: float  # sim time the values hold at
-    xyz: tuple[tuple[float, float, float], ...]
+    flat: tuple[float, ...]  # 21 floats: FIELDS_3 in order, 3 each
 
     def __init__(self, label: int, step: int, t_s: float, p_est_m, p_est_rate_mps, v_est_mps,
                  v_est_rate_mps2, p_m, v_mps, a_mps2) -> None:
         values = (p_est_m, p_est_rate_mps, v_est_mps, v_est_rate_mps2, p_m, v_mps, a_mps2)
-        self._init(label, step, t_s, tuple(_vector(n, v) for n, v in zip(FIELDS_3, values)))
+        flat = ()
+        for n, v in zip(FIELDS_3, values):
+            flat += _vector(n, v)
+        self._init(label, step, t_s, flat)
 
     @classmethod
     def from_xyz(cls, label: int, step: int, t_s: float,
                  xyz: tuple[tuple[float, float, float], ...]) -> EstimateMessage:
         """The message from vectors already in the form of ``xyz`` (7 tuples of 3 floats, in
         the order of FIELDS_3; not checked). Finiteness is checked as by the constructor."""
+        pe, pr, ve, vr, p, v, a = xyz
+        return cls.from_flat(label, step, t_s, (*pe, *pr, *ve, *vr, *p, *v, *a))
+
+    @classmethod
+    def from_flat(cls, label: int, step: int, t_s: float, flat: tuple[float, ...],
+                  row: np.ndarray | None = None) -> EstimateMessage:
+        """The message from a tuple of 21 Python floats in the order of ``flat`` (the length is
+        checked, the types are not). Finiteness is checked as by the constructor. row: the
+        same values as ``row`` holds them, if the caller has them so (not checked)."""
+        if len(flat) != 21:
+            raise ValueError(f"message needs 21 values (7 fields of 3), got {len(flat)}")
         msg = cls.__new__(cls)
-        msg._init(label, step, t_s, xyz)
+        msg._init(label, step, t_s, flat)
+        object.__setattr__(msg, "_row", row)
         return msg
 
-    def _init(self, label, step, t_s, xyz) -> None:
-        pe, pr, ve, vr, p, v, a = xyz
-        total = sum(pe) + sum(pr) + sum(ve) + sum(vr) + sum(p) + sum(v) + sum(a)
-        if not math.isfinite(total):  # NaN and inf survive the sum: one check on the hot path
-            bad = [n for n, vec in zip(FIELDS_3, xyz) if not all(map(math.isfinite, vec))]
+    def _init(self, label, step, t_s, flat) -> None:
+        if not math.isfinite(sum(flat)):  # NaN and inf survive the sum: one check on the hot path
+            bad = [n for k, n in enumerate(FIELDS_3) if not all(map(math.isfinite, flat[3 * k:3 * k + 3]))]
             raise ValueError(f"message field {', '.join(bad) or 'sum'} must be finite")
         if not math.isfinite(t_s):
             raise ValueError(f"message field t_s must be finite, got {t_s}")
@@ -70,7 +84,24 @@ class EstimateMessage:
         setattr_(self, "label", label)
         setattr_(self, "step", step)
         setattr_(self, "t_s", t_s)
-        setattr_(self, "xyz", xyz)
+        setattr_(self, "flat", flat)
+        setattr_(self, "_row", None)
+
+    @property
+    def row(self) -> np.ndarray:
+        """(t_s, *flat) as a read-only float array of 22: what the compiled outer loop reads."""
+        row = self._row
+        if row is None:
+            row = np.array((self.t_s, *self.flat))
+            row.flags.writeable = False
+            object.__setattr__(self, "_row", row)
+        return row
+
+    @property
+    def xyz(self) -> tuple[tuple[float, float, float], ...]:
+        """The vectors as one (x, y, z) tuple of floats per name of FIELDS_3, in that order."""
+        f = self.flat
+        return tuple(f[i:i + 3] for i in range(0, 21, 3))
 
     def __setattr__(self, name, value):
         raise AttributeError(f"EstimateMessage is immutable (tried to set {name})")
@@ -80,17 +111,17 @@ class EstimateMessage:
     def __eq__(self, other):
         if not isinstance(other, EstimateMessage):
             return NotImplemented
-        return (self.label, self.step, self.t_s, self.xyz) == (other.label, other.step, other.t_s, other.xyz)
+        return (self.label, self.step, self.t_s, self.flat) == (other.label, other.step, other.t_s, other.flat)
 
     def __hash__(self) -> int:
-        return hash((self.label, self.step, self.t_s, self.xyz))
+        return hash((self.label, self.step, self.t_s, self.flat))
 
     def __repr__(self) -> str:
         vectors = ", ".join(f"{n}={v}" for n, v in zip(FIELDS_3, self.xyz))
         return f"EstimateMessage(label={self.label}, step={self.step}, t_s={self.t_s}, {vectors})"
 
     def __reduce__(self):
-        return (EstimateMessage.from_xyz, (self.label, self.step, self.t_s, self.xyz))
+        return (EstimateMessage.from_flat, (self.label, self.step, self.t_s, self.flat))
 
     p_est_m = _field(0, "p_est_m")
     p_est_rate_mps = _field(1, "p_est_rate_mps")
@@ -109,12 +140,13 @@ class EstimateMessage:
         and velocity are carried forward with the commanded acceleration: without it a
         neighbour's velocity is stale by a dt, and sig^a2 of (19) turns that small error
         into a steady formation error (~1 cm at 100 Hz on the paper scenario).
-        The arrays of ``predicted_xyz``.
+        The arrays of ``predicted_xyz``; the compiled outer loop does the same arithmetic
+        (agents/follower.py, ``outer_step_kernel``).
         """
         return tuple(np.array(vec) for vec in self.predicted_xyz(t_s))
 
     def predicted_xyz(self, t_s: float) -> tuple[tuple[float, float, float], ...]:
-        """``predicted`` as (x, y, z) tuples of floats (the outer loop's hot path)."""
+        """``predicted`` as (x, y, z) tuples of floats."""
         dt = t_s - self.t_s
         h = 0.5 * dt * dt
         pe, pr, ve, vr, p, v, a = self.xyz

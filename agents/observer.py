@@ -9,16 +9,17 @@ acceleration in place of its velocity (DESIGN.md item 4). For the leader as a ne
 (j = 0): xhat_0 = x_0, xhat_0' = v_0, vhat_0 = v_0, vhat_0' = a_0.
 
 It needs each neighbour's estimate and its rate (DESIGN.md item 5): the caller passes
-them in, already brought to the current time. No state of its own; the law is written once
-in floats per axis (``consensus_rate_xyz``, the hot path) and ``consensus_rate`` is its numpy form.
+them in, already brought to the current time. No state of its own; the law is written once,
+compiled (``consensus_rate_xyz``, the hot path), and ``consensus_rate`` is its numpy form.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from agents.finite_time import finite_time_decay_rates
+from agents.finite_time import decay_rate_scalar
 
 
 @dataclass(frozen=True)
@@ -49,31 +50,37 @@ def consensus_rate(own: np.ndarray, weights: np.ndarray, neighbour_values: np.nd
     its rate noise, ~0.05 m/s^2, goes straight into (19)-(21) as vhat'). None: the
     continuous law as printed.
 
-    The numpy form of ``consensus_rate_xyz``, which holds the law.
+    The numpy form of the compiled ``consensus_rate_xyz``, which holds the law.
     """
-    return np.array(consensus_rate_xyz(np.asarray(own, dtype=float).tolist(),
-                                       np.asarray(weights, dtype=float).tolist(),
-                                       np.asarray(neighbour_values, dtype=float).tolist(),
-                                       np.asarray(neighbour_rates, dtype=float).tolist(), gains, dt_s))
+    weights = np.asarray(weights, dtype=float)
+    if weights.sum() <= 0.0:
+        raise ValueError("a follower observer needs at least one neighbour")
+    n = len(weights)
+    return np.array(consensus_rate_xyz(np.asarray(own, dtype=float).reshape(3), weights,
+                                       np.asarray(neighbour_values, dtype=float).reshape(n, 3),
+                                       np.asarray(neighbour_rates, dtype=float).reshape(n, 3),
+                                       np.asarray(gains.eta, dtype=float), np.asarray(gains.alpha, dtype=float),
+                                       float(dt_s or 0.0)))
 
 
-def consensus_rate_xyz(own, weights, neighbour_values, neighbour_rates, gains: ObserverGains,
-                       dt_s: float | None = None) -> tuple[float, float, float]:
-    """``consensus_rate`` in floats (the outer loop's hot path): own a 3-sequence, weights n
-    floats, neighbour_values and neighbour_rates n 3-sequences each; returns the rate (x, y, z)."""
+@njit(cache=True)
+def consensus_rate_xyz(own, weights, neighbour_values, neighbour_rates, eta, alpha, dt_s):
+    """``consensus_rate`` compiled (the outer loop's hot path): own (3,), weights (n,),
+    neighbour_values and neighbour_rates (n, 3), eta and alpha (3,) arrays; dt_s 0 for the
+    continuous law. Returns the rate (x, y, z). The weights must sum to more than 0."""
     total = 0.0
     dx = dy = dz = 0.0  # Delta_i = sum_j a_ij (xhat_i - xhat_j)
     rx = ry = rz = 0.0  # sum_j a_ij xhat_j'
-    ox, oy, oz = own
-    for w, value, rate in zip(weights, neighbour_values, neighbour_rates):
+    ox, oy, oz = own[0], own[1], own[2]
+    for n in range(weights.shape[0]):
+        w = weights[n]
         total += w
-        dx += w * (ox - value[0])
-        dy += w * (oy - value[1])
-        dz += w * (oz - value[2])
-        rx += w * rate[0]
-        ry += w * rate[1]
-        rz += w * rate[2]
-    if total <= 0.0:
-        raise ValueError("a follower observer needs at least one neighbour")
-    decay = finite_time_decay_rates([dx, dy, dz], gains.eta, gains.alpha, dt_s)  # (14)
-    return (rx + decay[0]) / total, (ry + decay[1]) / total, (rz + decay[2]) / total
+        dx += w * (ox - neighbour_values[n, 0])
+        dy += w * (oy - neighbour_values[n, 1])
+        dz += w * (oz - neighbour_values[n, 2])
+        rx += w * neighbour_rates[n, 0]
+        ry += w * neighbour_rates[n, 1]
+        rz += w * neighbour_rates[n, 2]
+    return ((rx + decay_rate_scalar(dx, eta[0], alpha[0], dt_s)) / total,  # (14)
+            (ry + decay_rate_scalar(dy, eta[1], alpha[1], dt_s)) / total,
+            (rz + decay_rate_scalar(dz, eta[2], alpha[2], dt_s)) / total)

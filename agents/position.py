@@ -13,8 +13,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from agents.finite_time import finite_time_exponent, sig_list
+from agents.finite_time import finite_time_exponent, sig_scalar
 
 
 @dataclass(frozen=True)
@@ -45,48 +46,43 @@ def position_command(gains: PositionGains, weights: np.ndarray,
     """u_i of (19)-(21), an acceleration command in m/s^2 (ENU), shape (3,).
 
     Own quantities are (3,); neighbour ones (n, 3), rows matching weights (n,).
-    drag_per_s is (k_x, k_y, k_z) / m. The numpy form of ``position_command_xyz``.
+    drag_per_s is (k_x, k_y, k_z) / m. The numpy form of the compiled ``position_command_xyz``.
     """
+    weights = np.asarray(weights, dtype=float)
     n = len(weights)
 
-    def rows(a, shape=(3,)):
-        return np.broadcast_to(np.asarray(a, dtype=float), shape).tolist()
+    def arr(a, shape=(3,)):
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape))
     offset_diff = np.asarray(offset_m, dtype=float) - np.asarray(nb_offset_m, dtype=float)  # d_ij = d_i0 - d_j0
-    nb = [rows(a, (n, 3)) for a in (offset_diff, nb_p_est_m, nb_v_est_mps, nb_p_m, nb_v_mps)]
-    return np.array(position_command_xyz(gains, rows(weights, (n,)), rows(p_est_m), rows(v_est_mps),
-                                         rows(v_est_rate_mps2), rows(p_m), rows(v_mps), *nb,
-                                         rows(drag_per_s), float(gravity_mps2)))
+    nb = [arr(a, (n, 3)) for a in (offset_diff, nb_p_est_m, nb_v_est_mps, nb_p_m, nb_v_mps)]
+    return np.array(position_command_xyz(gains.k1, gains.k2, gains.alpha1, gains.alpha2, weights, arr(p_est_m),
+                                         arr(v_est_mps), arr(v_est_rate_mps2), arr(p_m), arr(v_mps), *nb,
+                                         arr(drag_per_s), float(gravity_mps2)))
 
 
-def position_command_xyz(gains: PositionGains, weights, p_est_m, v_est_mps, v_est_rate_mps2, p_m, v_mps,
+@njit(cache=True)
+def position_command_xyz(k1, k2, a1, a2, weights, p_est_m, v_est_mps, v_est_rate_mps2, p_m, v_mps,
                          offset_diff_m, nb_p_est_m, nb_v_est_mps, nb_p_m, nb_v_mps, drag_per_s,
-                         gravity_mps2: float) -> tuple[float, float, float]:
-    """u_i of (19)-(21) in floats (the outer loop's hot path), as (u_x, u_y, u_z).
+                         gravity_mps2):
+    """u_i of (19)-(21) compiled (the outer loop's hot path), as (u_x, u_y, u_z).
 
-    Own quantities are 3-sequences; weights n floats; offset_diff_m and the neighbour
-    quantities n 3-sequences each, offset_diff_m holding d_ij = d_i0 - d_j0.
+    k1, k2, a1, a2: the gains and exponents; own quantities (3,) arrays; weights (n,);
+    offset_diff_m and the neighbour quantities (n, 3), offset_diff_m holding d_ij = d_i0 - d_j0.
     """
-    k1, k2, a1, a2 = gains.k1, gains.k2, gains.alpha1, gains.alpha2
-    pex, pey, pez = p_est_m
-    vex, vey, vez = v_est_mps
-    px, py, pz = p_m
-    vx, vy, vz = v_mps
-    errors = []  # per neighbour: the position error (3) then the velocity error (3)
-    for d, pe, ve, p, v in zip(offset_diff_m, nb_p_est_m, nb_v_est_mps, nb_p_m, nb_v_mps):
-        errors += ((pex - pe[0]) - (px - p[0]) + d[0],  # xhat_i - xhat_j - x_i + x_j + d_ij
-                   (pey - pe[1]) - (py - p[1]) + d[1],
-                   (pez - pe[2]) - (pz - p[2]) + d[2],
-                   (vex - ve[0]) - (vx - v[0]),  # vhat_i - vhat_j - v_i + v_j
-                   (vey - ve[1]) - (vy - v[1]),
-                   (vez - ve[2]) - (vz - v[2]))
-    s = sig_list(errors, [a1, a1, a1, a2, a2, a2] * (len(errors) // 6))
+    pex, pey, pez = p_est_m[0], p_est_m[1], p_est_m[2]
+    vex, vey, vez = v_est_mps[0], v_est_mps[1], v_est_mps[2]
+    px, py, pz = p_m[0], p_m[1], p_m[2]
+    vx, vy, vz = v_mps[0], v_mps[1], v_mps[2]
     fx = fy = fz = 0.0
-    for n, w in enumerate(weights):
-        i = 6 * n
-        fx += w * (k1 * s[i] + k2 * s[i + 3])
-        fy += w * (k1 * s[i + 1] + k2 * s[i + 4])
-        fz += w * (k1 * s[i + 2] + k2 * s[i + 5])
-    rx, ry, rz = v_est_rate_mps2
-    kx, ky, kz = drag_per_s
-    return (fx + rx + kx * vx, fy + ry + ky * vy,
-            fz + rz + kz * vz + gravity_mps2)  # DESIGN.md item 1: +g, not the printed -g
+    for n in range(weights.shape[0]):
+        d, pe, ve, p, v = offset_diff_m[n], nb_p_est_m[n], nb_v_est_mps[n], nb_p_m[n], nb_v_mps[n]
+        w = weights[n]
+        # k1 sig^a1(xhat_i - xhat_j - x_i + x_j + d_ij) + k2 sig^a2(vhat_i - vhat_j - v_i + v_j)
+        fx += w * (k1 * sig_scalar((pex - pe[0]) - (px - p[0]) + d[0], a1)
+                   + k2 * sig_scalar((vex - ve[0]) - (vx - v[0]), a2))
+        fy += w * (k1 * sig_scalar((pey - pe[1]) - (py - p[1]) + d[1], a1)
+                   + k2 * sig_scalar((vey - ve[1]) - (vy - v[1]), a2))
+        fz += w * (k1 * sig_scalar((pez - pe[2]) - (pz - p[2]) + d[2], a1)
+                   + k2 * sig_scalar((vez - ve[2]) - (vz - v[2]), a2))
+    return (fx + v_est_rate_mps2[0] + drag_per_s[0] * vx, fy + v_est_rate_mps2[1] + drag_per_s[1] * vy,
+            fz + v_est_rate_mps2[2] + drag_per_s[2] * vz + gravity_mps2)  # DESIGN.md item 1: +g, not the printed -g

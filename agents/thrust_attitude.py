@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -57,25 +58,34 @@ REALISTIC = ActuatorProfile("realistic", thrust_to_weight_max=2.5, tilt_max_rad=
                             vertical_thrust_min_ratio=0.1)
 
 
+def limit_constants(profile: ActuatorProfile, gravity_mps2: float) -> tuple[float, float, float, bool]:
+    """What ``limit_command_xyz`` needs of a profile: (a_max, a_z_min in m/s^2, tan of the
+    tilt limit (inf at 90 degrees and beyond), limited)."""
+    a_max = profile.thrust_to_weight_max * gravity_mps2
+    a_z_min = max(profile.vertical_thrust_min_ratio * gravity_mps2, 0.0)
+    tan_tilt = math.tan(profile.tilt_max_rad) if profile.tilt_max_rad < math.pi / 2 else math.inf
+    return a_max, a_z_min, tan_tilt, profile.limited
+
+
 def limit_command(u_mps2: np.ndarray, profile: ActuatorProfile, gravity_mps2: float) -> tuple[np.ndarray, bool]:
     """Apply the profile's limits to the acceleration command; returns (u_limited, saturated)."""
     if not profile.limited:
         return u_mps2, False
     ux, uy, uz = (float(c) for c in u_mps2)
-    ux, uy, uz, saturated = limit_command_xyz(ux, uy, uz, profile, gravity_mps2)
+    ux, uy, uz, saturated = limit_command_xyz(ux, uy, uz, *limit_constants(profile, gravity_mps2))
     return np.array([ux, uy, uz]), saturated
 
 
-def limit_command_xyz(ux: float, uy: float, uz: float, profile: ActuatorProfile,
-                      gravity_mps2: float) -> tuple[float, float, float, bool]:
-    """``limit_command`` in floats: (u_x, u_y, u_z, saturated), the command itself if unlimited."""
-    if not profile.limited:
+@njit(cache=True)
+def limit_command_xyz(ux: float, uy: float, uz: float, a_max: float, a_z_min: float, tan_tilt: float,
+                      limited: bool) -> tuple[float, float, float, bool]:
+    """``limit_command`` compiled, with the profile as ``limit_constants``: (u_x, u_y, u_z,
+    saturated), the command itself if unlimited."""
+    if not limited:
         return ux, uy, uz, False
-    a_max = profile.thrust_to_weight_max * gravity_mps2
-    a_z_min = max(profile.vertical_thrust_min_ratio * gravity_mps2, 0.0)
     az = min(max(uz, a_z_min), a_max)
     h = math.hypot(ux, uy)
-    h_max = az * math.tan(profile.tilt_max_rad) if profile.tilt_max_rad < math.pi / 2 else math.inf
+    h_max = az * tan_tilt if tan_tilt < math.inf else math.inf
     if math.isfinite(a_max):
         h_max = min(h_max, math.sqrt(max(a_max * a_max - az * az, 0.0)))
     scale = h_max / h if h > h_max else 1.0
@@ -94,18 +104,20 @@ def desired_thrust_attitude(u_mps2: np.ndarray, yaw_d_rad: float, mass_kg: float
     the vehicle has, while psi_d is still the yaw it is steered to. None: (34) as printed.
     """
     ux, uy, uz = (float(c) for c in u_mps2)
-    thrust_n, theta, psi, phi = desired_thrust_attitude_xyz(ux, uy, uz, yaw_d_rad, mass_kg, yaw_rad)
+    frame_yaw = float(yaw_d_rad) if yaw_rad is None else float(yaw_rad)
+    thrust_n, theta, psi, phi = desired_thrust_attitude_xyz(ux, uy, uz, float(yaw_d_rad), float(mass_kg), frame_yaw)
     return thrust_n, np.array([theta, psi, phi])
 
 
+@njit(cache=True)
 def desired_thrust_attitude_xyz(ux: float, uy: float, uz: float, yaw_d_rad: float, mass_kg: float,
-                                yaw_rad: float | None = None) -> tuple[float, float, float, float]:
-    """``desired_thrust_attitude`` in floats: (T_d, theta_d, psi_d, phi_d)."""
+                                frame_yaw_rad: float) -> tuple[float, float, float, float]:
+    """``desired_thrust_attitude`` compiled: (T_d, theta_d, psi_d, phi_d), with u resolved in
+    the frame of frame_yaw_rad (the vehicle's yaw; yaw_d_rad for (34) as printed)."""
     norm = math.sqrt(ux * ux + uy * uy + uz * uz)
     if norm < 1e-12:
         return 0.0, 0.0, yaw_d_rad, 0.0
-    frame_yaw = yaw_d_rad if yaw_rad is None else float(yaw_rad)
-    c, s = math.cos(frame_yaw), math.sin(frame_yaw)
+    c, s = math.cos(frame_yaw_rad), math.sin(frame_yaw_rad)
     wx = ux * c + uy * s
     wy = -ux * s + uy * c
     phi = math.asin(max(-1.0, min(1.0, -wy / norm)))

@@ -98,8 +98,7 @@ def encode_estimate(msg: EstimateMessage) -> bytes:
         raise ValueError(f"label must be in 0..{LABEL_MAX}, got {msg.label}")
     if not STEP_MIN <= msg.step <= 2**63 - 1:
         raise ValueError(f"step must be >= {STEP_MIN} and fit in int64, got {msg.step}")
-    values = np.concatenate([np.asarray(getattr(msg, name), dtype="<f8") for name in FIELDS_3])
-    return _HEADER.pack(PAYLOAD_MAGIC, PAYLOAD_VERSION, msg.label, msg.step, msg.t_s) + values.tobytes()
+    return _HEADER.pack(PAYLOAD_MAGIC, PAYLOAD_VERSION, msg.label, msg.step, msg.t_s) + _BODY.pack(*msg.flat)
 
 
 def decode_estimate(data: bytes | bytearray | memoryview, expected_label: int | None = None) -> EstimateMessage:
@@ -129,14 +128,13 @@ def decode_estimate(data: bytes | bytearray | memoryview, expected_label: int | 
         raise PayloadError("step", f"payload step {step} is below {STEP_MIN}")
     if not math.isfinite(t_s):
         raise PayloadError("non_finite", f"payload field t_s is not finite ({t_s})")
-    values = np.frombuffer(data, dtype="<f8", offset=_HEADER.size).astype(float)
-    if not np.all(np.isfinite(values)):
-        i = int(np.flatnonzero(~np.isfinite(values))[0])
-        raise PayloadError("non_finite",
-                           f"payload field {FIELDS_3[i // 3]}[{i % 3}] is not finite ({values[i]})")
-    vectors = {name: values[3 * k:3 * k + 3] for k, name in enumerate(FIELDS_3)}
+    values = _BODY.unpack_from(data, _HEADER.size)
+    if not math.isfinite(sum(values)):  # NaN and inf survive the sum (so may huge finite values)
+        for i, x in enumerate(values):
+            if not math.isfinite(x):
+                raise PayloadError("non_finite", f"payload field {FIELDS_3[i // 3]}[{i % 3}] is not finite ({x})")
     try:
-        return EstimateMessage(label=label, step=step, t_s=t_s, **vectors)
+        return EstimateMessage.from_flat(label, step, t_s, values)
     except ValueError as exc:  # whatever else the schema refuses
         raise PayloadError("invalid", f"payload refused by EstimateMessage: {exc}") from exc
 

@@ -4,11 +4,10 @@ This is the core of the simulated autopilot and of the reference simulator (the 
 object in both). It holds the setpoint it was last given (zero-order hold) and reads
 no clock: ``advance(n)`` moves it n steps of ``dt_s``.
 
-``advance`` is the simulator's hot loop (one pass per inner step per vehicle), so it is
-written out in scalars: the differentiator (Remark 5), the attitude law (36)-(38) and the
-RK4 of (4)-(5) fused in one loop over local floats, with no per-step lists, tuples,
-slices, calls between the three or attribute lookups. It does exactly the floating-point
-operations, in the same order, of ``FiniteTimeDifferentiator.update``,
+``advance`` is the simulator's hot loop (one pass per inner step per vehicle), so it runs
+compiled (numba, ``advance_kernel``): the differentiator (Remark 5), the attitude law
+(36)-(38) and the RK4 of (4)-(5) fused in one loop over local floats. It does exactly the
+floating-point operations, in the same order, of ``FiniteTimeDifferentiator.update``,
 ``AttitudeController.moments`` and ``Rk4Integrator.step`` composed, so its states are bit
 for bit theirs (tests/test_inner_loop_speedup.py holds it to that).
 """
@@ -17,11 +16,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from agents.attitude import AttitudeController, AttitudeGains
 from agents.differentiator import DifferentiatorParams
 from bridge.frames import nearest_euler, wrap_pi
 from sim.vehicle import Rk4Integrator, VehicleParams, VehicleState
+
+# The kernel's state vector: x (12) | z1, z2, z3 (9) | target (3) | rate ff (3) | thrust | ff flag
+STATE_SIZE = 29
+_Z, _TARGET, _FF, _THRUST, _USE_FF = 12, 21, 24, 27, 28
 
 
 class InnerLoop:
@@ -32,27 +36,47 @@ class InnerLoop:
         self.params = params
         self.dt_s = float(dt_s)
         self._plant = Rk4Integrator(params)
-        self._x = [float(v) for v in initial.as_array()]
+        x0 = [float(v) for v in initial.as_array()]
         self.controller = AttitudeController(gains, params.angular_damping_per_s, params.inertia_kgm2,
-                                             diff, tuple(self._x[6:9]))
-        # Fixed at construction: plant coefficients, law gains, differentiator constants.
-        self._constants = (self._plant.coefficients + self.controller.constants
-                           + self.controller.differentiator.constants)
+                                             diff, tuple(x0[6:9]))
+        # Fixed at construction: plant coefficients, law gains, differentiator constants, h.
+        self._constants = np.array(self._plant.coefficients + self.controller.constants
+                                   + self.controller.differentiator.constants + (self.dt_s,))
+        d = self.controller.differentiator
+        self._s = np.zeros(STATE_SIZE)
+        self._s[:12] = x0
+        self._s[_Z:_TARGET] = d.z1 + d.z2 + d.z3
+        self._s[_TARGET:_FF] = self.controller.target
         self.thrust_n = 0.0
         self.steps = 0
 
     @property
     def state(self) -> VehicleState:
-        return VehicleState.from_array(np.array(self._x))
+        return VehicleState.from_array(self._s[:12].copy())
 
     @property
     def x(self) -> list[float]:
         """The raw 12-vector [p, v, att, att_rate] (a copy)."""
-        return list(self._x)
+        return self._s[:12].tolist()
+
+    @property
+    def state_vector(self) -> np.ndarray:
+        """The raw 12-vector [p, v, att, att_rate] as a read-only view: valid until the next
+        ``advance`` or ``reset`` (the simulator's hot path; ``x`` is the copy)."""
+        view = self._s[:12]
+        view.flags.writeable = False
+        return view
+
+    @property
+    def differentiator_state(self) -> tuple[list[float], list[float], list[float]]:
+        """The differentiator's (z1, z2, z3), each (theta, psi, phi): the desired attitude and
+        its rate and acceleration estimates (a copy)."""
+        z = self._s[_Z:_TARGET].tolist()
+        return z[0:3], z[3:6], z[6:9]
 
     def reset(self, state: VehicleState) -> None:
-        self._x = [float(v) for v in state.as_array()]
-        self.controller.set_target(self._x[6:9])
+        self._s[:12] = state.as_array()
+        self.controller.set_target(self._s[6:9].tolist())
 
     def set_attitude_target(self, att_rad, thrust_n: float, rate_ff_radps=None,
                             keep_branch: bool = False) -> np.ndarray:
@@ -67,200 +91,218 @@ class InnerLoop:
         """
         prev = self.controller.target
         if keep_branch:
-            att = np.array([prev[c] + wrap_pi(float(att_rad[c]) - prev[c]) for c in range(3)])
+            a0, a1, a2 = (att_rad.tolist() if type(att_rad) is np.ndarray else att_rad)
+            p0, p1, p2 = prev
+            att = [p0 + wrap_pi(a0 - p0), p1 + wrap_pi(a1 - p1), p2 + wrap_pi(a2 - p2)]
         else:
-            att = nearest_euler(att_rad, prev)
+            att = nearest_euler(att_rad, prev).tolist()
         self.controller.set_target(att, rate_ff_radps)
         self.thrust_n = float(thrust_n)
-        return att
+        return np.array(att)
+
+    def _hold(self) -> None:
+        """Copy the held setpoint (controller.target, controller.rate_ff, thrust_n) into the
+        kernel's state vector."""
+        ctl, s = self.controller, self._s
+        s[_TARGET:_FF] = ctl.target
+        if ctl.rate_ff is None:
+            s[_USE_FF] = 0.0
+        else:
+            s[_FF:_THRUST] = ctl.rate_ff
+            s[_USE_FF] = 1.0
+        s[_THRUST] = self.thrust_n
 
     def advance(self, n_steps: int) -> None:
         """n fixed steps: attitude law, then RK4 of the plant with thrust and moments held."""
-        if n_steps <= 0:
-            self.steps += n_steps
-            return
-        h = self.dt_s
-        ctl = self.controller
-        diff = ctl.differentiator
-        (kx, ky, kz, g, pth, pps, pph, inv_m, inv_jth, inv_jps, inv_jph,
-         k3, k4, a3, a4, cth, cps, cph, jth, jps, jph,
-         R, R2, nR3, d1, d2, d3, b1, b2, b3) = self._constants
-        px, py, pz, vx, vy, vz, th, ps, ph, wth, wps, wph = self._x
-        z1, z2, z3 = diff.z1, diff.z2, diff.z3
-        z1t, z1p, z1f = z1
-        z2t, z2p, z2f = z2
-        z3t, z3p, z3f = z3
-        tt, tp, tf = ctl.target  # (theta_d, psi_d, phi_d), held
-        ff = ctl.rate_ff
-        use_ff = ff is not None
-        if use_ff:
-            ft, fp, ff_ = ff
-        a_t = self.thrust_n * inv_m  # T / m of (4), held
-        cs, sin, cos = math.copysign, math.sin, math.cos
-        pi = math.pi
-        tau = 2.0 * math.pi
-        hh = 0.5 * h
-        h6 = h / 6.0
-        for _ in range(n_steps):
-            # --- Differentiator (Remark 5), one Euler step; the law below uses z2, z3 from
-            # before it. sig^b(x) = |x|^b sign(x), spelled out as in FiniteTimeDifferentiator.
-            e = z1t - tt
-            s2 = z2t / R
-            s3 = z3t / R2
-            dz3t = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
-                          + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
-                          + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
-            e = z1p - tp
-            s2 = z2p / R
-            s3 = z3p / R2
-            dz3p = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
-                          + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
-                          + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
-            e = z1f - tf
-            s2 = z2f / R
-            s3 = z3f / R2
-            dz3f = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
-                          + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
-                          + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
-
-            # --- Attitude law (36)-(38): error (39) wrapped, rate error against the
-            # differentiator's rate (or the feed-forward), M = J tau (35).
-            e = (tt - th + pi) % tau - pi
-            de = (ft if use_ff else z2t) - wth
-            m_th = jth * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
-                          + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
-                          + z3t + cth * wth)
-            e = (tp - ps + pi) % tau - pi
-            de = (fp if use_ff else z2p) - wps
-            m_ps = jps * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
-                          + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
-                          + z3p + cps * wps)
-            e = (tf - ph + pi) % tau - pi
-            de = (ff_ if use_ff else z2f) - wph
-            m_ph = jph * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
-                          + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
-                          + z3f + cph * wph)
-
-            # Differentiator state update: z1' = z2, z2' = z3, z3' = dz3.
-            z1t += h * z2t
-            z1p += h * z2p
-            z1f += h * z2f
-            z2t += h * z3t
-            z2p += h * z3p
-            z2f += h * z3f
-            z3t += h * dz3t
-            z3p += h * dz3p
-            z3f += h * dz3f
-
-            # --- RK4 of (4)-(5) with T and M held, as Rk4Integrator.step.
-            b_th = m_th * inv_jth
-            b_ps = m_ps * inv_jps
-            b_ph = m_ph * inv_jph
-            # Stage 1. (4): thrust along the third row of (1), gravity, linear drag.
-            st = sin(th)
-            ct = cos(th)
-            sp = sin(ps)
-            cp = cos(ps)
-            sf = sin(ph)
-            cf = cos(ph)
-            cfst = cf * st
-            ax1 = a_t * (cfst * cp + sf * sp) - kx * vx
-            ay1 = a_t * (cfst * sp - sf * cp) - ky * vy
-            az1 = a_t * cf * ct - g - kz * vz
-            dth1 = b_th - pth * wth  # (5)
-            dps1 = b_ps - pps * wps
-            dph1 = b_ph - pph * wph
-            # Stage 2
-            vx2 = vx + hh * ax1
-            vy2 = vy + hh * ay1
-            vz2 = vz + hh * az1
-            wth2 = wth + hh * dth1
-            wps2 = wps + hh * dps1
-            wph2 = wph + hh * dph1
-            t = th + hh * wth
-            u = ps + hh * wps
-            f = ph + hh * wph
-            st = sin(t)
-            ct = cos(t)
-            sp = sin(u)
-            cp = cos(u)
-            sf = sin(f)
-            cf = cos(f)
-            cfst = cf * st
-            ax2 = a_t * (cfst * cp + sf * sp) - kx * vx2
-            ay2 = a_t * (cfst * sp - sf * cp) - ky * vy2
-            az2 = a_t * cf * ct - g - kz * vz2
-            dth2 = b_th - pth * wth2
-            dps2 = b_ps - pps * wps2
-            dph2 = b_ph - pph * wph2
-            # Stage 3
-            vx3 = vx + hh * ax2
-            vy3 = vy + hh * ay2
-            vz3 = vz + hh * az2
-            wth3 = wth + hh * dth2
-            wps3 = wps + hh * dps2
-            wph3 = wph + hh * dph2
-            t = th + hh * wth2
-            u = ps + hh * wps2
-            f = ph + hh * wph2
-            st = sin(t)
-            ct = cos(t)
-            sp = sin(u)
-            cp = cos(u)
-            sf = sin(f)
-            cf = cos(f)
-            cfst = cf * st
-            ax3 = a_t * (cfst * cp + sf * sp) - kx * vx3
-            ay3 = a_t * (cfst * sp - sf * cp) - ky * vy3
-            az3 = a_t * cf * ct - g - kz * vz3
-            dth3 = b_th - pth * wth3
-            dps3 = b_ps - pps * wps3
-            dph3 = b_ph - pph * wph3
-            # Stage 4
-            vx4 = vx + h * ax3
-            vy4 = vy + h * ay3
-            vz4 = vz + h * az3
-            wth4 = wth + h * dth3
-            wps4 = wps + h * dps3
-            wph4 = wph + h * dph3
-            t = th + h * wth3
-            u = ps + h * wps3
-            f = ph + h * wph3
-            st = sin(t)
-            ct = cos(t)
-            sp = sin(u)
-            cp = cos(u)
-            sf = sin(f)
-            cf = cos(f)
-            cfst = cf * st
-            ax4 = a_t * (cfst * cp + sf * sp) - kx * vx4
-            ay4 = a_t * (cfst * sp - sf * cp) - ky * vy4
-            az4 = a_t * cf * ct - g - kz * vz4
-            dth4 = b_th - pth * wth4
-            dps4 = b_ps - pps * wps4
-            dph4 = b_ph - pph * wph4
-            # Combination (position first: it uses the old v).
-            px += h6 * (vx + 2.0 * (vx2 + vx3) + vx4)
-            py += h6 * (vy + 2.0 * (vy2 + vy3) + vy4)
-            pz += h6 * (vz + 2.0 * (vz2 + vz3) + vz4)
-            th += h6 * (wth + 2.0 * (wth2 + wth3) + wth4)
-            ps += h6 * (wps + 2.0 * (wps2 + wps3) + wps4)
-            ph += h6 * (wph + 2.0 * (wph2 + wph3) + wph4)
-            vx += h6 * (ax1 + 2.0 * (ax2 + ax3) + ax4)
-            vy += h6 * (ay1 + 2.0 * (ay2 + ay3) + ay4)
-            vz += h6 * (az1 + 2.0 * (az2 + az3) + az4)
-            wth += h6 * (dth1 + 2.0 * (dth2 + dth3) + dth4)
-            wps += h6 * (dps1 + 2.0 * (dps2 + dps3) + dps4)
-            wph += h6 * (dph1 + 2.0 * (dph2 + dph3) + dph4)
-        self._x = [px, py, pz, vx, vy, vz, th, ps, ph, wth, wps, wph]
-        # The differentiator's state lists are updated in place, as update() does.
-        z1[0] = z1t
-        z1[1] = z1p
-        z1[2] = z1f
-        z2[0] = z2t
-        z2[1] = z2p
-        z2[2] = z2f
-        z3[0] = z3t
-        z3[1] = z3p
-        z3[2] = z3f
+        if n_steps > 0:
+            self._hold()
+            advance_kernel(self._constants, self._s, n_steps)
         self.steps += n_steps
+
+
+@njit(cache=True)
+def advance_kernel(c, s, n_steps):
+    """``InnerLoop.advance`` compiled: n_steps inner steps on the state vector s, in place.
+
+    c: the 30 constants (plant coefficients, law gains, differentiator constants, in the order
+    of ``InnerLoop._constants``); s: the STATE_SIZE vector [x (12), z1, z2, z3 (3 each),
+    target (3), rate feed-forward (3), thrust (N), feed-forward flag (1.0 or 0.0)].
+    Scalar code, exactly the operations of ``FiniteTimeDifferentiator.update``,
+    ``AttitudeController.moments`` and ``Rk4Integrator.step`` composed, in the same order;
+    math.pow, fmod and sin/cos are the C library's, as in CPython, so it is bit for bit the
+    interpreted composition (tests/test_inner_loop_speedup.py).
+    """
+    h = c[30]
+    (kx, ky, kz, g, pth, pps, pph, inv_m, inv_jth, inv_jps, inv_jph,
+     k3, k4, a3, a4, cth, cps, cph, jth, jps, jph,
+     R, R2, nR3, d1, d2, d3, b1, b2, b3) = (c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9],
+                                            c[10], c[11], c[12], c[13], c[14], c[15], c[16], c[17], c[18],
+                                            c[19], c[20], c[21], c[22], c[23], c[24], c[25], c[26], c[27],
+                                            c[28], c[29])
+    px, py, pz, vx, vy, vz, th, ps, ph, wth, wps, wph = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7],
+                                                         s[8], s[9], s[10], s[11])
+    z1t, z1p, z1f, z2t, z2p, z2f, z3t, z3p, z3f = s[12], s[13], s[14], s[15], s[16], s[17], s[18], s[19], s[20]
+    tt, tp, tf = s[21], s[22], s[23]  # (theta_d, psi_d, phi_d), held
+    ft, fp, ff_ = s[24], s[25], s[26]
+    a_t = s[27] * inv_m  # T / m of (4), held
+    use_ff = s[28] != 0.0
+    cs, sin, cos = math.copysign, math.sin, math.cos
+    pi = math.pi
+    tau = 2.0 * math.pi
+    hh = 0.5 * h
+    h6 = h / 6.0
+    for _ in range(n_steps):
+        # --- Differentiator (Remark 5), one Euler step; the law below uses z2, z3 from
+        # before it. sig^b(x) = |x|^b sign(x), spelled out as in FiniteTimeDifferentiator.
+        e = z1t - tt
+        s2 = z2t / R
+        s3 = z3t / R2
+        dz3t = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
+                      + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
+                      + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
+        e = z1p - tp
+        s2 = z2p / R
+        s3 = z3p / R2
+        dz3p = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
+                      + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
+                      + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
+        e = z1f - tf
+        s2 = z2f / R
+        s3 = z3f / R2
+        dz3f = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
+                      + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
+                      + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
+
+        # --- Attitude law (36)-(38): error (39) wrapped, rate error against the
+        # differentiator's rate (or the feed-forward), M = J tau (35).
+        e = (tt - th + pi) % tau - pi
+        de = (ft if use_ff else z2t) - wth
+        m_th = jth * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
+                      + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
+                      + z3t + cth * wth)
+        e = (tp - ps + pi) % tau - pi
+        de = (fp if use_ff else z2p) - wps
+        m_ps = jps * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
+                      + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
+                      + z3p + cps * wps)
+        e = (tf - ph + pi) % tau - pi
+        de = (ff_ if use_ff else z2f) - wph
+        m_ph = jph * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
+                      + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
+                      + z3f + cph * wph)
+
+        # Differentiator state update: z1' = z2, z2' = z3, z3' = dz3.
+        z1t += h * z2t
+        z1p += h * z2p
+        z1f += h * z2f
+        z2t += h * z3t
+        z2p += h * z3p
+        z2f += h * z3f
+        z3t += h * dz3t
+        z3p += h * dz3p
+        z3f += h * dz3f
+
+        # --- RK4 of (4)-(5) with T and M held, as Rk4Integrator.step.
+        b_th = m_th * inv_jth
+        b_ps = m_ps * inv_jps
+        b_ph = m_ph * inv_jph
+        # Stage 1. (4): thrust along the third row of (1), gravity, linear drag.
+        st = sin(th)
+        ct = cos(th)
+        sp = sin(ps)
+        cp = cos(ps)
+        sf = sin(ph)
+        cf = cos(ph)
+        cfst = cf * st
+        ax1 = a_t * (cfst * cp + sf * sp) - kx * vx
+        ay1 = a_t * (cfst * sp - sf * cp) - ky * vy
+        az1 = a_t * cf * ct - g - kz * vz
+        dth1 = b_th - pth * wth  # (5)
+        dps1 = b_ps - pps * wps
+        dph1 = b_ph - pph * wph
+        # Stage 2
+        vx2 = vx + hh * ax1
+        vy2 = vy + hh * ay1
+        vz2 = vz + hh * az1
+        wth2 = wth + hh * dth1
+        wps2 = wps + hh * dps1
+        wph2 = wph + hh * dph1
+        t = th + hh * wth
+        u = ps + hh * wps
+        f = ph + hh * wph
+        st = sin(t)
+        ct = cos(t)
+        sp = sin(u)
+        cp = cos(u)
+        sf = sin(f)
+        cf = cos(f)
+        cfst = cf * st
+        ax2 = a_t * (cfst * cp + sf * sp) - kx * vx2
+        ay2 = a_t * (cfst * sp - sf * cp) - ky * vy2
+        az2 = a_t * cf * ct - g - kz * vz2
+        dth2 = b_th - pth * wth2
+        dps2 = b_ps - pps * wps2
+        dph2 = b_ph - pph * wph2
+        # Stage 3
+        vx3 = vx + hh * ax2
+        vy3 = vy + hh * ay2
+        vz3 = vz + hh * az2
+        wth3 = wth + hh * dth2
+        wps3 = wps + hh * dps2
+        wph3 = wph + hh * dph2
+        t = th + hh * wth2
+        u = ps + hh * wps2
+        f = ph + hh * wph2
+        st = sin(t)
+        ct = cos(t)
+        sp = sin(u)
+        cp = cos(u)
+        sf = sin(f)
+        cf = cos(f)
+        cfst = cf * st
+        ax3 = a_t * (cfst * cp + sf * sp) - kx * vx3
+        ay3 = a_t * (cfst * sp - sf * cp) - ky * vy3
+        az3 = a_t * cf * ct - g - kz * vz3
+        dth3 = b_th - pth * wth3
+        dps3 = b_ps - pps * wps3
+        dph3 = b_ph - pph * wph3
+        # Stage 4
+        vx4 = vx + h * ax3
+        vy4 = vy + h * ay3
+        vz4 = vz + h * az3
+        wth4 = wth + h * dth3
+        wps4 = wps + h * dps3
+        wph4 = wph + h * dph3
+        t = th + h * wth3
+        u = ps + h * wps3
+        f = ph + h * wph3
+        st = sin(t)
+        ct = cos(t)
+        sp = sin(u)
+        cp = cos(u)
+        sf = sin(f)
+        cf = cos(f)
+        cfst = cf * st
+        ax4 = a_t * (cfst * cp + sf * sp) - kx * vx4
+        ay4 = a_t * (cfst * sp - sf * cp) - ky * vy4
+        az4 = a_t * cf * ct - g - kz * vz4
+        dth4 = b_th - pth * wth4
+        dps4 = b_ps - pps * wps4
+        dph4 = b_ph - pph * wph4
+        # Combination (position first: it uses the old v).
+        px += h6 * (vx + 2.0 * (vx2 + vx3) + vx4)
+        py += h6 * (vy + 2.0 * (vy2 + vy3) + vy4)
+        pz += h6 * (vz + 2.0 * (vz2 + vz3) + vz4)
+        th += h6 * (wth + 2.0 * (wth2 + wth3) + wth4)
+        ps += h6 * (wps + 2.0 * (wps2 + wps3) + wps4)
+        ph += h6 * (wph + 2.0 * (wph2 + wph3) + wph4)
+        vx += h6 * (ax1 + 2.0 * (ax2 + ax3) + ax4)
+        vy += h6 * (ay1 + 2.0 * (ay2 + ay3) + ay4)
+        vz += h6 * (az1 + 2.0 * (az2 + az3) + az4)
+        wth += h6 * (dth1 + 2.0 * (dth2 + dth3) + dth4)
+        wps += h6 * (dps1 + 2.0 * (dps2 + dps3) + dps4)
+        wph += h6 * (dph1 + 2.0 * (dph2 + dph3) + dph4)
+    s[0], s[1], s[2], s[3], s[4], s[5] = px, py, pz, vx, vy, vz
+    s[6], s[7], s[8], s[9], s[10], s[11] = th, ps, ph, wth, wps, wph
+    s[12], s[13], s[14], s[15], s[16], s[17] = z1t, z1p, z1f, z2t, z2p, z2f
+    s[18], s[19], s[20] = z3t, z3p, z3f

@@ -98,17 +98,21 @@ class ReferenceSimulator:
         duration = s.duration_s if duration_s is None else duration_s
         n_steps = int(round(duration / self.dt_outer_s))
         K, N = n_steps + 1, len(self.followers)
-        rec = {name: np.zeros((K, N, 3)) for name in ("p", "v", "att", "att_d", "p_est", "v_est")}
+        # Per outer step and follower: the vehicle's 12-state, the setpoint's triple, thrust,
+        # saturation and the published message (EstimateMessage.flat); the leader's message.
+        rec_x = np.zeros((K, N, 12))
+        rec_att_d = np.zeros((K, N, 3))
+        rec_msg = np.zeros((K, N, 21))
+        rec_leader = np.zeros((K, 21))
         thrust = np.zeros((K, N))
         saturated = np.zeros((K, N), dtype=bool)
-        leader_p = np.zeros((K, 3))
-        leader_v = np.zeros((K, 3))
         t_axis = np.arange(K) * self.dt_outer_s
         wall0 = time.perf_counter()
 
         # Step -1: every agent's initial publication, stamped t_0.
         inbox = {}
-        if isinstance(self.leader, VirtualLeader):
+        virtual = isinstance(self.leader, VirtualLeader)
+        if virtual:
             inbox[0] = self.leader.message(-1, 0.0)
         else:
             st = self.inner[0].state
@@ -117,35 +121,37 @@ class ReferenceSimulator:
             st = self.inner[core.label].state
             inbox[core.label] = core.initial_message(0.0, st.p_enu_m, st.v_enu_mps)
 
+        pairs = [(n, core, self.inner[core.label]) for n, core in enumerate(self.followers)]
+        loops = list(self.inner.values())
         for k in range(K):
             t = k * self.dt_outer_s
             outbox = {}
-            if isinstance(self.leader, VirtualLeader):
+            if virtual:
                 outbox[0] = msg0 = self.leader.message(k, t)
-                leader_p[k], leader_v[k] = msg0.p_m, msg0.v_mps
             else:
-                x0 = self.inner[0].x
-                out0 = self.leader.step(k, t, np.array(x0[0:3]), np.array(x0[3:6]), x0[7])
+                x0 = self.inner[0].state_vector
+                out0 = self.leader.step(k, t, x0[0:3], x0[3:6], float(x0[7]))
                 self.inner[0].set_attitude_target(out0.att_d_rad, out0.thrust_n, keep_branch=True)
-                outbox[0] = out0.message
-                leader_p[k], leader_v[k] = x0[0:3], x0[3:6]
-            for n, core in enumerate(self.followers):
-                loop = self.inner[core.label]
-                x = loop.x
-                p, v = np.array(x[0:3]), np.array(x[3:6])
-                out = core.step(k, t, p, v, inbox, x[7])
-                att_d = loop.set_attitude_target(out.att_d_rad, out.thrust_n, keep_branch=True)
+                outbox[0] = msg0 = out0.message
+            rec_leader[k] = msg0.flat
+            for n, core, loop in pairs:
+                x = loop.state_vector
+                out = core.step(k, t, x[0:3], x[3:6], inbox, float(x[7]))
+                rec_att_d[k, n] = loop.set_attitude_target(out.att_d_rad, out.thrust_n, keep_branch=True)
                 outbox[core.label] = out.message
-                rec["p"][k, n], rec["v"][k, n], rec["att"][k, n] = p, v, x[6:9]
-                rec["att_d"][k, n] = att_d
-                rec["p_est"][k, n], rec["v_est"][k, n] = out.message.p_est_m, out.message.v_est_mps
-                thrust[k, n], saturated[k, n] = out.thrust_n, out.saturated
+                rec_x[k, n] = x
+                rec_msg[k, n] = out.message.flat
+                thrust[k, n] = out.thrust_n
+                saturated[k, n] = out.saturated
             inbox = outbox
             if k < K - 1:
-                for loop in self.inner.values():
+                for loop in loops:
                     loop.advance(self.n_inner)
             if progress is not None:
                 progress(k + 1, K)
-        return RunRecord(s, t_axis, tuple(c.label for c in self.followers), leader_p, leader_v,
-                         rec["p"], rec["v"], rec["att"], rec["att_d"], thrust, saturated,
-                         rec["p_est"], rec["v_est"], wall_s=time.perf_counter() - wall0)
+        # The leader's message: p_m is flat[12:15] and v_mps flat[15:18] (FIELDS_3); a
+        # follower's: p_est flat[0:3], v_est flat[6:9].
+        return RunRecord(s, t_axis, tuple(c.label for c in self.followers), rec_leader[:, 12:15].copy(),
+                         rec_leader[:, 15:18].copy(), rec_x[:, :, 0:3].copy(), rec_x[:, :, 3:6].copy(),
+                         rec_x[:, :, 6:9].copy(), rec_att_d, thrust, saturated, rec_msg[:, :, 0:3].copy(),
+                         rec_msg[:, :, 6:9].copy(), wall_s=time.perf_counter() - wall0)

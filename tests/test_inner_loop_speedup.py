@@ -178,8 +178,8 @@ def bits(xs) -> list[str]:
     return [float(v).hex() for v in xs]
 
 
-def same_differentiator(a, b) -> bool:
-    return all(bits(getattr(a, z)) == bits(getattr(b, z)) for z in ("z1", "z2", "z3"))
+def same_differentiator(loop: InnerLoop, b) -> bool:
+    return all(bits(za) == bits(getattr(b, z)) for za, z in zip(loop.differentiator_state, ("z1", "z2", "z3")))
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
@@ -207,7 +207,7 @@ def test_fused_inner_loop_is_bit_identical_to_the_plain_composition(seed):
         ref.advance(n)
         total += n
         assert loop.x == ref._x and bits(loop.x) == bits(ref._x), (k, n)
-        assert same_differentiator(loop.controller.differentiator, ref.controller._diff), (k, n)
+        assert same_differentiator(loop, ref.controller._diff), (k, n)
     assert loop.steps == total
     assert total > 2000
     assert all(math.isfinite(v) for v in loop.x)
@@ -228,7 +228,7 @@ def test_fused_inner_loop_through_set_attitude_target_and_reset():
         loop.advance(100)
         ref.advance(100)
         assert loop.x == ref._x and bits(loop.x) == bits(ref._x)
-        assert same_differentiator(loop.controller.differentiator, ref.controller._diff)
+        assert same_differentiator(loop, ref.controller._diff)
         if k == 15:
             s = random_state(rng)
             loop.reset(s)
@@ -264,7 +264,7 @@ def test_public_pieces_are_bit_identical_to_the_reference(seed):
             r[k % 3] = d.z1[k % 3]  # exact zero of z1 - r
         (g2, g3), (w2, w3) = d.update(r, 1e-3), rd.update(r, 1e-3)
         assert bits(g2) == bits(w2) and bits(g3) == bits(w3)
-        assert same_differentiator(d, rd)
+        assert all(bits(getattr(d, z)) == bits(getattr(rd, z)) for z in ("z1", "z2", "z3"))
         x = rng.normal(0.0, 1.0, 12).tolist()
         u = (float(rng.uniform(0, 20)), *rng.normal(0.0, 0.05, 3).tolist())
         got, want = plant.step(x, *u, 1e-3), rplant.step(x, *u, 1e-3)

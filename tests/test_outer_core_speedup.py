@@ -1,14 +1,19 @@
-"""The float-per-axis outer loop is bit for bit the numpy composition it replaced.
+"""The compiled outer loop computes what the numpy composition it replaced computed.
 
 The reference below is the code as it was before ``FollowerCore.step`` and its laws were
-written in Python floats per axis (the pre-change ``sig``, ``finite_time_decay_rate``,
+written per axis and compiled (the pre-change ``sig``, ``finite_time_decay_rate``,
 ``consensus_rate``, ``position_command``, ``limit_command``, ``desired_thrust_attitude``,
 ``commanded_acceleration``, ``EstimateMessage``, ``FollowerCore``, ``Helix.state`` and
-``LeaderVehicleCore``), copied here verbatim in substance. With unit weights (every graph
-of the project) and up to 3 neighbours (the paper's graph) the comparisons are exact. Beyond
-that the reference's ``weights @ rows`` goes through BLAS, whose kernels (fused
-multiply-adds; several accumulators from 4 rows up, depending on the CPU) may differ in the
-last bit from the plain sums in order, so those cases are compared to 1e-12.
+``LeaderVehicleCore``), copied here verbatim in substance.
+
+Not bit for bit: the compiled laws take their powers with the C library's pow (as Python's
+``**``), the reference with numpy's vectorised power, and the two differ in the last bit
+for a few percent of inputs; the reference's ``weights @ rows`` goes through BLAS, whose
+fused multiply-adds may differ in the last bit from plain sums. One step is therefore
+compared to 1e-12 (relative, and absolute at the inputs' scale); closed runs, where sig^a
+near 0 lets such bits grow, to bounds stated at each test. The limits differ in the last
+bit too (numba's hypot is the C library's, CPython has its own). Whatever else has no
+power in it ((34), the message, the leader's trajectory) is still compared exactly.
 """
 from __future__ import annotations
 
@@ -119,9 +124,13 @@ class RefMessage:
 
     def __post_init__(self) -> None:
         for name in FIELDS_3:
-            arr = np.asarray(getattr(self, name), dtype=float)
+            arr = np.array(getattr(self, name), dtype=float)  # a copy: the simulator passes views
             assert arr.shape == (3,) and np.all(np.isfinite(arr))
             object.__setattr__(self, name, arr)
+
+    @property
+    def flat(self):
+        return tuple(np.concatenate([getattr(self, name) for name in FIELDS_3]).tolist())
 
     def predicted(self, t_s):
         dt = t_s - self.t_s
@@ -231,30 +240,25 @@ class RefLeaderVehicleCore(LeaderVehicleCore):
 
 # ---------------------------------------------------------------- helpers
 
-def assert_outputs_equal(new, ref, exact=True):
-    """A new OuterOutput against a reference one: exact, or to the last bits (non-unit weights)."""
-    if exact:
-        assert new.thrust_n == ref.thrust_n and new.saturated == ref.saturated
-        np.testing.assert_array_equal(new.att_d_rad, ref.att_d_rad)
-        np.testing.assert_array_equal(new.u_mps2, ref.u_mps2)
-    else:
-        assert new.thrust_n == pytest.approx(ref.thrust_n, rel=1e-12, abs=1e-12)
-        np.testing.assert_allclose(new.att_d_rad, ref.att_d_rad, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(new.u_mps2, ref.u_mps2, rtol=1e-12, atol=1e-12)
+def assert_outputs_close(new, ref, tol=1e-12):
+    """A new OuterOutput against a reference one, to tol (relative, and absolute: every
+    quantity here is of order 1 to 100)."""
+    assert new.thrust_n == pytest.approx(ref.thrust_n, rel=tol, abs=tol)
+    assert new.saturated == ref.saturated
+    np.testing.assert_allclose(new.att_d_rad, ref.att_d_rad, rtol=tol, atol=tol)
+    np.testing.assert_allclose(new.u_mps2, ref.u_mps2, rtol=tol, atol=tol)
     assert (new.message.label, new.message.step, new.message.t_s) == (ref.message.label, ref.message.step,
                                                                        ref.message.t_s)
     for name in FIELDS_3:
         a, b = getattr(new.message, name), getattr(ref.message, name)
         assert isinstance(a, np.ndarray) and a.shape == (3,) and a.dtype == float
-        if exact:
-            np.testing.assert_array_equal(a, b, err_msg=name)
-        else:
-            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(a, b, rtol=tol, atol=tol, err_msg=name)
 
 
 PARAMS = VehicleParams()
 OBS = ObserverGains()
 POS = PositionGains()
+CLOSED_RUN_TOL = 1e-12
 
 
 def random_world(rng, n_followers, weights_kind="unit"):
@@ -294,20 +298,29 @@ def _reference_simulator(scenario):
     return sim
 
 
+# Over a whole run the last-bit differences of the powers grow through sig^a near 0 (measured
+# on the paper scenario: 1e-12 m in positions, 1e-9 rad in attitudes, 1e-10 N in thrust); the
+# bounds below are 1000 times that, far below anything the tables can see.
+RUN_TOL = {"p_m": 1e-9, "p_est_m": 1e-9, "leader_p_m": 1e-9, "v_mps": 1e-7, "v_est_mps": 1e-7,
+           "leader_v_mps": 1e-7, "att_rad": 1e-6, "att_d_rad": 1e-6, "thrust_n": 1e-7}
+
+
 @pytest.mark.parametrize("profile, leader_kind, duration_s", [
     ("ideal", "virtual", None), ("realistic", "virtual", None), ("realistic", "vehicle", 6.0)])
-def test_paper_scenario_is_bit_identical_to_the_numpy_outer_loop(profile, leader_kind, duration_s):
+def test_paper_scenario_matches_the_numpy_outer_loop(profile, leader_kind, duration_s):
     s = load_scenario("paper").with_overrides(profile=profile, leader_kind=leader_kind, duration_s=duration_s)
     new = ReferenceSimulator(s).run()
     ref = _reference_simulator(s).run()
-    for name in ("p_m", "v_mps", "att_rad", "att_d_rad", "thrust_n", "saturated", "p_est_m", "v_est_mps",
-                 "leader_p_m", "leader_v_mps"):
-        np.testing.assert_array_equal(getattr(new, name), getattr(ref, name), err_msg=name)
+    for name, tol in RUN_TOL.items():
+        np.testing.assert_allclose(getattr(new, name), getattr(ref, name), rtol=0, atol=tol, err_msg=name)
+    np.testing.assert_array_equal(new.saturated, ref.saturated)
     if profile == "realistic":
         assert ref.saturated.any()  # the limits were exercised
     sum_new, sum_ref = summarize(new, 0.0, with_bounds=False), summarize(ref, 0.0, with_bounds=False)
-    for key in ("observer_settling_s", "formation_settling_s", "final_position_error_m"):
+    for key in ("observer_settling_s", "formation_settling_s"):
         assert sum_new[key] == sum_ref[key]
+    for label, err in sum_ref["final_position_error_m"].items():
+        assert sum_new["final_position_error_m"][label] == pytest.approx(err, rel=1e-6)
 
 
 # ---------------------------------------------------------------- random inputs
@@ -319,7 +332,7 @@ def test_paper_scenario_is_bit_identical_to_the_numpy_outer_loop(profile, leader
 def test_follower_cores_match_the_reference_over_random_closed_runs(seed, n_followers, profile, predict,
                                                                    weights_kind):
     """Cores stepped on random states, each fed its own messages of the step before: every
-    output matches at every step (exactly, or to rounding: see the module docstring)."""
+    output matches at every step, to CLOSED_RUN_TOL (see the module docstring)."""
     rng = np.random.default_rng(seed)
     labels, neighbours, offsets = random_world(rng, n_followers, weights_kind)
     dt = 0.004
@@ -348,7 +361,7 @@ def test_follower_cores_match_the_reference_over_random_closed_runs(seed, n_foll
             yaw = float(rng.uniform(-3, 3)) if k % 3 else None
             a = new[i].step(k, t, p[i].copy(), v[i].copy(), inbox_new, yaw)
             b = ref[i].step(k, t, p[i].copy(), v[i].copy(), inbox_ref, yaw)
-            assert_outputs_equal(a, b, exact=weights_kind == "unit")
+            assert_outputs_close(a, b, CLOSED_RUN_TOL)
             saturated += b.saturated
             out_new[i], out_ref[i] = a.message, b.message
         inbox_new, inbox_ref = out_new, out_ref
@@ -370,7 +383,7 @@ def test_zero_errors_give_exactly_the_feedforward():
         p1 = x0 + offsets[1]
         a = new.step(0, 0.0, p1, v0, inbox_new, 0.0)
         b = ref.step(0, 0.0, p1, v0, inbox_ref, 0.0)
-        assert_outputs_equal(a, b)
+        assert_outputs_close(a, b)
         expected = a0 + new.drag_per_s * v0 + np.array([0.0, 0.0, PARAMS.gravity_mps2])
         np.testing.assert_array_equal(a.u_mps2, expected)
 
@@ -394,7 +407,7 @@ def test_leader_vehicle_core_and_virtual_leader_match_the_reference(profile):
         scale = 0.0 if k % 10 == 0 else 10.0 ** rng.uniform(-6, 1.5)  # exactly on the trajectory, or off
         p, v = p_ref + rng.normal(size=3) * scale, v_ref + rng.normal(size=3) * scale
         yaw = float(rng.uniform(-3, 3)) if k % 2 else None
-        assert_outputs_equal(new.step(k, t, p, v, yaw), ref.step(k, t, p, v, yaw))
+        assert_outputs_close(new.step(k, t, p, v, yaw), ref.step(k, t, p, v, yaw))
         m_new, m_ref = VirtualLeader(helix).message(k, t), RefVirtualLeader(helix).message(k, t)
         for name in FIELDS_3:
             np.testing.assert_array_equal(getattr(m_new, name), getattr(m_ref, name))
@@ -412,15 +425,16 @@ def test_array_laws_match_the_reference_on_random_inputs():
         own, vals, rates = rng.normal(size=3) * scale, rng.normal(size=(n, 3)) * scale, rng.normal(size=(n, 3))
         if trial % 5 == 0:
             vals[:] = own  # zero disagreement
-        check = np.testing.assert_array_equal if unit else (
-            lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * scale))
+        def check(a, b):  # one step: the powers' last bits (module docstring)
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * scale)
         for dt in (None, 0.0, 0.004, 0.01):
             check(consensus_rate(own, w, vals, rates, OBS, dt), ref_consensus_rate(own, w, vals, rates, OBS, dt))
         x = rng.normal(size=3) * scale
         x[rng.integers(0, 3)] = 0.0
         eta, alpha = rng.uniform(0.5, 20, 3), rng.uniform(0.1, 0.9, 3)
         for dt in (None, 0.004):
-            np.testing.assert_array_equal(finite_time_decay_rate(x, eta, alpha, dt), ref_decay(x, eta, alpha, dt))
+            np.testing.assert_allclose(finite_time_decay_rate(x, eta, alpha, dt), ref_decay(x, eta, alpha, dt),
+                                       rtol=1e-12, atol=0)
         np.testing.assert_array_equal(sig(x, 0.7), ref_sig(x, 0.7))
         args = [POS, w] + [rng.normal(size=3) * scale for _ in range(6)] + \
                [rng.normal(size=(n, 3)) * scale for _ in range(5)] + [rng.uniform(0, 0.1, 3), 9.8]
@@ -430,7 +444,7 @@ def test_array_laws_match_the_reference_on_random_inputs():
         u = rng.normal(size=3) * 10.0 ** rng.uniform(-13, 2.5)
         for profile in (IDEAL, REALISTIC):
             (a, sa), (b, sb) = limit_command(u.copy(), profile, 9.8), ref_limit_command(u.copy(), profile, 9.8)
-            np.testing.assert_array_equal(a, b)
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)  # numba's hypot is the C library's
             assert sa == sb
         for yaw in (None, 0.4):
             (ta, aa), (tb, ab) = desired_thrust_attitude(u, 0.3, 1.2, yaw), ref_desired_thrust_attitude(u, 0.3, 1.2, yaw)
