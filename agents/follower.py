@@ -73,20 +73,15 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad):
     """One outer step of one follower, compiled: observer (10)-(12), position law (19)-(21),
     limits, (34). Updates state in place and returns the OUT_SIZE output vector.
 
-    nbc (n, 4): per neighbour a_ij and d_ij = d_i0 - d_j0 (3); rows: a tuple of n float
-    arrays, each neighbour's EstimateMessage.row (its t_s, then its flat values); t_s the
-    step's time; p_m, v_mps (3,) the vehicle's; yaw_rad the frame of (34) (the vehicle's yaw).
+    nbc (n, 4): per neighbour a_ij and d_ij = d_i0 - d_j0 (3); rows (n, 22): each
+    neighbour's EstimateMessage.row (its t_s, then its flat values); t_s the step's time;
+    p_m, v_mps (3,) the vehicle's; yaw_rad the frame of (34) (the vehicle's yaw).
     """
-    n = len(rows)
+    n = rows.shape[0]
     weights = np.ascontiguousarray(nbc[:, 0])
     offset_diffs = nbc[:, 1:4]
-    nb_t = np.empty(n)
-    nb = np.empty((n, 21))
-    for j in range(n):
-        r = rows[j]
-        nb_t[j] = r[0]
-        for i in range(21):
-            nb[j, i] = r[1 + i]
+    nb_t = rows[:, 0]
+    nb = rows[:, 1:]
     dt_s, g, mass, yaw_d = c[0], c[1], c[2], c[3]
     eta, alpha = c[4:7], c[7:10]
     k1, k2, a1, a2 = c[10], c[11], c[12], c[13]
@@ -179,6 +174,7 @@ class FollowerCore:
         self._state = np.zeros(STATE_SIZE)
         self._state[0:3] = np.asarray(p_est0_m, dtype=float)
         self._state[3:6] = np.asarray(v_est0_mps, dtype=float)
+        self._rows = np.zeros((len(self.neighbour_labels), 22))  # the inbox, as outer_step_kernel reads it
 
 
     @property
@@ -202,10 +198,12 @@ class FollowerCore:
     def step(self, k: int, t_s: float, p_m, v_mps, inbox: dict[int, EstimateMessage],
              yaw_rad: float | None = None) -> OuterOutput:
         """One outer step at t_s; yaw_rad is the vehicle's current yaw (see (34) in thrust_attitude)."""
-        try:
-            rows = tuple([inbox[j].row for j in self.neighbour_labels])
-        except KeyError as exc:
-            raise KeyError(f"follower {self.label}: no message yet from neighbour {exc.args[0]}") from None
+        rows = self._rows
+        for i, j in enumerate(self.neighbour_labels):
+            msg = inbox.get(j)
+            if msg is None:
+                raise KeyError(f"follower {self.label}: no message yet from neighbour {j}")
+            rows[i] = msg.row
         p, v = np.asarray(p_m, dtype=float), np.asarray(v_mps, dtype=float)
         if p.shape != (3,) or v.shape != (3,):
             raise ValueError(f"follower {self.label}: position and velocity must have 3 components")

@@ -118,6 +118,9 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     status, code = "completed", 0
     err = sys.stderr
+    # Compile (or load from numba's cache) the kernels every child will run, once, here:
+    # on a machine that has never run them, 7 children compiling at once would take a while.
+    ReferenceSimulator(s).run(2.0 / s.outer_rate_hz)
     try:
         swarm.start()
         n_proc = len(swarm.children)
