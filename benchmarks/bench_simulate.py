@@ -11,6 +11,7 @@ import argparse
 import statistics
 import sys
 import time
+import timeit
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,7 @@ from sim.reference import ReferenceSimulator  # noqa: E402
 
 
 def rate(scenario, duration_s: float, repeat: int) -> float:
+    ReferenceSimulator(scenario).run(0.1)  # compiled kernels loaded (once per process: see main)
     walls = []
     for _ in range(repeat):
         sim = ReferenceSimulator(scenario)
@@ -37,6 +39,10 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     paper = load_scenario("paper")
+    t0 = time.perf_counter()
+    ReferenceSimulator(paper).run(0.01)
+    print(f"first step in this process (numba loads, or on a new machine compiles, the kernels): "
+          f"{time.perf_counter() - t0:.2f} s")
     print(f"reference simulator, inner {paper.inner_rate_hz:g} Hz, outer {paper.outer_rate_hz:g} Hz, median of {args.repeat}")
     print(f"{'case':32} {'sim s / wall s':>15}")
     for profile in ("ideal", "realistic"):
@@ -46,16 +52,27 @@ def main() -> None:
     for n in (10, 30):
         s = generated_scenario(n, rng).with_overrides(profile="realistic")
         print(f"{f'{n} followers, realistic':32} {rate(s, 1.0, args.repeat):15.1f}")
-    # Where the time goes: one inner step of one vehicle vs one outer step of one agent.
+    # Where the time goes: inner steps (compiled, called once per outer period) and outer
+    # steps (compiled kernel plus the Python around it: messages, the core's arrays).
     sim = ReferenceSimulator(paper)
+    sim.run(0.1)  # compiled kernels loaded
     loop = sim.inner[1]
     t0 = time.perf_counter()
-    loop.advance(5000)
-    inner_us = (time.perf_counter() - t0) / 5000 * 1e6
-    print(f"\none inner step (RK4 + (36)-(38) + differentiator), one vehicle: {inner_us:.1f} us")
-    n_in = paper.inner_rate_hz * len(paper.followers)
-    print(f"inner loop alone, paper: {n_in * inner_us * 1e-6:.2f} s of wall per sim second "
-          f"(limit {1 / (n_in * inner_us * 1e-6):.0f}x real time)")
+    loop.advance(50000)
+    inner_us = (time.perf_counter() - t0) / 50000 * 1e6
+    n = paper.inner_steps_per_outer
+    call_us = timeit.timeit(lambda: loop.advance(n), number=20000) / 20000 * 1e6
+    core = sim.followers[1]
+    inbox = {0: sim.leader.message(0, 0.0), **{c.label: c.initial_message(0.0, np.zeros(3), np.zeros(3))
+                                               for c in sim.followers}}
+    x = loop.state_vector
+    outer_us = timeit.timeit(lambda: core.step(0, 0.0, x[0:3], x[3:6], inbox, float(x[7])), number=20000) / 20000 * 1e6
+    per_sim_s = paper.outer_rate_hz * len(paper.followers) * (call_us + outer_us) * 1e-6
+    print(f"\none inner step (RK4 + (36)-(38) + differentiator), one vehicle: {inner_us:.2f} us; "
+          f"one call of {n} steps: {call_us:.1f} us")
+    print(f"one outer step (observer, (19)-(21), limits, (34), message), one follower: {outer_us:.1f} us")
+    print(f"the cores alone, paper: {per_sim_s:.3f} s of wall per sim second (limit {1 / per_sim_s:.0f}x real time); "
+          f"the rest is the simulator's own loop (recording, the leader's messages)")
 
 
 if __name__ == "__main__":

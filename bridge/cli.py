@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # subcommand -> (module, one-line help)
@@ -35,10 +36,20 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict]:
 def main(argv: list[str] | None = None) -> int:
     parser, modules = build_parser()
     args = parser.parse_args(argv)
+    profile_dir = os.environ.get("FORMATION_PROFILE_DIR")
+    if profile_dir:  # a developer's aid: each process writes <dir>/<command>-<pid>.prof (cProfile)
+        import cProfile
+        profiler = cProfile.Profile()
+        profiler.enable()
     try:
         return int(modules[args.command].run(args) or 0)
     except BrokenPipeError:  # `formation ... | head`
         return 0
+    finally:
+        if profile_dir:
+            profiler.disable()
+            os.makedirs(profile_dir, exist_ok=True)
+            profiler.dump_stats(os.path.join(profile_dir, f"{args.command}-{os.getpid()}.prof"))
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from agents.agent_process import Agent, AgentError, AgentOptions, leader_childre
 from bridge.mavlink_offboard import LinkError, OffboardLink
 from bridge.scenario import ScenarioError, load_scenario
 from bridge.zenoh_bus import BusConfig, EstimateBus
+from sim.reference import load_kernels
 
 log = logging.getLogger("formation.agent")
 
@@ -92,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
         neighbours = leader_children(s) if args.lockstep else []
     else:
         neighbours = sorted(s.graph.neighbours(label))
+    load_kernels(s)  # before the clock starts (sim/reference.py)
     bus = EstimateBus(cfg, label, neighbours)
     link = None if virtual else OffboardLink(args.mavlink_port or 14540 + label, label)
     out_dir = Path(args.out) if args.out else None

@@ -79,10 +79,12 @@ def serve(scenario_name: str, label: int, *, port_base: int | None = None, gcs: 
           lockstep: bool = False, signing_key_file: str | None = None, log_dir: str | None = None,
           duration_s: float | None = None, rates: list[str] = (), out=sys.stdout) -> int:
     from bridge.scenario import load_scenario  # issue 2's module
+    from sim.reference import load_kernels
 
     offboard_rates, gcs_rates = parse_rates(list(rates))
     scenario = load_scenario(scenario_name)
     core = build_core(scenario, label, lockstep)
+    load_kernels(scenario)  # before the clock starts (sim/reference.py)
     key = load_signing_key(signing_key_file) if signing_key_file else None
     plan = PortPlan.for_vehicle(label, port_base, None if gcs == "off" else gcs)
     tlog = state = None

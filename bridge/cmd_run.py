@@ -21,7 +21,7 @@ from bridge.launcher import LaunchError, Swarm
 from bridge.report import format_report, summarize
 from bridge.run_dir import load_record, scenario_of
 from bridge.scenario import ScenarioError, load_scenario
-from sim.reference import ReferenceSimulator
+from sim.reference import ReferenceSimulator, load_kernels
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -118,9 +118,9 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     status, code = "completed", 0
     err = sys.stderr
-    # Compile (or load from numba's cache) the kernels every child will run, once, here:
-    # on a machine that has never run them, 7 children compiling at once would take a while.
-    ReferenceSimulator(s).run(2.0 / s.outer_rate_hz)
+    # Compile the kernels every child will run once, here, into numba's cache: on a machine
+    # that has never run them, 7 children compiling at once would take a while.
+    load_kernels(s)
     try:
         swarm.start()
         n_proc = len(swarm.children)

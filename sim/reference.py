@@ -155,3 +155,11 @@ class ReferenceSimulator:
                          rec_leader[:, 15:18].copy(), rec_x[:, :, 0:3].copy(), rec_x[:, :, 3:6].copy(),
                          rec_x[:, :, 6:9].copy(), rec_att_d, thrust, saturated, rec_msg[:, :, 0:3].copy(),
                          rec_msg[:, :, 6:9].copy(), wall_s=time.perf_counter() - wall0)
+
+
+def load_kernels(scenario: Scenario) -> None:
+    """Compile, or load from numba's cache, every compiled kernel the scenario's cores run
+    (a few outer steps of the reference simulator). A process calls it before its clock
+    starts: the first call of a kernel in a process costs 0.1-0.5 s (several seconds on a
+    machine that never compiled it), which a real-time loop must not pay mid-run."""
+    ReferenceSimulator(scenario).run(2.0 / scenario.outer_rate_hz)
