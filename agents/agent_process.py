@@ -73,29 +73,50 @@ class StampClock:
 
 
 class SeriesWriter:
-    """agent<k>.csv, line-buffered so that an interrupted run leaves every completed step."""
+    """agent<k>.csv, written FLUSH_ROWS rows at a time (one write, not one per step) and at
+    close; an agent stopped by a signal closes its writer, so an interrupted run still leaves
+    every completed step."""
+
+    FLUSH_ROWS = 50
+    # k, t, p, v, att, att_d, thrust, saturated, p_est, v_est, e_est (CSV_COLUMNS); floats as repr
+    _FMT = "%d," + ",".join(["%r"] * 14) + ",%d," + ",".join(["%r"] * 9)
 
     def __init__(self, path: Path | None, offset_m=(0.0, 0.0, 0.0)) -> None:
         self._f = None
+        self._rows: list[tuple] = []
         self.offset_m = tuple(float(c) for c in offset_m)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            self._f = open(path, "w", buffering=1)  # noqa: SIM115
+            self._f = open(path, "w")  # noqa: SIM115
             self._f.write(",".join(CSV_COLUMNS) + "\n")
 
     def row(self, k: int, t: float, p, v, att, out: OuterOutput | None) -> None:
         if self._f is None:
             return
+        p, v, att = tuple(map(float, p)), tuple(map(float, v)), tuple(map(float, att))
         if out is None:
-            vals = [k, t, *p, *v, *att] + [math.nan] * 4 + [0] + [math.nan] * 9
+            self._rows.append((k, t, *p, *v, *att, None))
         else:
-            pe = out.message.p_est_m
-            vals = [k, t, *p, *v, *att, *out.att_d_rad, out.thrust_n, int(out.saturated),
-                    *pe, *out.message.v_est_mps, *(pe[c] - p[c] + self.offset_m[c] for c in range(3))]
-        self._f.write(",".join(repr(float(x)) if not isinstance(x, int) else str(x) for x in vals) + "\n")
+            f = out.message.flat  # p_est is f[0:3], v_est f[6:9] (FIELDS_3)
+            d = self.offset_m
+            self._rows.append((k, t, *p, *v, *att, *out.att_d_rad.tolist(), out.thrust_n, out.saturated,
+                               *f[0:3], *f[6:9], f[0] - p[0] + d[0], f[1] - p[1] + d[1], f[2] - p[2] + d[2]))
+        if len(self._rows) >= self.FLUSH_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._f is None:
+            return
+        fmt, idle = self._FMT, ",nan" * 4 + ",0" + ",nan" * 9  # idle: a row without a control step
+        lines = [fmt % r if r[-1] is not None else ("%d," + ",".join(["%r"] * 10)) % r[:-1] + idle
+                 for r in self._rows]
+        self._f.write("".join(line + "\n" for line in lines))
+        self._f.flush()
+        self._rows.clear()
 
     def close(self) -> None:
         if self._f is not None:
+            self.flush()
             self._f.close()
             self._f = None
 

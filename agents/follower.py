@@ -204,7 +204,9 @@ class FollowerCore:
             if msg is None:
                 raise KeyError(f"follower {self.label}: no message yet from neighbour {j}")
             rows[i] = msg.row
-        p, v = np.asarray(p_m, dtype=float), np.asarray(v_mps, dtype=float)
+        # Fresh writable arrays whatever the caller passed (a view, a tuple): the kernel is
+        # compiled for one type of each argument, and load_kernels loads just that one.
+        p, v = np.array(p_m, dtype=float), np.array(v_mps, dtype=float)
         if p.shape != (3,) or v.shape != (3,):
             raise ValueError(f"follower {self.label}: position and velocity must have 3 components")
         out = outer_step_kernel(self._c, self._nbc, self._state, rows, float(t_s), p, v,

@@ -9,6 +9,7 @@ import argparse
 import importlib
 import os
 import sys
+import time
 
 # subcommand -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -39,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     profile_dir = os.environ.get("FORMATION_PROFILE_DIR")
     if profile_dir:  # a developer's aid: each process writes <dir>/<command>-<pid>.prof (cProfile)
         import cProfile
-        profiler = cProfile.Profile()
+        profiler = cProfile.Profile(time.thread_time)  # CPU of the main thread, not wall time
         profiler.enable()
     try:
         return int(modules[args.command].run(args) or 0)

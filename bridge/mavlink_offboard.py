@@ -92,7 +92,7 @@ class OffboardLink:
             p = vector_enu_from_ned((pos.x, pos.y, pos.z))
             v = vector_enu_from_ned((pos.vx, pos.vy, pos.vz))
             att = euler_from_quaternion_ned_frd((msg.q1, msg.q2, msg.q3, msg.q4))
-            self.telemetry = Telemetry(msg.time_boot_ms, tuple(p), tuple(v), tuple(att))
+            self.telemetry = Telemetry(msg.time_boot_ms, tuple(p.tolist()), tuple(v.tolist()), tuple(att.tolist()))
         elif t == "STATUSTEXT":
             self.statustext.append(msg.text)
 
