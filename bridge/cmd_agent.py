@@ -70,8 +70,15 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s agent%(label)s %(levelname)s %(message)s"
                         .replace("%(label)s", str(args.vehicle)), stream=sys.stderr)
 
+    stopping = []
+
     def on_signal(_sig, _frame):
-        raise Stopped()
+        # Only the first signal stops the agent: a second one (the launcher's SIGTERM after
+        # its parent-death signal, say) must not break into the clean-up below, or the Zenoh
+        # session stays open and its threads keep the process alive, orphaned.
+        if not stopping:
+            stopping.append(True)
+            raise Stopped()
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
@@ -136,10 +143,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"formation agent {label}: {exc}", file=sys.stderr)
         return 1
     finally:
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        if agent is not None:
-            agent.close()
-        if link is not None:
-            link.close()
-        bus.close()
+        stopping.append(True)
+        try:
+            if agent is not None:
+                agent.close()
+            if link is not None:
+                link.close()
+        finally:
+            bus.close()

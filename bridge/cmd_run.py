@@ -110,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
     interrupted = {"flag": False}
 
     def on_sigint(_sig, _frame):
+        if interrupted["flag"]:  # a second Ctrl-C must not break into swarm.stop()
+            return
         interrupted["flag"] = True
         raise KeyboardInterrupt
 
