@@ -103,14 +103,12 @@ class InnerLoop:
     def _hold(self) -> None:
         """Copy the held setpoint (controller.target, controller.rate_ff, thrust_n) into the
         kernel's state vector."""
-        ctl, s = self.controller, self._s
-        s[_TARGET:_FF] = ctl.target
-        if ctl.rate_ff is None:
-            s[_USE_FF] = 0.0
+        ctl = self.controller
+        (t0, t1, t2), ff = ctl.target, ctl.rate_ff
+        if ff is None:
+            self._s[_TARGET:] = (t0, t1, t2, 0.0, 0.0, 0.0, self.thrust_n, 0.0)
         else:
-            s[_FF:_THRUST] = ctl.rate_ff
-            s[_USE_FF] = 1.0
-        s[_THRUST] = self.thrust_n
+            self._s[_TARGET:] = (t0, t1, t2, ff[0], ff[1], ff[2], self.thrust_n, 1.0)
 
     def advance(self, n_steps: int) -> None:
         """n fixed steps: attitude law, then RK4 of the plant with thrust and moments held."""
