@@ -14,14 +14,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from numba import njit
 
 from agents.messages import EstimateMessage
 from agents.observer import ObserverGains, consensus_rate_xyz
 from agents.position import PositionGains, position_command_xyz
-from agents.thrust_attitude import (ActuatorProfile, desired_thrust_attitude_xyz, limit_command_xyz,
-                                    limit_constants)
+from agents.thrust_attitude import (
+    ActuatorProfile,
+    desired_thrust_attitude_xyz,
+    limit_command_xyz,
+    limit_constants,
+)
 from sim.vehicle import VehicleParams
 
 

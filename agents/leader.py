@@ -16,7 +16,12 @@ from agents.finite_time import sig_scalar
 from agents.follower import OuterOutput, commanded_acceleration_xyz, floats3
 from agents.messages import EstimateMessage
 from agents.position import PositionGains
-from agents.thrust_attitude import ActuatorProfile, desired_thrust_attitude_xyz, limit_command_xyz, limit_constants
+from agents.thrust_attitude import (
+    ActuatorProfile,
+    desired_thrust_attitude_xyz,
+    limit_command_xyz,
+    limit_constants,
+)
 from sim.vehicle import VehicleParams
 
 
