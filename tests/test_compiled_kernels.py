@@ -77,3 +77,26 @@ def test_processes_call_only_the_specialisations_load_kernels_loads():
 def test_a_vehicle_leader_also_calls_only_what_load_kernels_loads():
     proc = _run("vehicle")
     assert proc.returncode == 0 and "OK" in proc.stdout, proc.stderr[-3000:]
+
+
+def test_the_cache_directory_follows_every_kernel_source(tmp_path):
+    """numba checks a cached kernel only against its own file; the outer step inlines the laws
+    of four other files. The cache directory is named after all of them: changing any one
+    gives a new directory, so a stale kernel is never loaded."""
+    import numba
+
+    from agents import kernel_cache
+
+    files = []
+    for name in ("follower.py", "observer.py", "inner_loop.py"):
+        f = tmp_path / name
+        f.write_text(f"# {name}\n")
+        files.append(f)
+    before = kernel_cache.source_hash(files)
+    assert kernel_cache.source_hash(list(reversed(files))) == before  # order does not matter
+    files[1].write_text("# observer.py, one law changed\n")
+    assert kernel_cache.source_hash(files) != before
+    sources = {f.name for f in kernel_cache.kernel_sources()}
+    assert {"follower.py", "observer.py", "position.py", "thrust_attitude.py", "finite_time.py",
+            "inner_loop.py"} <= sources
+    assert numba.config.CACHE_DIR == str(kernel_cache.cache_dir())  # set when agents/ was imported
