@@ -130,7 +130,7 @@ def build_core(scenario: Scenario, label: int):
     f = s.vehicle(label)
     return FollowerCore(label, s.graph.neighbours(label), s.offsets(), f.params, s.observer, s.position,
                         s.profile, s.yaw_d_rad, f.observer_p0_m, f.observer_v0_mps, s.predict_neighbours,
-                        1.0 / s.outer_rate_hz)
+                        1.0 / s.outer_rate_hz, s.exchange)
 
 
 def leader_children(scenario: Scenario) -> list[int]:

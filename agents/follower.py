@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from agents.messages import EstimateMessage
-from agents.observer import ObserverGains, consensus_rate_xyz
+from agents.observer import ObserverExchange, ObserverGains, consensus_rate_xyz, pipelined_rates
 from agents.position import PositionGains, position_command_xyz
 from agents.thrust_attitude import (
     ActuatorProfile,
@@ -61,24 +61,31 @@ class OuterOutput:
 
 # outer_step_kernel's vectors. Constants c: outer step dt (0: the continuous observer), g,
 # mass, psi_d, observer eta (3) and alpha (3), k1, k2, alpha1, alpha2, drag k/m (3), the
-# profile's limit_constants (4), predict_neighbours.
-C_SIZE = 22
+# profile's limit_constants (4), predict_neighbours, pipelined exchange (1.0 or 0.0), the
+# leader's index among the neighbours (-1: not a neighbour).
+C_SIZE = 24
 # State: p_est (3), v_est (3), their rates of the last step (3 + 3), t of the last step, and
 # whether there was one.
 STATE_SIZE = 14
 # Output: t_s, the message's vectors in the order of FIELDS_3 (21) (so out[0:22] is the
-# message's row), u before limits (3), thrust, theta_d, psi_d, phi_d, saturated (1.0 or 0.0).
+# message's row), u before limits (3), thrust, theta_d, psi_d, phi_d, saturated (1.0 or 0.0);
+# then, pipelined, the plan to publish (M steps x (position, velocity) x 3, see ``plan_size``).
 OUT_SIZE = 30
 
 
 @njit(cache=True)
-def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad):
+def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memory, pipe):
     """One outer step of one follower, compiled: observer (10)-(12), position law (19)-(21),
-    limits, (34). Updates state in place and returns the OUT_SIZE output vector.
+    limits, (34). Updates state in place and returns the output vector (OUT_SIZE, then the
+    plan when the exchange is pipelined).
 
     nbc (n, 4): per neighbour a_ij and d_ij = d_i0 - d_j0 (3); rows (n, 22): each
     neighbour's EstimateMessage.row (its t_s, then its flat values); t_s the step's time;
     p_m, v_mps (3,) the vehicle's; yaw_rad the frame of (34) (the vehicle's yaw).
+    Pipelined exchange (c[22]): plans (n, 2, M, 3) the neighbours' published plans (the
+    leader's row unused); memory (2, 3, M + 1, 3) per channel the plans of the last two steps
+    and the last sources, pipe (10,): the heavy balls (2 x 3), the leader's last a0 (3), the
+    steps taken; ``pipelined_rates``. Unused (any shape) with the Jacobi exchange.
     """
     n = rows.shape[0]
     weights = np.ascontiguousarray(nbc[:, 0])
@@ -119,15 +126,26 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad):
                 nb_ve[j, a] = nb[j, 6 + a]
                 nb_p[j, a] = nb[j, 12 + a]
                 nb_v[j, a] = nb[j, 15 + a]
-    p_rate = consensus_rate_xyz(pe, weights, nb_pe, nb[:, 3:6], eta, alpha, dt_s)  # (10)-(12)
-    v_rate = consensus_rate_xyz(ve, weights, nb_ve, nb[:, 9:12], eta, alpha, dt_s)
-    v_rate_arr = np.array(v_rate)
+    if c[22] != 0.0:  # (10)-(12) with the pipelined exchange (agents/observer.py)
+        p_rate, v_rate_arr, plan_p, plan_v = _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s,
+                                                                 eta, alpha, plans, memory, pipe)
+        v_rate = (v_rate_arr[0], v_rate_arr[1], v_rate_arr[2])
+    else:
+        p_rate = np.array(consensus_rate_xyz(pe, weights, nb_pe, nb[:, 3:6], eta, alpha, dt_s))  # (10)-(12)
+        v_rate = consensus_rate_xyz(ve, weights, nb_ve, nb[:, 9:12], eta, alpha, dt_s)
+        v_rate_arr = np.array(v_rate)
+        plan_p = plan_v = np.zeros((1, 3))
     u = position_command_xyz(k1, k2, a1, a2, weights, pe, ve, v_rate_arr, p_m, v_mps, offset_diffs,
                              nb_pe, nb_ve, nb_p, nb_v, c[14:17], g)  # (19)-(21)
     ux, uy, uz, saturated = limit_command_xyz(u[0], u[1], u[2], a_max, a_z_min, tan_tilt, limited)
     thrust_n, theta_d, psi_d, phi_d = desired_thrust_attitude_xyz(ux, uy, uz, yaw_d, mass, yaw_rad)  # (34)
     accel = commanded_acceleration_xyz(ux, uy, uz, v_mps[0], v_mps[1], v_mps[2], kx, ky, kz, g)
-    out = np.empty(OUT_SIZE)
+    m_plan = plan_p.shape[0] - 1 if c[22] != 0.0 else 0
+    out = np.empty(OUT_SIZE + 6 * m_plan)
+    for m in range(m_plan):  # entries 1..M of each plan: what the neighbours read next step
+        for a in range(3):
+            out[OUT_SIZE + 3 * m + a] = plan_p[m + 1, a]
+            out[OUT_SIZE + 3 * (m_plan + m) + a] = plan_v[m + 1, a]
     out[0] = t_s
     for a in range(3):
         state[6 + a] = p_rate[a]
@@ -145,15 +163,65 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad):
     return out
 
 
+@njit(cache=True)
+def _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s, eta, alpha, plans, memory, pipe):
+    """The observer's rates with the pipelined exchange: Delta_i of (10) for both channels,
+    the leader's sources, then ``pipelined_rates``. Returns (p_rate, v_rate, plan_p, plan_v)."""
+    n = weights.shape[0]
+    li = int(c[23])
+    d_i = 0.0
+    dp = np.zeros(3)
+    dv = np.zeros(3)
+    for j in range(n):
+        d_i += weights[j]
+        for a in range(3):
+            dp[a] += weights[j] * (pe[a] - nb_pe[j, a])  # Delta_i = sum_j a_ij (xhat_i - xhat_j)
+            dv[a] += weights[j] * (ve[a] - nb_ve[j, a])
+    nf = n - 1 if li >= 0 else n
+    nb_w = np.empty(nf)
+    plan_p_in = np.empty((nf, plans.shape[2], 3))
+    plan_v_in = np.empty((nf, plans.shape[2], 3))
+    f = 0
+    for j in range(n):
+        if j != li:
+            nb_w[f] = weights[j]
+            plan_p_in[f] = plans[j, 0]
+            plan_v_in[f] = plans[j, 1]
+            f += 1
+    k = int(pipe[9])
+    b_i = weights[li] if li >= 0 else 0.0
+    src0_p = np.zeros(3)
+    src1_p = np.zeros(3)
+    src1_v = np.zeros(3)
+    if li >= 0:
+        for a in range(3):
+            src0_p[a] = nb_ve[li, a]  # v0 now (the leader's message, brought to t)
+            src1_p[a] = nb[li, 9 + a]  # a0
+            src1_v[a] = (nb[li, 9 + a] - pipe[6 + a]) / dt_s if k > 0 else 0.0  # a0's change
+            pipe[6 + a] = nb[li, 9 + a]
+    p_rate, plan_p = pipelined_rates(dp, d_i, b_i, nb_w, plan_p_in, src0_p, src1_p, eta, alpha, dt_s, k,
+                                     c[24:], memory[0, 0], memory[0, 1], memory[0, 2], pipe[0:3])
+    v_rate, plan_v = pipelined_rates(dv, d_i, b_i, nb_w, plan_v_in, src1_p, src1_v, eta, alpha, dt_s, k,
+                                     c[24:], memory[1, 0], memory[1, 1], memory[1, 2], pipe[3:6])
+    pipe[9] = k + 1
+    return p_rate, v_rate, plan_p, plan_v
+
+
 class FollowerCore:
     """One follower's outer loop around ``outer_step_kernel``."""
 
     def __init__(self, label: int, neighbours: dict[int, float], offsets_m: dict[int, np.ndarray],
                  params: VehicleParams, observer: ObserverGains, position: PositionGains,
                  profile: ActuatorProfile, yaw_d_rad: float, p_est0_m, v_est0_mps,
-                 predict_neighbours: bool = True, dt_s: float | None = None) -> None:
+                 predict_neighbours: bool = True, dt_s: float | None = None,
+                 exchange: ObserverExchange | None = None) -> None:
         if not neighbours:
             raise ValueError(f"follower {label} has no neighbours")
+        exchange = exchange or ObserverExchange()
+        self.exchange = exchange
+        pipelined = exchange.kind == "pipelined"
+        if pipelined and not dt_s:
+            raise ValueError("the pipelined exchange needs the outer step dt_s")
         self.label = label
         self.neighbour_labels = tuple(sorted(neighbours))
         self.weights = np.array([neighbours[j] for j in self.neighbour_labels], dtype=float)
@@ -170,15 +238,23 @@ class FollowerCore:
         g = params.gravity_mps2
         self._c = np.array([float(dt_s or 0.0), g, params.mass_kg, self.yaw_d_rad, *observer.eta, *observer.alpha,
                             position.k1, position.k2, position.alpha1, position.alpha2, *self.drag_per_s.tolist(),
-                            *limit_constants(profile, g), float(predict_neighbours)], dtype=float)
+                            *limit_constants(profile, g), float(predict_neighbours), float(pipelined),
+                            float(self.neighbour_labels.index(0)) if 0 in neighbours else -1.0], dtype=float)
         assert self._c.shape == (C_SIZE,)
+        if pipelined:
+            self._c = np.concatenate([self._c, exchange.weights()])
         # Per neighbour: a_ij, d_ij = d_i0 - d_j0
         self._nbc = np.column_stack([self.weights, self.offset_m - self.nb_offset_m])
         self._state = np.zeros(STATE_SIZE)
         self._state[0:3] = np.asarray(p_est0_m, dtype=float)
         self._state[3:6] = np.asarray(v_est0_mps, dtype=float)
-        self._rows = np.zeros((len(self.neighbour_labels), 22))  # the inbox, as outer_step_kernel reads it
-
+        n, m = len(self.neighbour_labels), exchange.steps if pipelined else 1
+        self._rows = np.zeros((n, 22))  # the inbox, as outer_step_kernel reads it
+        # The pipelined exchange's inbox (the neighbours' plans) and memory (outer_step_kernel)
+        self._plans = np.zeros((n, 2, m, 3))
+        self._memory = np.zeros((2, 3, m + 1, 3))
+        self._pipe = np.zeros(10)
+        self._plan_size = exchange.plan_size
 
     @property
     def p_est_m(self) -> np.ndarray:
@@ -196,7 +272,7 @@ class FollowerCore:
         zero = (0.0, 0.0, 0.0)
         st = self._state.tolist()
         return EstimateMessage(self.label, -1, t_s, st[0:3], zero, st[3:6], zero,
-                               floats3(p_m), floats3(v_mps), zero)
+                               floats3(p_m), floats3(v_mps), zero, (0.0,) * self._plan_size)
 
     def step(self, k: int, t_s: float, p_m, v_mps, inbox: dict[int, EstimateMessage],
              yaw_rad: float | None = None) -> OuterOutput:
@@ -207,15 +283,21 @@ class FollowerCore:
             if msg is None:
                 raise KeyError(f"follower {self.label}: no message yet from neighbour {j}")
             rows[i] = msg.row
+            if self._plan_size and j != 0:
+                if len(msg.plan) != self._plan_size:
+                    raise ValueError(f"follower {self.label}: neighbour {j}'s message carries a plan of "
+                                     f"{len(msg.plan)} values, the pipelined exchange needs {self._plan_size}")
+                self._plans[i] = np.reshape(msg.plan, (2, -1, 3))
         # Fresh writable arrays whatever the caller passed (a view, a tuple): the kernel is
         # compiled for one type of each argument, and load_kernels loads just that one.
         p, v = np.array(p_m, dtype=float), np.array(v_mps, dtype=float)
         if p.shape != (3,) or v.shape != (3,):
             raise ValueError(f"follower {self.label}: position and velocity must have 3 components")
         out = outer_step_kernel(self._c, self._nbc, self._state, rows, float(t_s), p, v,
-                                self.yaw_d_rad if yaw_rad is None else float(yaw_rad))
+                                self.yaw_d_rad if yaw_rad is None else float(yaw_rad),
+                                self._plans, self._memory, self._pipe)
         o = out.tolist()
         row = out[0:22]
         row.flags.writeable = False
-        msg = EstimateMessage.from_flat(self.label, k, t_s, tuple(o[1:22]), row)
+        msg = EstimateMessage.from_flat(self.label, k, t_s, tuple(o[1:22]), row, tuple(o[OUT_SIZE:]))
         return OuterOutput(o[25], out[26:29], msg, out[22:25], o[29] != 0.0)

@@ -85,6 +85,16 @@ class Graph:
         """H' = H + A0 of (26)."""
         return self.h + self.a0
 
+    def jacobi_radius(self) -> float:
+        """The largest eigenvalue of D^-1 A, with A the followers' adjacency and D the
+        diagonal of H (each follower's total weight, the leader's included): how slowly one
+        Jacobi sweep per step solves H r = s, the observer's rates (16) (agents/observer.py,
+        the pipelined exchange)."""
+        d = np.diag(self.h)
+        a = self.adjacency[1:, 1:]
+        scaled = a / np.sqrt(np.outer(d, d))  # similar to D^-1 A, and symmetric
+        return float(np.linalg.eigvalsh(scaled).max())
+
     def neighbours(self, i: int) -> dict[int, float]:
         """N_i with weights: {j: a_ij}."""
         return {j: 1.0 for (j, k) in self.edges if k == i}

@@ -38,20 +38,21 @@ class EstimateMessage:
     value must be finite, or the constructor raises a ValueError naming the field.
     """
 
-    __slots__ = ("_row", "flat", "label", "step", "t_s")
+    __slots__ = ("_row", "flat", "label", "plan", "step", "t_s")
 
     label: int
     step: int  # outer step index; the initial publication is step -1
     t_s: float  # sim time the values hold at
     flat: tuple[float, ...]  # 21 floats: FIELDS_3 in order, 3 each
+    plan: tuple[float, ...]  # the pipelined exchange's planned rates (agents/observer.py), or ()
 
     def __init__(self, label: int, step: int, t_s: float, p_est_m, p_est_rate_mps, v_est_mps,
-                 v_est_rate_mps2, p_m, v_mps, a_mps2) -> None:
+                 v_est_rate_mps2, p_m, v_mps, a_mps2, plan=()) -> None:
         values = (p_est_m, p_est_rate_mps, v_est_mps, v_est_rate_mps2, p_m, v_mps, a_mps2)
         flat = ()
         for n, v in zip(FIELDS_3, values):
             flat += _vector(n, v)
-        self._init(label, step, t_s, flat)
+        self._init(label, step, t_s, flat, tuple(float(x) for x in plan))
 
     @classmethod
     def from_xyz(cls, label: int, step: int, t_s: float,
@@ -63,21 +64,24 @@ class EstimateMessage:
 
     @classmethod
     def from_flat(cls, label: int, step: int, t_s: float, flat: tuple[float, ...],
-                  row: np.ndarray | None = None) -> EstimateMessage:
+                  row: np.ndarray | None = None, plan: tuple[float, ...] = ()) -> EstimateMessage:
         """The message from a tuple of 21 Python floats in the order of ``flat`` (the length is
         checked, the types are not). Finiteness is checked as by the constructor. row: the
-        same values as ``row`` holds them, if the caller has them so (not checked)."""
+        same values as ``row`` holds them, if the caller has them so (not checked); plan: a
+        tuple of floats, the pipelined exchange's planned rates."""
         if len(flat) != 21:
             raise ValueError(f"message needs 21 values (7 fields of 3), got {len(flat)}")
         msg = cls.__new__(cls)
-        msg._init(label, step, t_s, flat)
+        msg._init(label, step, t_s, flat, plan)
         object.__setattr__(msg, "_row", row)
         return msg
 
-    def _init(self, label, step, t_s, flat) -> None:
+    def _init(self, label, step, t_s, flat, plan=()) -> None:
         if not math.isfinite(sum(flat)):  # NaN and inf survive the sum: one check on the hot path
             bad = [n for k, n in enumerate(FIELDS_3) if not all(map(math.isfinite, flat[3 * k:3 * k + 3]))]
             raise ValueError(f"message field {', '.join(bad) or 'sum'} must be finite")
+        if plan and not math.isfinite(sum(plan)):
+            raise ValueError("message field plan must be finite")
         if not math.isfinite(t_s):
             raise ValueError(f"message field t_s must be finite, got {t_s}")
         setattr_ = object.__setattr__
@@ -85,6 +89,7 @@ class EstimateMessage:
         setattr_(self, "step", step)
         setattr_(self, "t_s", t_s)
         setattr_(self, "flat", flat)
+        setattr_(self, "plan", plan)
         setattr_(self, "_row", None)
 
     @property
@@ -111,17 +116,18 @@ class EstimateMessage:
     def __eq__(self, other):
         if not isinstance(other, EstimateMessage):
             return NotImplemented
-        return (self.label, self.step, self.t_s, self.flat) == (other.label, other.step, other.t_s, other.flat)
+        return ((self.label, self.step, self.t_s, self.flat, self.plan)
+                == (other.label, other.step, other.t_s, other.flat, other.plan))
 
     def __hash__(self) -> int:
-        return hash((self.label, self.step, self.t_s, self.flat))
+        return hash((self.label, self.step, self.t_s, self.flat, self.plan))
 
     def __repr__(self) -> str:
         vectors = ", ".join(f"{n}={v}" for n, v in zip(FIELDS_3, self.xyz))
         return f"EstimateMessage(label={self.label}, step={self.step}, t_s={self.t_s}, {vectors})"
 
     def __reduce__(self):
-        return (EstimateMessage.from_flat, (self.label, self.step, self.t_s, self.flat))
+        return (EstimateMessage.from_flat, (self.label, self.step, self.t_s, self.flat, None, self.plan))
 
     p_est_m = _field(0, "p_est_m")
     p_est_rate_mps = _field(1, "p_est_rate_mps")

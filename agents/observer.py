@@ -14,6 +14,7 @@ compiled (``consensus_rate_xyz``, the hot path), and ``consensus_rate`` is its n
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,3 +85,138 @@ def consensus_rate_xyz(own, weights, neighbour_values, neighbour_rates, eta, alp
     return ((rx + decay_rate_scalar(dx, eta[0], alpha[0], dt_s)) / total,  # (14)
             (ry + decay_rate_scalar(dy, eta[1], alpha[1], dt_s)) / total,
             (rz + decay_rate_scalar(dz, eta[2], alpha[2], dt_s)) / total)
+
+
+# --- The pipelined exchange -----------------------------------------------------------------
+# (10) makes each rate depend on the neighbours' rates of the same instant. "jacobi" (the
+# default) uses the neighbours' rates of the last step: one Jacobi sweep per step of H r = s,
+# which needs about 250 Hz on the paper's graph to settle in 0.6 s. "pipelined" (research and
+# tables: benchmarks/observer_exchange) lets each agent publish its planned rates for the next
+# M steps as well: the sources of those steps are known ahead (the closed-form decay of (14)
+# from the current Delta_i, the leader's v0 + m dt a0), so every planned entry gets one more
+# sweep per step before it is used, with Chebyshev weights along the pipeline, the
+# unexpected part of the agent's own source (the innovation) taken out of the sweep and fed
+# back through a heavy-ball filter. Its continuous-time limit is (10)-(12) unchanged; it
+# meets 0.6 s at 50 and 100 Hz on the paper scenario.
+
+EXCHANGES = ("jacobi", "pipelined")
+
+
+@dataclass(frozen=True)
+class ObserverExchange:
+    """How the followers exchange the observer's rates.
+
+    kind: "jacobi" or "pipelined"; steps: M, the planned steps each message carries
+    (pipelined); jacobi_radius: the largest eigenvalue of D^-1 A of the graph
+    (``Graph.jacobi_radius``), the one graph-wide constant the pipelined weights need.
+    """
+
+    kind: str = "jacobi"
+    steps: int = 10
+    jacobi_radius: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in EXCHANGES:
+            raise ValueError(f"exchange must be one of {EXCHANGES}, got {self.kind!r}")
+        if not (isinstance(self.steps, int) and 1 <= self.steps <= 100):
+            raise ValueError(f"pipeline_steps must be an integer in 1..100, got {self.steps!r}")
+        if not -1.0 < self.jacobi_radius < 1.0:
+            raise ValueError(f"jacobi_radius must be in (-1, 1), got {self.jacobi_radius}")
+
+    @property
+    def plan_size(self) -> int:
+        """Floats of planned rates per message: M steps x (position, velocity) x 3 axes."""
+        return 6 * self.steps if self.kind == "pipelined" else 0
+
+    def weights(self) -> np.ndarray:
+        """[gamma, w_hb, beta_hb, omega_0 .. omega_M+1] for ``pipelined_rates``.
+
+        The spectrum of D^-1 A is taken in [-1, lambda_max] (-1 bounds every graph): gamma
+        and the Chebyshev omegas of that interval along the pipeline; the heavy ball of the
+        innovation for mu = 1 - lambda in [1 - lambda_max, 2].
+        """
+        lmin, lmax, m = -1.0, self.jacobi_radius, self.steps
+        gamma = 2.0 / (2.0 - lmax - lmin)
+        sigma = gamma * (lmax - lmin) / 2.0
+        omega = np.ones(m + 2)
+        if m >= 1:
+            omega[2] = 2.0 / (2.0 - sigma ** 2)
+            for n in range(2, m + 1):
+                omega[n + 1] = 1.0 / (1.0 - sigma ** 2 * omega[n] / 4.0)
+        mu0, mu1 = 1.0 - lmax, 1.0 - lmin
+        w_hb = 4.0 / (np.sqrt(mu0) + np.sqrt(mu1)) ** 2
+        kappa = mu1 / mu0
+        beta_hb = ((np.sqrt(kappa) - 1.0) / (np.sqrt(kappa) + 1.0)) ** 2
+        return np.concatenate([[gamma, w_hb, beta_hb], omega])
+
+
+@njit(cache=True)
+def finite_time_decay_plan(x, eta, alpha, dt_s, m):
+    """The mean rate of x' = -eta sig^alpha(x) over step m (from m dt to (m + 1) dt) of the
+    exact solution of (14) from x; m = 0 is ``decay_rate_scalar``."""
+    a = 1.0 - alpha
+    p = abs(x) ** a
+    r0 = max(p - a * eta * m * dt_s, 0.0) ** (1.0 / a)
+    r1 = max(p - a * eta * (m + 1) * dt_s, 0.0) ** (1.0 / a)
+    if x == 0.0:
+        return 0.0
+    return (r1 - r0) / dt_s if x > 0.0 else (r0 - r1) / dt_s  # sgn(x) (|x(t1)| - |x(t0)|) / dt
+
+
+@njit(cache=True)
+def pipelined_rates(delta, d_i, b_i, nb_w, nb_plan, src0, src1, eta, alpha, dt_s, k, weights, r1, r2, s1, c):
+    """One step of the pipelined exchange for one channel (position or velocity), per axis.
+
+    delta (3,): Delta_i now; d_i: the follower's total weight, b_i its leader weight; nb_w (n,)
+    and nb_plan (n, M, 3): the follower neighbours' weights and published plans (their
+    planned rates for steps 1..M after their last step); src0, src1 (3,): the leader's rate
+    now and its rate of change (v0, a0 for positions; a0 and its change for velocities), so
+    that the leader's part of the source of step m is b_i (src0 + m dt src1); k: the steps
+    this follower has taken; weights: ``ObserverExchange.weights()``. Memory, updated in
+    place: r1, r2 (M+1, 3) this follower's plans of the last two steps, s1 (M+1, 3) its
+    sources of the last step, c (3,) the heavy ball. Returns (rate (3,), plan (M+1, 3)): the
+    rate to integrate now and the plan to publish (entries 1..M).
+    """
+    M = r1.shape[0] - 1
+    gamma, w_hb, beta_hb = weights[0], weights[1], weights[2]
+    omega = weights[3:]
+    s = np.empty((M + 1, 3))
+    for m in range(M + 1):
+        for a in range(3):
+            s[m, a] = (b_i * (src0[a] + m * dt_s * src1[a])
+                       + finite_time_decay_plan(delta[a], eta[a], alpha[a], dt_s, m))
+    plan = np.empty((M + 1, 3))
+    inn0 = np.empty(3)
+    for m in range(M + 1):
+        mm = m if m < M else M - 1  # the neighbours' plans hold steps 1..M: entry m + 1 is index m
+        nn = min(k, M - m)  # sweeps already spent on step k + m
+        for a in range(3):
+            nbsum = 0.0
+            for j in range(nb_w.shape[0]):
+                nbsum += nb_w[j] * nb_plan[j, mm, a]
+            own = r1[m + 1, a] if m < M else r1[M, a]
+            if k == 0:
+                s_old = s[m, a]
+            else:
+                s_old = s1[m + 1, a] if m < M else s[M, a]
+            jac = (nbsum + s_old) / d_i
+            inn = (s[m, a] - s_old) / d_i
+            if nn == 0:
+                plan[m, a] = (nbsum + s[m, a]) / d_i
+            else:
+                g = gamma * jac + (1.0 - gamma) * own
+                if nn == 1:
+                    plan[m, a] = g + inn
+                else:
+                    p2 = r2[m + 2, a] if m + 2 <= M else r2[M, a]
+                    plan[m, a] = omega[nn] * (g - p2) + p2 + inn
+            if m == 0:
+                inn0[a] = inn
+    rate = np.empty(3)
+    for a in range(3):
+        c[a] = w_hb * inn0[a] + beta_hb * c[a]
+        rate[a] = plan[0, a] - inn0[a] + c[a]
+    r2[:, :] = r1
+    r1[:, :] = plan
+    s1[:, :] = s
+    return rate, plan

@@ -1,10 +1,13 @@
-"""Observer and formation settling against the outer-loop rate (the exchange period).
+"""Observer, formation and attitude settling against the outer-loop rate (the exchange period).
 
-    python benchmarks/bench_outer_rate.py [--profile ideal]
+    python benchmarks/bench_outer_rate.py [--profile ideal] [--exchange jacobi,pipelined]
 
-The distributed observer holds its neighbours' estimate rates from the previous outer step,
-so its settling depends on the outer rate; the paper's figures assume continuous exchange.
-This table chose `paper`'s outer_rate_hz (the lowest rate meeting 0.6 s and the (15) bound).
+With the default ("jacobi") exchange the distributed observer holds its neighbours' estimate
+rates from the previous outer step, so its settling depends on the outer rate; the paper's
+figures assume continuous exchange. This table chose `paper`'s outer_rate_hz (the lowest rate
+meeting 0.6 s and the (15) bound). The "pipelined" exchange (agents/observer.py) meets 0.6 s
+at every rate; the attitude errors (sampled at the outer steps against a setpoint held for an
+outer period) settle into the 0.01 rad band only from about 200 Hz either way.
 """
 from __future__ import annotations
 
@@ -22,22 +25,35 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--profile", default="ideal")
     ap.add_argument("--rates", default="50,100,200,250,500,1000")
+    ap.add_argument("--exchange", default="jacobi,pipelined")
     args = ap.parse_args()
     base = load_scenario("paper").with_overrides(profile=args.profile)
     est0 = np.array([f.observer_p0_m for f in base.followers])
     p0 = base.leader.initial.p_enu_m
     bound = max(observer_bounds_s(base.graph, est0[:, a], p0[a], base.observer.eta[a], base.observer.alpha[a]).max()
                 for a in range(3))
-    print(f"paper, {args.profile} profile, inner {base.inner_rate_hz:g} Hz; observer bound (15): {bound:.3f} s")
-    print(f"{'outer Hz':>9} {'observer s':>11} {'formation s':>12} {'final |e| m':>12} {'within (15)':>12}")
+    print(f"paper, {args.profile} profile, inner {base.inner_rate_hz:g} Hz; observer bound (15): {bound:.3f} s; "
+          f"settling times in s (inf: never inside the band), final formation error in m")
+    print(f"{'outer Hz':>9} {'exchange':>10} {'observer':>9} {'formation':>10} {'attitude':>9} {'final':>9} "
+          f"{'within (15)':>12}")
     for hz in (float(r) for r in args.rates.split(",")):
-        s = base.with_overrides(outer_rate_hz=hz)
-        rec = ReferenceSimulator(s).run()
-        t = rec.t_s
-        obs = max(settling_time(t, rec.observer_error_m[:, i, a], s.tolerance_m) for i in range(3) for a in range(3))
-        form = max(settling_time(t, rec.formation_error_m[:, i, a], s.tolerance_m) for i in range(3) for a in range(3))
-        final = float(np.linalg.norm(rec.formation_error_m[-1], axis=1).max())
-        print(f"{hz:9g} {obs:11.3f} {form:12.3f} {final:12.2e} {'yes' if obs <= bound else 'no':>12}")
+        for exchange in args.exchange.split(","):
+            s = base.with_overrides(outer_rate_hz=hz, exchange=exchange)
+            rec = ReferenceSimulator(s).run()
+            t = rec.t_s
+
+            def worst(err, tol):
+                return max(settling_time(t, err[:, i, a], tol) for i in range(err.shape[1]) for a in range(3))
+            obs = worst(rec.observer_error_m, s.tolerance_m)
+            form = worst(rec.formation_error_m, s.tolerance_m)
+            att = worst(rec.attitude_error_rad, s.tolerance_rad)
+            final = float(np.linalg.norm(rec.formation_error_m[-1], axis=1).max())
+            within = "yes" if obs <= bound else "no"
+            print(f"{hz:9g} {exchange:>10} {_s(obs):>9} {_s(form):>10} {_s(att):>9} {final:9.1e} {within:>12}")
+
+
+def _s(t) -> str:
+    return f"{t:.3f}"
 
 
 if __name__ == "__main__":

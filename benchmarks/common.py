@@ -26,7 +26,8 @@ def generated_scenario(n_followers: int, rng: np.random.Generator, base: Scenari
         est0 = p0 + rng.uniform(-0.3, 0.3, 3)
         followers.append(FollowerSpec(i, params, initial, offset, est0, np.zeros(3)))
     graph = connected_topology(n_followers, rng)
-    return dataclasses.replace(base, name=f"generated-{n_followers}", followers=tuple(followers), graph=graph)
+    return dataclasses.replace(base, name=f"generated-{n_followers}", followers=tuple(followers), graph=graph,
+                               exchange=dataclasses.replace(base.exchange, jacobi_radius=graph.jacobi_radius()))
 
 
 def _vec(v) -> str:

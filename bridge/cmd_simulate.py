@@ -19,6 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--leader", choices=("virtual", "vehicle"), help="the leader: the trajectory alone, or flown on a vehicle")
     p.add_argument("--outer-rate", type=float, metavar="HZ", help="override time.outer_rate_hz")
     p.add_argument("--inner-rate", type=float, metavar="HZ", help="override time.inner_rate_hz")
+    p.add_argument("--exchange", choices=("jacobi", "pipelined"),
+                   help="override observer.exchange: how followers exchange the observer's rates")
     p.add_argument("--plot", metavar="DIR", help="write PNGs of Figs. 3-6, thrust and tilt to DIR")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     p.add_argument("--no-bounds", action="store_true", help="skip the settling-time bounds")
@@ -26,10 +28,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def simulate(scenario_name: str, profile: str | None = None, duration_s: float | None = None,
              outer_rate_hz: float | None = None, inner_rate_hz: float | None = None, progress=None,
-             with_bounds: bool = True, leader_kind: str | None = None):
+             with_bounds: bool = True, leader_kind: str | None = None, exchange: str | None = None):
     """Run the reference simulator; returns (record, summary dict)."""
     s = load_scenario(scenario_name).with_overrides(profile=profile, duration_s=duration_s, leader_kind=leader_kind,
-                                                    outer_rate_hz=outer_rate_hz, inner_rate_hz=inner_rate_hz)
+                                                    outer_rate_hz=outer_rate_hz, inner_rate_hz=inner_rate_hz,
+                                                    exchange=exchange)
     record = ReferenceSimulator(s).run(progress=progress)
     return record, summarize(record, record.wall_s, np.random.default_rng(0), with_bounds=with_bounds)
 
@@ -53,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     progress = _progress_bar(sys.stderr) if sys.stderr.isatty() and not args.json else None
     try:
         record, summary = simulate(args.scenario, args.profile, args.duration, args.outer_rate, args.inner_rate,
-                                   progress, not args.no_bounds, args.leader)
+                                   progress, not args.no_bounds, args.leader, args.exchange)
     except ScenarioError as exc:
         print(f"formation simulate: {exc}", file=sys.stderr)
         return 2

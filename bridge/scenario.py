@@ -20,7 +20,7 @@ from agents.attitude import AttitudeGains
 from agents.differentiator import DifferentiatorParams
 from agents.graph import Graph, GraphError
 from agents.leader import Helix
-from agents.observer import ObserverGains
+from agents.observer import ObserverExchange, ObserverGains
 from agents.position import PositionGains
 from agents.thrust_attitude import IDEAL, ActuatorProfile
 from sim.vehicle import VehicleParams, VehicleState
@@ -76,6 +76,7 @@ class Scenario:
     tolerance_m: float
     tolerance_rad: float
     ground_z_m: float | None = None  # optional ground plane (ENU z): vehicles rest and land on it
+    exchange: ObserverExchange = ObserverExchange()  # how followers exchange the observer's rates
 
     @property
     def profile(self) -> ActuatorProfile:
@@ -113,8 +114,14 @@ class Scenario:
 
     def with_overrides(self, *, profile: str | None = None, duration_s: float | None = None,
                        outer_rate_hz: float | None = None, inner_rate_hz: float | None = None,
-                       predict_neighbours: bool | None = None, leader_kind: str | None = None) -> "Scenario":
+                       predict_neighbours: bool | None = None, leader_kind: str | None = None,
+                       exchange: str | None = None) -> "Scenario":
         changes: dict = {}
+        if exchange is not None:
+            try:
+                changes["exchange"] = dataclasses.replace(self.exchange, kind=exchange)
+            except ValueError as exc:
+                raise ScenarioError(f"observer.exchange: {exc}") from None
         if profile is not None:
             if profile not in self.profiles:
                 raise ScenarioError(f"unknown profile {profile!r}; known: {sorted(self.profiles)}")
@@ -316,6 +323,11 @@ def parse_scenario(data: dict) -> Scenario:
     observer = _build("observer", lambda: ObserverGains(tuple(ot.vector("eta", 3, [10.0] * 3)),
                                                         tuple(ot.vector("alpha", 3, [0.7] * 3))))
     predict = ot.boolean("predict_neighbours", True)
+    kind = ot.string("exchange", "jacobi", choices={"jacobi", "pipelined"})
+    steps = ot.number("pipeline_steps", 10, positive=True)
+    if not steps.is_integer():
+        raise ScenarioError(f"observer.pipeline_steps must be a whole number, got {steps}")
+    exchange = _build("observer", lambda: ObserverExchange(kind, int(steps), graph.jacobi_radius()))
     ot.done()
     pt = root.table("position_control", {})
     position = _build("position_control", lambda: PositionGains(pt.number("k1", 10.0), pt.number("k2", 10.0),
@@ -349,7 +361,7 @@ def parse_scenario(data: dict) -> Scenario:
     root.done()
     return Scenario(name, description, duration_s, swarm_id, inner_hz, outer_hz, origin, leader_kind,
                     trajectory, leader, tuple(followers), graph, observer, predict, position, attitude,
-                    yaw_d, diff, profiles, profile_name, tol_m, tol_rad, ground_z_m)
+                    yaw_d, diff, profiles, profile_name, tol_m, tol_rad, ground_z_m, exchange)
 
 
 def builtin_names() -> list[str]:

@@ -22,6 +22,10 @@ offset  bytes   type       field
                            v_est_rate_mps2 [m/s^2], p_m [m], v_mps [m/s], a_mps2 [m/s^2]
 ======  ======  =========  ===========================================================
 
+Version 2 is version 1 (with version = 2) followed by the plan of the pipelined observer
+exchange (agents/observer.py): at offset 190 a u16 count n (1..600), then n f64, the planned
+rates (M steps x position and velocity x 3 axes). A message without a plan goes as version 1.
+
 Every number must be finite. ``encode_estimate`` and ``decode_estimate`` are the only code that
 writes or reads this layout; ``decode_estimate`` raises ``PayloadError`` (a ValueError whose
 ``reason`` is one of ``PAYLOAD_REASONS``) naming what is wrong. A change of layout bumps the
@@ -68,9 +72,12 @@ log = logging.getLogger(__name__)
 
 PAYLOAD_MAGIC = b"FMN"
 PAYLOAD_VERSION = 1
+PAYLOAD_VERSION_PLAN = 2  # version 1 plus the pipelined exchange's plan
 _HEADER = struct.Struct("<3sBHqd")
 _BODY = struct.Struct(f"<{3 * len(FIELDS_3)}d")
 PAYLOAD_SIZE = _HEADER.size + _BODY.size  # 190 bytes for version 1
+_PLAN_COUNT = struct.Struct("<H")
+PLAN_MAX = 600
 LABEL_MAX = 0xFFFF
 STEP_MIN = -1
 
@@ -98,7 +105,12 @@ def encode_estimate(msg: EstimateMessage) -> bytes:
         raise ValueError(f"label must be in 0..{LABEL_MAX}, got {msg.label}")
     if not STEP_MIN <= msg.step <= 2**63 - 1:
         raise ValueError(f"step must be >= {STEP_MIN} and fit in int64, got {msg.step}")
-    return _HEADER.pack(PAYLOAD_MAGIC, PAYLOAD_VERSION, msg.label, msg.step, msg.t_s) + _BODY.pack(*msg.flat)
+    if not msg.plan:
+        return _HEADER.pack(PAYLOAD_MAGIC, PAYLOAD_VERSION, msg.label, msg.step, msg.t_s) + _BODY.pack(*msg.flat)
+    if len(msg.plan) > PLAN_MAX:
+        raise ValueError(f"plan of {len(msg.plan)} values exceeds {PLAN_MAX}")
+    return (_HEADER.pack(PAYLOAD_MAGIC, PAYLOAD_VERSION_PLAN, msg.label, msg.step, msg.t_s) + _BODY.pack(*msg.flat)
+            + _PLAN_COUNT.pack(len(msg.plan)) + struct.pack(f"<{len(msg.plan)}d", *msg.plan))
 
 
 def decode_estimate(data: bytes | bytearray | memoryview, expected_label: int | None = None) -> EstimateMessage:
@@ -112,16 +124,23 @@ def decode_estimate(data: bytes | bytearray | memoryview, expected_label: int | 
         anything else EstimateMessage refuses (reason "invalid").
     """
     data = bytes(data)
-    if len(data) != PAYLOAD_SIZE:
-        head = data[:3]
-        if len(data) >= 4 and head == PAYLOAD_MAGIC and data[3] != PAYLOAD_VERSION:
-            raise PayloadError("version", f"payload version {data[3]} unknown (expected {PAYLOAD_VERSION})")
+    versions = (PAYLOAD_VERSION, PAYLOAD_VERSION_PLAN)
+    if len(data) >= 4 and data[:3] == PAYLOAD_MAGIC and data[3] not in versions:
+        raise PayloadError("version", f"payload version {data[3]} unknown (expected one of {versions})")
+    plan_n = 0
+    if len(data) >= 4 and data[:3] == PAYLOAD_MAGIC and data[3] == PAYLOAD_VERSION_PLAN:
+        if len(data) < PAYLOAD_SIZE + _PLAN_COUNT.size:
+            raise PayloadError("length", f"payload length {len(data)} bytes, too short for version 2")
+        (plan_n,) = _PLAN_COUNT.unpack_from(data, PAYLOAD_SIZE)
+        expected = PAYLOAD_SIZE + _PLAN_COUNT.size + 8 * plan_n
+        if not 1 <= plan_n <= PLAN_MAX or len(data) != expected:
+            raise PayloadError("length", f"payload length {len(data)} bytes with a plan of {plan_n} values, "
+                                         f"expected {expected} (plan 1..{PLAN_MAX})")
+    elif len(data) != PAYLOAD_SIZE:
         raise PayloadError("length", f"payload length {len(data)} bytes, expected {PAYLOAD_SIZE}")
     magic, version, label, step, t_s = _HEADER.unpack_from(data, 0)
     if magic != PAYLOAD_MAGIC:
         raise PayloadError("magic", f"payload magic {magic!r}, expected {PAYLOAD_MAGIC!r}")
-    if version != PAYLOAD_VERSION:
-        raise PayloadError("version", f"payload version {version} unknown (expected {PAYLOAD_VERSION})")
     if expected_label is not None and label != expected_label:
         raise PayloadError("label", f"payload label {label} does not match the key's label {expected_label}")
     if step < STEP_MIN:
@@ -133,8 +152,11 @@ def decode_estimate(data: bytes | bytearray | memoryview, expected_label: int | 
         for i, x in enumerate(values):
             if not math.isfinite(x):
                 raise PayloadError("non_finite", f"payload field {FIELDS_3[i // 3]}[{i % 3}] is not finite ({x})")
+    plan = struct.unpack_from(f"<{plan_n}d", data, PAYLOAD_SIZE + _PLAN_COUNT.size) if plan_n else ()
+    if plan_n and not math.isfinite(sum(plan)):
+        raise PayloadError("non_finite", "payload field plan is not finite")
     try:
-        return EstimateMessage.from_flat(label, step, t_s, values)
+        return EstimateMessage.from_flat(label, step, t_s, values, None, plan)
     except ValueError as exc:  # whatever else the schema refuses
         raise PayloadError("invalid", f"payload refused by EstimateMessage: {exc}") from exc
 

@@ -83,7 +83,7 @@ class ReferenceSimulator:
         self.followers = [
             FollowerCore(f.label, s.graph.neighbours(f.label), offsets, f.params, s.observer, s.position,
                          s.profile, s.yaw_d_rad, f.observer_p0_m, f.observer_v0_mps, s.predict_neighbours,
-                         self.dt_outer_s)
+                         self.dt_outer_s, s.exchange)
             for f in s.followers]
         self.inner = {f.label: InnerLoop(f.params, s.attitude, s.differentiator, f.initial, self.dt_inner_s)
                       for f in s.followers}

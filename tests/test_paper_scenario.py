@@ -118,3 +118,31 @@ def test_plots_are_written(tmp_path):
     assert {p.name for p in paths} >= {"fig3_trajectories.png", "fig4_observer_errors.png",
                                         "fig5_position_errors.png", "fig6_attitude_errors.png", "thrust_tilt.png"}
     assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+# --- The pipelined exchange of the observer's rates (agents/observer.py) --------------------
+
+def _rate_error_after(record, t0_s: float) -> float:
+    """max |xhat_i' - v0| after t0: the rate each follower integrated at each step (its estimate's
+    step difference) against the leader's velocity at that step."""
+    dt = record.t_s[1] - record.t_s[0]
+    rates = np.diff(record.p_est_m, axis=0) / dt
+    k0 = int(round(t0_s / dt))
+    return float(np.abs(rates[k0:] - record.leader_v_mps[k0:-1, None, :]).max())
+
+
+@pytest.mark.parametrize("outer_hz", [50.0, 100.0])
+def test_pipelined_exchange_settles_the_observer_within_0_6_s_at_low_outer_rates(outer_hz):
+    record, summary = simulate("paper", profile="ideal", outer_rate_hz=outer_hz, exchange="pipelined",
+                               duration_s=12.0, with_bounds=False)
+    assert max(_all(summary["observer_settling_s"])) < 0.6
+    assert all(max(v[:3]) < 9.5 for v in summary["formation_settling_s"].values())
+    assert max(summary["final_position_error_m"].values()) < 1e-3
+    # Once settled, the rate it integrates is the leader's velocity's mean over the step, which
+    # differs from v0 at the step's start by dt |a0| / 2 (|a0| = 0.2 m/s^2 on the helix); the
+    # one-sweep exchange at the same rate is far off (a limit cycle), and slow.
+    assert _rate_error_after(record, 1.5) < 1.1 * 0.2 / outer_hz / 2
+    jacobi, jacobi_summary = simulate("paper", profile="ideal", outer_rate_hz=outer_hz, duration_s=3.0,
+                                      with_bounds=False)
+    assert max(_all(jacobi_summary["observer_settling_s"])) > 0.9
+    assert _rate_error_after(jacobi, 1.5) > 10 * _rate_error_after(record, 1.5)

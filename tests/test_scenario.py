@@ -266,3 +266,24 @@ def test_scenario_error_names_the_file_it_came_from(tmp_path):
     path = write(tmp_path, _mutate(lambda d: d["vehicle"].__setitem__("mass_kg", -1.0)), "named.toml")
     with pytest.raises(ScenarioError, match="named.toml"):
         load_scenario(path)
+
+
+def test_unknown_observer_exchange_is_refused_with_its_path(tmp_path):
+    msg = _refused(tmp_path, _mutate(lambda d: d["observer"].__setitem__("exchange", "gossip")))
+    assert "observer.exchange" in msg and "gossip" in msg
+
+
+@pytest.mark.parametrize("steps", [2.5, 0, -3, 1000])
+def test_bad_pipeline_steps_are_refused_with_their_path(tmp_path, steps):
+    msg = _refused(tmp_path, _mutate(lambda d: d["observer"].update(exchange="pipelined", pipeline_steps=steps)))
+    assert "pipeline_steps" in msg
+
+
+def test_the_pipelined_exchange_takes_the_graphs_jacobi_radius(tmp_path):
+    from bridge.scenario import load_scenario
+    path = write(tmp_path, _mutate(lambda d: d["observer"].update(exchange="pipelined", pipeline_steps=6)))
+    s = load_scenario(path)
+    assert (s.exchange.kind, s.exchange.steps) == ("pipelined", 6)
+    # D^-1 A of 0 -> 1, 1 <-> 2, 1 <-> 3, 2 <-> 3: eigenvector (a, b, b) gives 3 l^2 - 1.5 l - 1 = 0
+    assert s.exchange.jacobi_radius == pytest.approx((1.5 + math.sqrt(2.25 + 12.0)) / 6.0, rel=1e-12)
+    assert load_scenario("paper").exchange.kind == "jacobi"  # the default

@@ -270,3 +270,24 @@ def test_a_child_that_dies_fails_the_run_naming_it_and_stops_the_others(tmp_path
     assert "autopilot2 exited with code -9" in err
     assert json.loads((out / "run.json").read_text())["exit"].startswith("failed: autopilot2")
     _assert_no_child_left(out)
+
+
+def test_a_lockstep_swarm_with_the_pipelined_exchange_reproduces_the_reference(tmp_path):
+    """The pipelined exchange's plans travel over Zenoh (payload version 2) and the swarm at
+    100 Hz does what the reference simulator does: the observer settles within 0.6 s."""
+    from importlib import resources
+    text = resources.files("scenarios").joinpath("paper.toml").read_text()
+    text = text.replace("outer_rate_hz = 250.0", "outer_rate_hz = 100.0")
+    text = text.replace("predict_neighbours = true", 'predict_neighbours = true\nexchange = "pipelined"')
+    assert 'exchange = "pipelined"' in text and "outer_rate_hz = 100.0" in text
+    path = tmp_path / "paper-pipelined.toml"
+    path.write_text(text)
+    out = tmp_path / "run"
+    proc = subprocess.run(FORMATION + ["run", str(path), "--lockstep", "--port-base", "0", "--duration", "1.5",
+                                       "--no-gcs", "--out", str(out), "--json"], capture_output=True, text=True,
+                          timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout)
+    assert summary["max_deviation_from_reference_m"] < 1e-3
+    assert all(max(v) < 0.6 for v in summary["observer_settling_s"].values())
+    _assert_no_child_left(out)

@@ -74,6 +74,16 @@ def _patched(data: bytes, offset: int, fmt: str, value) -> bytes:
 
 
 GOOD = encode_estimate(make_msg(label=2, step=7))
+GOOD_PLAN = encode_estimate(EstimateMessage.from_flat(2, 7, 0.5, make_msg(label=2).flat, None,
+                                                      tuple(0.25 * i for i in range(12))))
+
+
+def test_a_plan_travels_as_version_2_and_back():
+    msg = EstimateMessage.from_flat(2, 7, 0.5, make_msg(label=2).flat, None, tuple(0.25 * i for i in range(12)))
+    data = encode_estimate(msg)
+    assert data[3] == 2 and len(data) == 190 + 2 + 8 * 12
+    assert decode_estimate(data, expected_label=2) == msg
+    assert encode_estimate(make_msg())[3] == 1  # no plan: version 1, as before
 
 
 @pytest.mark.parametrize("data, reason, words", [
@@ -81,8 +91,12 @@ GOOD = encode_estimate(make_msg(label=2, step=7))
     (GOOD + b"\0", "length", ["length 191"]),
     (b"", "length", ["length 0"]),
     (b"XYZ" + GOOD[3:], "magic", ["magic", "XYZ"]),
-    (_patched(GOOD, 3, "<B", 2), "version", ["version 2"]),
-    (_patched(GOOD, 3, "<B", 2)[:50], "version", ["version 2"]),
+    (_patched(GOOD, 3, "<B", 3), "version", ["version 3"]),
+    (_patched(GOOD, 3, "<B", 3)[:50], "version", ["version 3"]),
+    (_patched(GOOD, 3, "<B", 2), "length", ["length 190", "version 2"]),  # a plan announced, none sent
+    (GOOD_PLAN[:-1], "length", ["plan of 12"]),
+    (_patched(GOOD_PLAN, 190, "<H", 0), "length", ["plan of 0"]),
+    (_patched(GOOD_PLAN, 192 + 8 * 5, "<d", float("nan")), "non_finite", ["plan"]),
     (_patched(GOOD, 6, "<q", -2), "step", ["step -2"]),
     (_patched(GOOD, 14, "<d", float("nan")), "non_finite", ["t_s"]),
     (_patched(GOOD, 22 + 8 * 17, "<d", float("inf")), "non_finite", ["v_mps[2]"]),
