@@ -287,7 +287,13 @@ class FollowerCore:
                 if len(msg.plan) != self._plan_size:
                     raise ValueError(f"follower {self.label}: neighbour {j}'s message carries a plan of "
                                      f"{len(msg.plan)} values, the pipelined exchange needs {self._plan_size}")
-                self._plans[i] = np.reshape(msg.plan, (2, -1, 3))
+                plan = np.reshape(msg.plan, (2, -1, 3))
+                # A plan starts at the step after the message's; one older than the last step
+                # (real time: a late or lost message) is shifted to line up, its last entry held.
+                late = min(max(int(round((t_s - msg.t_s) / self.dt_s)) - 1, 0), plan.shape[1] - 1)
+                if late:
+                    plan = np.concatenate([plan[:, late:], np.repeat(plan[:, -1:], late, axis=1)], axis=1)
+                self._plans[i] = plan
         # Fresh writable arrays whatever the caller passed (a view, a tuple): the kernel is
         # compiled for one type of each argument, and load_kernels loads just that one.
         p, v = np.array(p_m, dtype=float), np.array(v_mps, dtype=float)

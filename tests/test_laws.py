@@ -560,3 +560,23 @@ def test_differentiator_acceleration_tracks_minus_sin_within_a_few_percent_away_
     assert np.abs(out[m, 5] + np.cos(t[m])).max() < 0.8
     assert (near_sin[m]).mean() < 0.05  # the excluded windows are a small part of the record
     np.testing.assert_allclose(out[m, 6], 0.0, atol=1e-4)
+
+# --- pipelined exchange: a late neighbour's plan is lined up --------------------------------
+
+def test_a_late_neighbours_plan_is_shifted_to_the_current_step():
+    from agents.follower import FollowerCore
+    from agents.messages import EstimateMessage
+    from agents.observer import ObserverExchange
+    m, dt = 4, 0.01
+    offsets = {0: np.zeros(3), 1: np.zeros(3), 2: np.ones(3)}
+    core = FollowerCore(1, {0: 1.0, 2: 1.0}, offsets, PARAMS, OBS, POS, IDEAL, 0.0, np.zeros(3), np.zeros(3),
+                        True, dt, ObserverExchange("pipelined", m, 0.5))
+    plan = np.arange(2 * m * 3, dtype=float).reshape(2, m, 3)  # entries 1..M of each channel
+    leader = EstimateMessage(0, 0, 0.0, *[np.zeros(3)] * 7)
+    for late_steps, expected_first in ((1, 0), (3, 2)):  # one step old: as published; three: 2 entries on
+        t = late_steps * dt
+        nb = EstimateMessage(2, 0, 0.0, np.ones(3), *[np.zeros(3)] * 6, plan=tuple(plan.ravel()))
+        core.step(late_steps, t, np.zeros(3), np.zeros(3), {0: leader, 2: nb}, 0.0)
+        held = core._plans[1]  # neighbour 2 is the second of (0, 2)
+        np.testing.assert_array_equal(held[:, 0], plan[:, expected_first])
+        np.testing.assert_array_equal(held[:, -1], plan[:, -1])  # the last entry is held
