@@ -50,6 +50,20 @@ def decay_rate_scalar(x: float, eta: float, alpha: float, dt_s: float) -> float:
 
 
 @njit(cache=True)
+def finite_time_decay_plan(x, eta, alpha, dt_s, m):
+    """The mean rate of x' = -eta sig^alpha(x) over step m (from m dt to (m + 1) dt) of the
+    exact solution of (14) from x (the pipelined exchange, agents/observer.py); m = 0 is
+    ``decay_rate_scalar`` up to the rounding of |x|."""
+    a = 1.0 - alpha
+    p = abs(x) ** a
+    r0 = max(p - a * eta * m * dt_s, 0.0) ** (1.0 / a)
+    r1 = max(p - a * eta * (m + 1) * dt_s, 0.0) ** (1.0 / a)
+    if x == 0.0:
+        return 0.0
+    return (r1 - r0) / dt_s if x > 0.0 else (r0 - r1) / dt_s  # sgn(x) (|x(t1)| - |x(t0)|) / dt
+
+
+@njit(cache=True)
 def sig_scalar(x: float, alpha: float) -> float:
     """Scalar sig^alpha(x) = |x|^alpha sgn(x), sig(0) = 0 (compiled; the laws' hot path)."""
     return math.copysign(abs(x) ** alpha, x) if x != 0.0 else 0.0

@@ -14,13 +14,12 @@ compiled (``consensus_rate_xyz``, the hot path), and ``consensus_rate`` is its n
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from agents.finite_time import decay_rate_scalar
+from agents.finite_time import decay_rate_scalar, finite_time_decay_plan
 
 
 @dataclass(frozen=True)
@@ -148,19 +147,6 @@ class ObserverExchange:
         kappa = mu1 / mu0
         beta_hb = ((np.sqrt(kappa) - 1.0) / (np.sqrt(kappa) + 1.0)) ** 2
         return np.concatenate([[gamma, w_hb, beta_hb], omega])
-
-
-@njit(cache=True)
-def finite_time_decay_plan(x, eta, alpha, dt_s, m):
-    """The mean rate of x' = -eta sig^alpha(x) over step m (from m dt to (m + 1) dt) of the
-    exact solution of (14) from x; m = 0 is ``decay_rate_scalar``."""
-    a = 1.0 - alpha
-    p = abs(x) ** a
-    r0 = max(p - a * eta * m * dt_s, 0.0) ** (1.0 / a)
-    r1 = max(p - a * eta * (m + 1) * dt_s, 0.0) ** (1.0 / a)
-    if x == 0.0:
-        return 0.0
-    return (r1 - r0) / dt_s if x > 0.0 else (r0 - r1) / dt_s  # sgn(x) (|x(t1)| - |x(t0)|) / dt
 
 
 @njit(cache=True)
