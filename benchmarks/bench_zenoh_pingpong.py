@@ -4,7 +4,8 @@
 
 Two processes ping-pong a 190-byte payload (the estimate payload's size) N times, over a
 Zenoh peer session on 127.0.0.1 (multicast off, as the swarm's bus), with a callback
-subscriber and with a channel subscriber, and over a plain UDP socket. Prints the round trip
+subscriber and with a channel subscriber, each with Zenoh's default transport and with its
+lowlatency transport (QoS off), and over a plain UDP socket. Prints the round trip
 and the CPU of each side per round trip (one send and one receive). A lockstep step of the
 paper swarm sends 4 Zenoh messages and receives 8, which is what bounds its speed
 (README, "Measured").
@@ -42,11 +43,35 @@ def zenoh_side(role: str, mode: str, port_me: int, port_other: int, n: int) -> N
     cfg.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port_other}"]))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("scouting/delay", "0")
+    lowlatency = mode.endswith("+lowlatency")
+    mode = mode.removesuffix("+lowlatency")
+    if lowlatency:  # as the swarm's peer sessions (bridge/zenoh_bus.py BusConfig.lowlatency)
+        cfg.insert_json5("transport/unicast/lowlatency", "true")
+        cfg.insert_json5("transport/unicast/qos/enabled", "false")
     session = zenoh.open(cfg)
     pub = session.declare_publisher(f"pingpong/{role}")
     key = "pingpong/pong" if role == "ping" else "pingpong/ping"
     got = [0]
-    if mode == "callback":
+    if mode == "thread":  # a FIFO channel drained by a receiver thread (bridge/zenoh_bus.py)
+        cond = threading.Condition()
+        sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(64))
+
+        def receive() -> None:
+            try:
+                while True:
+                    sub.recv()
+                    with cond:
+                        got[0] += 1
+                        cond.notify_all()
+            except Exception:  # the subscriber is undeclared at close
+                return
+        threading.Thread(target=receive, daemon=True).start()
+
+        def wait(k: int) -> None:
+            with cond:
+                while got[0] < k:
+                    cond.wait(1.0)
+    elif mode == "callback":
         cond = threading.Condition()
 
         def on_sample(_sample) -> None:
@@ -60,13 +85,14 @@ def zenoh_side(role: str, mode: str, port_me: int, port_other: int, n: int) -> N
                 while got[0] < k:
                     cond.wait(1.0)
     else:
-        sub = session.declare_subscriber(key)
+        handler = zenoh.handlers.RingChannel(64) if mode == "ring" else zenoh.handlers.FifoChannel(64)
+        sub = session.declare_subscriber(key, handler)
 
         def wait(k: int) -> None:
             while got[0] < k:
                 sub.recv()
                 got[0] += 1
-    _run(role, n, lambda: pub.put(PAYLOAD), wait, f"zenoh, {mode} subscriber")
+    _run(role, n, lambda: pub.put(PAYLOAD), wait, f"zenoh, {mode}{' lowlatency' if lowlatency else ''}")
     time.sleep(0.5)
     session.close()
 
@@ -97,7 +123,7 @@ def _run(role: str, n: int, send, wait, what: str) -> None:
             send()
     t1, c1 = time.perf_counter(), cpu_s()
     if role == "ping":
-        print(f"{what:28} round trip {1e6 * (t1 - t0) / n:6.0f} us   CPU per round trip, this side "
+        print(f"{what:34} round trip {1e6 * (t1 - t0) / n:6.0f} us   CPU per round trip, this side "
               f"{1e6 * (c1 - c0) / n:5.0f} us", flush=True)
 
 
@@ -114,7 +140,7 @@ def main() -> None:
             zenoh_side(role, kind, int(me), int(other), int(n))
         return
     print(f"{args.n} round trips of {len(PAYLOAD)} bytes between two processes on 127.0.0.1")
-    for kind in ("callback", "channel", "udp"):
+    for kind in ("callback", "channel", "ring+lowlatency", "thread", "thread+lowlatency", "udp"):
         sock_kind = socket.SOCK_DGRAM if kind == "udp" else socket.SOCK_STREAM
         a, b = free_port(sock_kind), free_port(sock_kind)
         pong = subprocess.Popen([sys.executable, __file__, "--side", kind, "pong", str(b), str(a), str(args.n)])

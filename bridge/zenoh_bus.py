@@ -19,14 +19,30 @@ loopback: each of the n sessions listens on its own free port and connects to al
 
 ``EstimateBus`` is one agent's view of the bus: it publishes its own messages, keeps the newest
 message of each neighbour (older or repeated steps are dropped), drops and counts garbled or
-foreign payloads without ever raising in a Zenoh callback, and watches liveliness tokens so that
-a neighbour that dies is noticed, logged and reported to ``on_neighbour_lost``.
+foreign payloads without ever raising, and watches liveliness tokens so that a neighbour that
+dies is noticed, logged and reported to ``on_neighbour_lost``.
+
+Receiving without callbacks
+---------------------------
+Each neighbour's samples wait in a Zenoh ring channel of its own, and the thread that asks for
+them (the agent's stepping thread: ``step_inbox``, ``latest``, ...) takes them out and handles
+them itself. No Python callback runs on Zenoh's receive threads and no sample is handed from
+thread to thread: measured with benchmarks/bench_zenoh_pingpong.py, a channel read by the
+thread that waits costs several times less CPU than a callback that wakes it. It is also what
+makes Zenoh's lowlatency transport safe to use (``BusConfig.lowlatency``): there, a Python
+callback on the receive thread can deadlock against a ``put`` of the same process (seen: a
+ping-pong hung). A thread that waits blocks in the channel of the first neighbour it still
+needs; a helper thread ("waker") ends such a wait every ``WAKE_PERIOD_S``, or at once when a
+liveliness token comes or goes, by putting a token known only to this bus on that neighbour's
+key, delivered to this session only (``Locality.SESSION_LOCAL``: it never leaves the process).
+Liveliness changes are read from their own channel by a thread of their own (they are rare).
 """
 from __future__ import annotations
 
 import heapq
 import json
 import logging
+import os
 import threading
 import time
 from collections import Counter
@@ -37,7 +53,7 @@ import zenoh
 
 from agents.messages import EstimateMessage
 from bridge.estimate_wire import (PAYLOAD_REASONS, PayloadError, alive_key, check_label, check_swarm, decode_estimate,
-                                  encode_estimate, label_from_alive_key, label_from_key, publish_key)
+                                  encode_estimate, label_from_alive_key, publish_key)
 from bridge.ports import free_tcp_ports
 from sim.faults import NEVER
 from sim.network import NetworkModel, StepInbox
@@ -80,6 +96,11 @@ class BusConfig:
         yet [ms], so the mesh completes soon after the last process starts.
     lease_ms : transport lease [ms]: how long a silent (hung, unplugged) peer is kept before
         its tokens are dropped. A peer whose process ends is noticed at once (the socket closes).
+    lowlatency : Zenoh's lowlatency unicast transport (QoS off, no batching, each message
+        written straight to the link): about half the CPU per message (measured:
+        benchmarks/bench_zenoh_pingpong.py). Every end of a link must have it, routers
+        included, or the link falls back to the default transport; None (default) means on in
+        peer mode (this bus is every end) and off in client mode (the router is not ours).
     tls_root_ca : path of the CA certificate that signed the router's (``tls/...`` endpoints;
         bridge/certs.py makes one); None: no TLS.
     username, password : user/password authentication with the router (both or neither; read
@@ -95,6 +116,7 @@ class BusConfig:
     connect_retry_init_ms: int = 100
     connect_retry_max_ms: int = 1000
     lease_ms: int = 10000
+    lowlatency: bool | None = None
     tls_root_ca: str | None = None
     username: str | None = None
     password: str | None = field(default=None, repr=False)
@@ -123,6 +145,10 @@ class BusConfig:
         if self.tls_root_ca is not None and not all(ep.startswith("tls/") for ep in self.listen + self.connect):
             raise ValueError(f"with tls_root_ca every endpoint must be tls/..., got {list(self.listen + self.connect)}")
 
+    @property
+    def uses_lowlatency(self) -> bool:
+        return self.mode == "peer" if self.lowlatency is None else bool(self.lowlatency)
+
     def to_zenoh_config(self):
         """The ``zenoh.Config`` of this session (no I/O)."""
         cfg = zenoh.Config()
@@ -139,6 +165,9 @@ class BusConfig:
         # Peer mode otherwise waits scouting/delay (500 ms) in open() for connections to form.
         cfg.insert_json5("scouting/delay", "0")
         cfg.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
+        if self.uses_lowlatency:
+            cfg.insert_json5("transport/unicast/lowlatency", "true")
+            cfg.insert_json5("transport/unicast/qos/enabled", "false")  # lowlatency requires it off
         if self.tls_root_ca is not None:
             cfg.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(self.tls_root_ca)))
         if self.username is not None:
@@ -172,6 +201,8 @@ def peer_mesh_configs(n: int, swarm_id: str, host: str = "127.0.0.1",
 # ---------------------------------------------------------------------------------------------
 # The bus
 
+RECEIVE_CAPACITY = 256  # samples held per neighbour until read (lockstep: a neighbour is at most a step or two ahead)
+WAKE_PERIOD_S = 0.2  # a thread blocked on a neighbour's channel looks at timeouts and liveliness this often
 HISTORY_STEPS = 8  # real time: messages kept per neighbour, for ``get(label, step)`` (lockstep: see step_inbox)
 
 
@@ -266,6 +297,12 @@ class EstimateBus:
         self._session = None
         self._publisher = None
         self._entities: list = []
+        self._subscribers: dict = {}  # label -> its subscriber, a ring channel read by the asking thread
+        self._keys = {j: publish_key(config.swarm_id, j) for j in self.neighbours}
+        self._wake_token = os.urandom(16)  # a wake-up sample's payload: no other sender can know it
+        self._wake = threading.Event()
+        self._blocked_on: int | None = None  # the neighbour whose channel a thread is blocked on
+        self._threads: list[threading.Thread] = []
         self._closing = False
         self._step_inbox = None
         if lockstep:
@@ -302,10 +339,16 @@ class EstimateBus:
         try:
             s = self._session
             for j in sorted(self.neighbours):
-                self._entities.append(s.declare_subscriber(
-                    publish_key(swarm, j), lambda sample, j=j: self._on_sample(j, sample)))
-            self._entities.append(s.liveliness().declare_subscriber(
-                f"formation/{swarm}/alive/*", self._on_liveliness, history=True))
+                sub = s.declare_subscriber(self._keys[j], zenoh.handlers.RingChannel(RECEIVE_CAPACITY))
+                self._subscribers[j] = sub
+                self._entities.append(sub)
+            alive = s.liveliness().declare_subscriber(f"formation/{swarm}/alive/*", zenoh.handlers.FifoChannel(1024),
+                                                      history=True)
+            self._entities.append(alive)
+            for target, name in ((lambda: self._read_liveliness(alive), "alive"), (self._run_waker, "waker")):
+                thread = threading.Thread(target=target, name=f"bus{self.label}-{name}", daemon=True)
+                thread.start()
+                self._threads.append(thread)
             self._publisher = s.declare_publisher(
                 publish_key(swarm, self.label), congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=zenoh.Reliability.RELIABLE, express=True)
@@ -321,7 +364,10 @@ class EstimateBus:
         self._closing = True
         with self._cond:
             self._cond.notify_all()
+        self._wake.set()
+        self._wake_blocked()
         entities, self._entities = self._entities, []
+        self._subscribers = {}
         for ent in reversed(entities):
             try:
                 ent.undeclare()
@@ -334,6 +380,10 @@ class EstimateBus:
         if self._delivery_thread is not None:
             self._delivery_thread.join(timeout=1.0)
             self._delivery_thread = None
+        threads, self._threads = self._threads, []
+        for thread in threads:
+            if thread is not threading.current_thread():
+                thread.join(timeout=1.0)
 
     def __enter__(self) -> "EstimateBus":
         return self.open()
@@ -369,7 +419,62 @@ class EstimateBus:
                                      {label: step})
                 self._cond.wait(min(remaining, 0.2))
 
-    # receiving (Zenoh threads) ----------------------------------------------------------------
+    # receiving (the asking thread; module docstring "Receiving without callbacks") ------------
+    def _drain(self, labels: Iterable[int]) -> None:
+        """Handle every sample waiting in these neighbours' channels."""
+        for j in labels:
+            sub = self._subscribers.get(j)
+            while sub is not None and not self._closing:
+                try:
+                    sample = sub.try_recv()
+                except Exception:  # the subscriber went with a closing session
+                    return
+                if sample is None:
+                    break
+                self._on_sample(j, sample)
+
+    def _receive_one(self, label: int) -> None:
+        """Block until neighbour ``label``'s next sample, or a wake-up (within WAKE_PERIOD_S, at
+        once on a liveliness change or close), and handle it. Call without holding the lock."""
+        sub = self._subscribers.get(label)
+        if sub is None or self._closing:
+            time.sleep(0.01)  # not open (or closing): nothing can come; the caller's deadline ends it
+            return
+        self._blocked_on = label
+        try:
+            sample = sub.recv()
+        except Exception:  # the subscriber went with a closing session
+            return
+        finally:
+            self._blocked_on = None
+        self._on_sample(label, sample)
+
+    def _wake_blocked(self) -> None:
+        """Put the wake-up token on the key of the neighbour a thread is blocked on (this session
+        only: it never reaches the network)."""
+        j, session = self._blocked_on, self._session
+        if j is None or session is None:
+            return
+        try:
+            session.put(self._keys[j], self._wake_token, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        except Exception:  # the session is closing
+            pass
+
+    def _run_waker(self) -> None:
+        while not self._closing:
+            self._wake.wait(WAKE_PERIOD_S)
+            self._wake.clear()
+            self._wake_blocked()
+
+    def _read_liveliness(self, subscriber) -> None:
+        while not self._closing:
+            try:
+                sample = subscriber.recv()
+            except Exception:  # undeclared at close
+                return
+            self._on_liveliness(sample)
+            self._wake.set()
+
     def _drop(self, reason: str, detail: str) -> None:
         with self._cond:
             self._dropped[reason] += 1
@@ -381,19 +486,15 @@ class EstimateBus:
             if sample.kind != zenoh.SampleKind.PUT:
                 self._drop("delete", key)
                 return
-            try:
-                key_label = label_from_key(self.config.swarm_id, key)
-            except ValueError as exc:
-                self._drop("foreign_key", str(exc))
-                return
-            if key_label != label:
+            if key != self._keys.get(label):  # each subscriber is on one exact key (no wildcard)
                 self._drop("foreign_key", f"key {key!r} on the subscriber of {label}")
                 return
-            if key_label not in self.neighbours:
-                self._drop("not_neighbour", f"label {key_label}")
-                return
+            key_label = label
+            data = sample.payload.to_bytes()
+            if data == self._wake_token:
+                return  # a wake-up of a blocked wait, not a message (_wake_blocked)
             try:
-                msg = decode_estimate(sample.payload.to_bytes(), expected_label=key_label)
+                msg = decode_estimate(data, expected_label=key_label)
             except PayloadError as exc:
                 self._drop(exc.reason, f"{key}: {exc}")
                 return
@@ -505,6 +606,7 @@ class EstimateBus:
         """The newest message held from neighbour ``label`` (None before the first): in real time
         the newest the (emulated) network delivered; in lockstep the newest received."""
         self._check_neighbour(label)
+        self._drain((label,))
         with self._cond:
             return self._latest.get(label)
 
@@ -513,6 +615,7 @@ class EstimateBus:
         HISTORY_STEPS are). Lockstep needs it: a neighbour may already have published step k
         when this agent computes step k from everyone's step k-1."""
         self._check_neighbour(label)
+        self._drain((label,))
         with self._cond:
             return self._history[label].get(step)
 
@@ -526,16 +629,15 @@ class EstimateBus:
             self._check_neighbour(j)
         deadline = time.monotonic() + timeout_s
 
-        def ready() -> bool:
-            return all((m := self._latest.get(j)) is not None and m.step >= k for j, k in min_steps.items())
-
-        with self._cond:
-            while not ready():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or self._closing:
-                    return False
-                self._cond.wait(remaining)
-            return True
+        while True:
+            self._drain(min_steps)
+            with self._cond:
+                waiting = [j for j, k in min_steps.items() if (m := self._latest.get(j)) is None or m.step < k]
+            if not waiting:
+                return True
+            if time.monotonic() >= deadline or self._closing:
+                return False
+            self._receive_one(waiting[0])
 
     def step_inbox(self, k: int, timeout_s: float, on_wait: Callable[[], None] | None = None) -> dict:
         """Lockstep: each neighbour's newest message delivered by step k (None before the first),
@@ -551,9 +653,11 @@ class EstimateBus:
         if si is None:
             raise RuntimeError("step_inbox is for a lockstep bus")
         deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                needed = si.needed(k)
+        next_on_wait = time.monotonic() + WAKE_PERIOD_S
+        needed = si.needed(k)
+        while True:
+            self._drain(needed)
+            with self._cond:
                 missing = {j: s for j, s in needed.items()
                            if (m := self._latest.get(j)) is None or m.step < s}
                 for j in [j for j in missing if j in self._lost and not self._awaiting_rejoin(j, k)]:
@@ -561,19 +665,18 @@ class EstimateBus:
                     del missing[j]
                     log.warning("agent %d: neighbour %d is gone (its token went while step %d waited for it)",
                                 self.label, j, k)
-                if not missing:
-                    break
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or self._closing:
-                    raise BusTimeout(f"agent {self.label}: step {k}: no message from neighbour(s) "
-                                     f"{sorted(missing)} within {timeout_s:g} s", missing)
-                self._cond.wait(min(remaining, 0.2))
-                if on_wait is not None:
-                    self._cond.release()
-                    try:
-                        on_wait()
-                    finally:
-                        self._cond.acquire()
+            if not missing:
+                break
+            now = time.monotonic()
+            if now >= deadline or self._closing:
+                raise BusTimeout(f"agent {self.label}: step {k}: no message from neighbour(s) "
+                                 f"{sorted(missing)} within {timeout_s:g} s", missing)
+            if on_wait is not None and now >= next_on_wait:
+                on_wait()
+                next_on_wait = now + WAKE_PERIOD_S
+            self._receive_one(next(iter(missing)))
+            needed = si.needed(k)
+        with self._cond:
             sent = {j: self._history[j].get(k - 1) for j in needed}  # advance(k) takes step k - 1 only
             for held_steps in self._history.values():  # what no later step can use
                 for step in [step for step in held_steps if step < k - 1]:
@@ -602,13 +705,15 @@ class EstimateBus:
             for held_steps in self._history.values():  # no later step can use these
                 for step in [step for step in held_steps if step < k - 1]:
                     del held_steps[step]
-            while True:
-                behind = [j for j, s in si.needed(k).items()
+        while True:
+            needed = si.needed(k)
+            self._drain(needed)
+            with self._cond:
+                behind = [j for j, s in needed.items()
                           if j in self._alive and ((m := self._latest.get(j)) is None or m.step < s)]
-                remaining = deadline - time.monotonic()
-                if not behind or remaining <= 0 or self._closing:
-                    return not behind
-                self._cond.wait(min(remaining, 0.2))
+            if not behind or time.monotonic() >= deadline or self._closing:
+                return not behind
+            self._receive_one(behind[0])
 
     def restart_step_inbox(self) -> None:
         """Lockstep: start the whole-step delivery afresh from the next step (a replacement agent,
@@ -651,16 +756,19 @@ class EstimateBus:
 
     @property
     def dropped(self) -> Counter:
+        self._drain(self.neighbours)
         with self._cond:
             return Counter(self._dropped)
 
     @property
     def received(self) -> Counter:
+        self._drain(self.neighbours)
         with self._cond:
             return Counter(self._received)
 
     @property
     def emulated_lost(self) -> Counter:
+        self._drain(self.neighbours)
         with self._cond:
             return Counter(self._emulated_lost)
 
