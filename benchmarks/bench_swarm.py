@@ -1,18 +1,28 @@
-"""The swarm as processes (`formation run`): lockstep speed, and real-time timing.
+"""The swarm as processes (`formation run`), by size: lockstep speed, real-time timing, CPU per
+vehicle-step, memory and settling, in one table (issue 10's targets; README "Scale").
 
-    python benchmarks/bench_swarm.py [--realtime-duration 10]
+    python benchmarks/bench_swarm.py [--sizes 3,10,16,32,50] [--lockstep-duration 12]
+                                     [--realtime-duration 8] [--outer-rate 100]
 
-Prints, for `paper` (3 followers) and for 10 followers on a generated connected topology:
-lockstep sim seconds per wall second (stepping only, from the agents' step clocks), and in
-real-time mode the outer-loop period jitter (p50, p99 of |period - nominal|), the share of
-late steps (a period longer than 1.5 nominal), and the age of the neighbour estimates at the
-moment they are used (p50, p99). Real time runs on this machine's 2 cores with every process.
-Then, for `paper` in lockstep, each process's CPU per outer step (from /proc), which bounds
-how fast lockstep can go on this machine.
+Each size runs a built-in scenario: 3 followers `paper` (at its own 250 Hz), N followers
+`swarmN` (generated: circle, 2 nearest each side, pipelined exchange) at --outer-rate. For
+each, one lockstep run and one real-time run, every process real (Zenoh bus, MAVLink UDP):
+- lockstep x RT: sim seconds per wall second while stepping (the slowest agent's step clock);
+- late: the share of real-time outer periods longer than 1.5 nominal (all agents);
+- age p50/p99: the age of the neighbour estimates when they are used, in real time [ms];
+- CPU/veh-step: CPU of every child process (agents, autopilots, the leader) per outer step
+  and per follower, in lockstep, over the middle of the run (start-up excluded) [us];
+- PSS: the swarm's peak proportional resident set (shared pages counted once) [MB], and
+  the largest single process's RSS [MB];
+- settle: the lockstep run's formation settling time, worst follower and axis (1 cm) [s];
+  "> D" if still outside the band at the end of the run.
+On this machine's 2 cores, real time with every process is CPU-bound beyond a few followers;
+the figures say how far.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -22,124 +32,133 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import generated_scenario, scenario_toml  # noqa: E402
-
 
 def timings(run_dir: Path) -> list[np.ndarray]:
     out = []
     for f in sorted(run_dir.glob("agent*_timing.csv")):
-        data = np.genfromtxt(f, delimiter=",", names=True)
-        out.append(np.atleast_1d(data))
+        data = np.atleast_1d(np.genfromtxt(f, delimiter=",", names=True))
+        if data.size > 2:
+            out.append(data)
     return out
 
 
-def run(scenario: str, mode: str, duration: float, out: Path) -> Path:
-    cmd = [sys.executable, "-m", "bridge.cli", "run", scenario, f"--{mode}", "--duration", str(duration),
-           "--port-base", "0", "--no-gcs", "--out", str(out), "--json"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
-    if proc.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
-    return out
-
-
-def lockstep_rate(run_dir: Path) -> float:
-    rates = []
-    for t in timings(run_dir):
-        if len(t) > 10:
-            rates.append((t["t_s"][-1] - t["t_s"][1]) / (t["wall_s"][-1] - t["wall_s"][1]))
-    return min(rates)
-
-
-def realtime_stats(run_dir: Path, nominal_s: float) -> dict:
-    periods, ages = [], []
-    for t in timings(run_dir):
-        periods.append(np.diff(t["wall_s"]))
-        ages.append(t["neighbour_age_s"][1:])
-    p = np.concatenate(periods)
-    a = np.concatenate(ages)
-    a = a[a > 0]
-    jitter = np.abs(p - nominal_s)
-    return {"jitter_p50_ms": 1e3 * np.percentile(jitter, 50), "jitter_p99_ms": 1e3 * np.percentile(jitter, 99),
-            "late_share": float(np.mean(p > 1.5 * nominal_s)),
-            "age_p50_ms": 1e3 * np.percentile(a, 50) if a.size else float("nan"),
-            "age_p99_ms": 1e3 * np.percentile(a, 99) if a.size else float("nan")}
+def _children(out: Path) -> list[int]:
+    pids = []
+    for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"bridge.cli" in argv and (b"agent" in argv or b"autopilot" in argv) and str(out).encode() in b" ".join(argv):
+            pids.append(pid)
+    return pids
 
 
 def _cpu_s(pid: int) -> float | None:
-    """utime + stime of a live process, in seconds (None once it is gone)."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except (FileNotFoundError, ProcessLookupError):
+    except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def lockstep_cpu(scenario: str, duration_s: float, out: Path) -> dict[str, float]:
-    """CPU seconds each child used in a lockstep run, by role ("leader agent", "agent k",
-    "autopilot k"), sampled from /proc until the children exit (the last sample stands)."""
-    cmd = [sys.executable, "-m", "bridge.cli", "run", scenario, "--lockstep", "--duration", str(duration_s),
-           "--port-base", "0", "--no-gcs", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    last: dict[int, float] = {}
-    roles: dict[int, str] = {}
+def _memory_kb(pid: int) -> tuple[int, int]:
+    """(PSS, RSS) of a live process [kB]; zeros once it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/smaps_rollup").read_text()
+    except OSError:
+        return 0, 0
+    vals = {line.split(":")[0]: int(line.split()[1]) for line in text.splitlines()[1:] if line.split()[0] in ("Rss:", "Pss:")}
+    return vals.get("Pss", 0), vals.get("Rss", 0)
+
+
+def run_swarm(scenario: str, mode: str, duration_s: float, outer_hz: float | None, out: Path) -> dict:
+    """One `formation run`, watched from /proc: returns its --json summary and the samples
+    (monotonic time, CPU s of all children so far), peak PSS and peak single-process RSS [kB]."""
+    cmd = [sys.executable, "-m", "bridge.cli", "run", scenario, f"--{mode}", "--duration", str(duration_s),
+           "--port-base", "0", "--no-gcs", "--out", str(out), "--json"]
+    if outer_hz is not None:
+        cmd += ["--outer-rate", str(outer_hz)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cpu_last: dict[int, float] = {}
+    samples, pss_peak, rss_peak, last_mem = [], 0, 0, 0.0
     while proc.poll() is None:
-        for pid in [int(p) for p in os.listdir("/proc") if p.isdigit()]:
-            try:
-                argv = Path(f"/proc/{pid}/cmdline").read_text().split("\0")
-            except (FileNotFoundError, ProcessLookupError, PermissionError):
-                continue
-            if "bridge.cli" not in argv or str(out) not in " ".join(argv) or not {"agent", "autopilot"} & set(argv):
-                continue
-            kind = "agent" if "agent" in argv else "autopilot"
-            roles[pid] = f"{kind} {argv[argv.index('--vehicle') + 1]}"
-            cpu = _cpu_s(pid)
-            if cpu is not None:
-                last[pid] = cpu
-        time.sleep(0.1)
+        pids = _children(out)
+        for pid in pids:
+            c = _cpu_s(pid)
+            if c is not None:
+                cpu_last[pid] = c
+        samples.append((time.monotonic(), sum(cpu_last.values())))
+        if time.monotonic() - last_mem > 2.0 and pids:
+            mem = [_memory_kb(pid) for pid in pids]
+            pss_peak = max(pss_peak, sum(m[0] for m in mem))
+            rss_peak = max(rss_peak, max(m[1] for m in mem))
+            last_mem = time.monotonic()
+        time.sleep(0.25)
+    stdout, stderr = proc.communicate()
     if proc.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed:\n{proc.stderr.read()[-2000:]}")
-    return {roles[pid]: cpu for pid, cpu in last.items()}
+        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{stderr[-3000:]}")
+    return {"summary": json.loads(stdout), "samples": np.array(samples), "pss_kb": pss_peak, "rss_kb": rss_peak}
 
 
-def cpu_per_step(scenario: str, short_s: float, long_s: float, tmp: Path, outer_hz: float) -> dict[str, float]:
-    """Microseconds of CPU per lockstep outer step, per child: the difference between a short
-    and a long run, so that start-up (imports, Zenoh, loading the compiled kernels) cancels."""
-    a = lockstep_cpu(scenario, short_s, tmp / "cpu-short")
-    b = lockstep_cpu(scenario, long_s, tmp / "cpu-long")
-    steps = (long_s - short_s) * outer_hz
-    return {role: 1e6 * (b[role] - a[role]) / steps for role in sorted(b) if role in a}
+def lockstep_figures(run: dict, out: Path, followers: int) -> dict:
+    ts = timings(out)
+    rate = min((t["t_s"][-1] - t["t_s"][1]) / (t["wall_s"][-1] - t["wall_s"][1]) for t in ts)
+    # CPU per step over the middle of the stepping (start-up and shut-down excluded): steps from
+    # the slowest agent's step clock (timing wall_s is time.monotonic, the samples' clock too).
+    slow = min(ts, key=lambda t: (t["t_s"][-1] - t["t_s"][1]) / (t["wall_s"][-1] - t["wall_s"][1]))
+    w0, w1 = slow["wall_s"][1], slow["wall_s"][-1]
+    a, b = w0 + 0.2 * (w1 - w0), w0 + 0.9 * (w1 - w0)
+    s = run["samples"]
+    cpu_a, cpu_b = np.interp([a, b], s[:, 0], s[:, 1])
+    steps_a, steps_b = np.interp([a, b], slow["wall_s"], slow["step"])
+    cpu_us = 1e6 * (cpu_b - cpu_a) / max(steps_b - steps_a, 1.0) / followers
+    settle = run["summary"]["formation_settling_s"]
+    worst = max(max(v) if all(x is not None for x in v) else float("inf") for v in settle.values())
+    return {"rate": rate, "cpu_us": cpu_us, "settle_s": worst, "pss_mb": run["pss_kb"] / 1024,
+            "rss_mb": run["rss_kb"] / 1024}
+
+
+def realtime_figures(out: Path, nominal_s: float) -> dict:
+    periods, ages = [], []
+    for t in timings(out):
+        periods.append(np.diff(t["wall_s"]))
+        ages.append(t["neighbour_age_s"][1:])
+    p, a = np.concatenate(periods), np.concatenate(ages)
+    a = a[a > 0]
+    return {"late": float(np.mean(p > 1.5 * nominal_s)),
+            "age_p50_ms": 1e3 * np.percentile(a, 50) if a.size else float("nan"),
+            "age_p99_ms": 1e3 * np.percentile(a, 99) if a.size else float("nan")}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--lockstep-duration", type=float, default=4.0)
-    ap.add_argument("--realtime-duration", type=float, default=10.0)
-    ap.add_argument("--followers", type=int, default=10)
+    ap.add_argument("--sizes", default="3,10,16,32,50", help="follower counts (3 is `paper`, N is swarmN)")
+    ap.add_argument("--lockstep-duration", type=float, default=12.0, help="sim seconds of each lockstep run")
+    ap.add_argument("--realtime-duration", type=float, default=8.0, help="sim seconds of each real-time run")
+    ap.add_argument("--outer-rate", type=float, default=100.0, help="outer rate [Hz] of the generated swarms")
+    ap.add_argument("--no-realtime", action="store_true")
     args = ap.parse_args()
     from bridge.scenario_file import load_scenario
     tmp = Path(tempfile.mkdtemp(prefix="bench_swarm_"))
-    gen = generated_scenario(args.followers, np.random.default_rng(3))
-    gen_path = tmp / f"generated{args.followers}.toml"
-    gen_path.write_text(scenario_toml(gen))
-    cases = [("paper", "paper"), (f"{args.followers} followers", str(gen_path))]
-    nominal = 1.0 / load_scenario("paper").outer_rate_hz
-    print(f"outer loop {1 / nominal:g} Hz; {tmp}")
-    print(f"{'case':14} {'lockstep x RT':>14} {'jitter p50/p99 ms':>19} {'late':>7} {'nb age p50/p99 ms':>19}")
-    for name, ref in cases:
-        lock = lockstep_rate(run(ref, "lockstep", args.lockstep_duration, tmp / f"{name}-lockstep".replace(" ", "_")))
-        rt = realtime_stats(run(ref, "realtime", args.realtime_duration, tmp / f"{name}-rt".replace(" ", "_")), nominal)
-        print(f"{name:14} {lock:14.2f} {rt['jitter_p50_ms']:9.2f}/{rt['jitter_p99_ms']:<9.2f} {100 * rt['late_share']:6.1f}% "
-              f"{rt['age_p50_ms']:9.2f}/{rt['age_p99_ms']:<9.2f}")
-    # Where a lockstep step's time goes: every child's CPU per step (paper). On 2 cores a step
-    # can take no less than half their sum.
-    per_step = cpu_per_step("paper", 4.0, 14.0, tmp, 1.0 / nominal)
-    print("\nlockstep, paper: CPU per outer step, per process (a 14 s run minus a 4 s run)")
-    for role, us in per_step.items():
-        print(f"  {role:12} {us:7.0f} us")
-    total = sum(per_step.values())
-    print(f"  {'all':12} {total:7.0f} us: on {os.cpu_count()} cores at least {total / os.cpu_count():.0f} us a step, "
-          f"at most {nominal * 1e6 / (total / os.cpu_count()):.1f}x real time")
+    print(f"{os.cpu_count()} cores; run directories under {tmp}")
+    print(f"{'followers':>9} {'scenario':9} {'Hz':>4} {'lockstep xRT':>12} {'late':>7} {'age p50/p99 ms':>15} "
+          f"{'CPU/veh-step us':>15} {'PSS MB':>7} {'max RSS MB':>10} {'settle s':>8}", flush=True)
+    for n in (int(x) for x in args.sizes.split(",")):
+        name = "paper" if n == 3 else f"swarm{n}"
+        rate_hz = None if n == 3 else args.outer_rate
+        nominal = 1.0 / (rate_hz or load_scenario(name).outer_rate_hz)
+        lock_dir = tmp / f"{name}-lockstep"
+        lock = lockstep_figures(run_swarm(name, "lockstep", args.lockstep_duration, rate_hz, lock_dir), lock_dir, n)
+        rt = {"late": float("nan"), "age_p50_ms": float("nan"), "age_p99_ms": float("nan")}
+        if not args.no_realtime:
+            rt_dir = tmp / f"{name}-realtime"
+            run_swarm(name, "realtime", args.realtime_duration, rate_hz, rt_dir)
+            rt = realtime_figures(rt_dir, nominal)
+        settle = f"{lock['settle_s']:8.2f}" if np.isfinite(lock["settle_s"]) else f"{'> ' + format(args.lockstep_duration, 'g'):>8}"
+        print(f"{n:9d} {name:9} {1 / nominal:4.0f} {lock['rate']:12.2f} {100 * rt['late']:6.1f}% "
+              f"{rt['age_p50_ms']:7.1f}/{rt['age_p99_ms']:<7.1f} {lock['cpu_us']:15.0f} {lock['pss_mb']:7.0f} "
+              f"{lock['rss_mb']:10.0f} {settle}", flush=True)
 
 
 if __name__ == "__main__":
