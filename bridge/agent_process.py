@@ -138,6 +138,11 @@ def leader_children(scenario: Scenario) -> list[int]:
     return sorted(i for (j, i) in scenario.graph.edges if j == 0)
 
 
+# Lockstep: the virtual leader (a closed-form trajectory that needs no one's message) publishes
+# this many steps ahead of the followers it feeds, which takes its hop off every step's critical
+# path; they still hold it within this window (and a neighbour's samples wait in a ring of
+# bridge/zenoh_bus.py RECEIVE_CAPACITY, far more).
+LEADER_AHEAD_STEPS = 8
 DIE_FLUSH_S = 0.2  # wall time a scheduled kill leaves Zenoh's sender thread to put the last message out
 
 
@@ -449,11 +454,15 @@ class Agent:
         start = self.opt.join_step
         if not start:
             self._publish(self.core.message(-1, 0.0))
+        ahead = LEADER_AHEAD_STEPS
         for k in range(start, self.n_steps + 1):
             t = k * self.dt
             if k == self.exit_step:
                 self._die(k)
-            self._step_inbox(k)  # the followers it feeds have published step k - 1
+            if self.gate is not None:
+                self.gate.wait_for(k)  # a held swarm (bridge/api.py) holds the leader at its step too
+            if k - ahead >= start:
+                self._step_inbox(k - ahead)  # the followers it feeds have published step k - ahead - 1
             if any(a <= k < b for a, b in self.silent_windows) or start >= NEVER:
                 continue
             msg = self.core.message(k, t)
@@ -463,6 +472,8 @@ class Agent:
             self.step = k
             if progress:
                 progress(k, self.n_steps)
+        for k in range(max(self.n_steps + 1 - ahead, start), self.n_steps + 1):
+            self._step_inbox(k)  # stay (token up) until the followers have used every step
 
     # -- real time ---------------------------------------------------------------------------
     def run_realtime(self, progress=None) -> None:

@@ -41,8 +41,10 @@ from sim.reference import load_kernels
 log = logging.getLogger("formation.agent")
 
 
-class Stopped(Exception):
-    pass
+class Stopped(BaseException):
+    """Raised in the main thread by SIGINT/SIGTERM's handler. A BaseException, as
+    KeyboardInterrupt is, so that no ``except Exception`` on the way (a sample's handler, a
+    link's receive loop) can swallow the stop."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -368,11 +368,11 @@ class EstimateBus:
         self._wake_blocked()
         entities, self._entities = self._entities, []
         self._subscribers = {}
-        for ent in reversed(entities):
+        for ent in reversed(entities):  # the token first: its going wakes the liveliness reader
             try:
                 ent.undeclare()
-            except Exception:  # already gone with the session
-                pass
+            except Exception:  # already gone with the session, or a thread is blocked in its recv()
+                pass  # (the session's close below ends that recv())
         self._publisher = None
         if self._session is not None:
             session, self._session = self._session, None
@@ -427,7 +427,7 @@ class EstimateBus:
             while sub is not None and not self._closing:
                 try:
                     sample = sub.try_recv()
-                except Exception:  # the subscriber went with a closing session
+                except zenoh.ZError:  # the subscriber went with a closing session
                     return
                 if sample is None:
                     break
@@ -442,8 +442,8 @@ class EstimateBus:
             return
         self._blocked_on = label
         try:
-            sample = sub.recv()
-        except Exception:  # the subscriber went with a closing session
+            sample = sub.recv()  # a signal's handler runs in here, and what it raises goes on up
+        except zenoh.ZError:  # the channel closed with the session
             return
         finally:
             self._blocked_on = None
@@ -470,7 +470,7 @@ class EstimateBus:
         while not self._closing:
             try:
                 sample = subscriber.recv()
-            except Exception:  # undeclared at close
+            except zenoh.ZError:  # the channel closed with the session
                 return
             self._on_liveliness(sample)
             self._wake.set()
