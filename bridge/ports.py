@@ -18,10 +18,11 @@ So no two ports of a plan are equal for any swarm of up to 1000 vehicles
 (``check_port_plan``, run by the launcher before anything starts; tests/test_ports.py
 checks every size up to 250). A port base b shifts every port by b (the plan must then stay
 below 65536); base 0 means free ports, picked now (``free_udp_ports``: distinct, held
-together while picked).
+together while picked, between 27000 and the ephemeral range).
 """
 from __future__ import annotations
 
+import random
 import socket
 from dataclasses import dataclass
 
@@ -140,12 +141,44 @@ class PortPlan:
         return {self.offboard_remote: "offboard API", self.offboard_local: "autopilot", self.gcs_local: "autopilot GCS link"}
 
 
+FREE_PORT_LOW = 27000  # free ports are picked from here to below the ephemeral range (above the plan's blocks)
+_PICKER = random.Random()  # its own generator: a test that seeds the global one must not pick our ports
+
+
+def _ephemeral_low() -> int:
+    """The first port the kernel hands out to unbound sockets (connects, sendto)."""
+    try:
+        return int(open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def _free_ports(n: int, kind: int, host: str) -> list[int]:
-    """n distinct ports of one socket kind that were free on ``host`` a moment ago (bound to
-    port 0 together, so that no two are the same, as separate calls could be)."""
+    """n distinct ports of one socket kind that were free on ``host`` a moment ago, held bound
+    together while picked (so that no two are the same).
+
+    Picked at random between FREE_PORT_LOW and the kernel's ephemeral range, not with bind(0):
+    a port from the ephemeral range can be taken, between now and the moment its process
+    binds it, as the local port of any outgoing connection of this host (a Zenoh mesh makes
+    one per pair of agents): seen as "Address already in use" from a swarm's agent. Outside
+    that range only another explicit bind can take it. Falls back to bind(0) if the range is
+    exhausted."""
+    high = _ephemeral_low()
+    candidates = list(range(FREE_PORT_LOW, high)) if high - FREE_PORT_LOW >= 4 * n else []
+    _PICKER.shuffle(candidates)
     socks = []
     try:
-        for _ in range(n):
+        for port in candidates:
+            if len(socks) == n:
+                break
+            s = socket.socket(socket.AF_INET, kind)
+            try:
+                s.bind((host, port))
+            except OSError:
+                s.close()
+                continue
+            socks.append(s)
+        while len(socks) < n:
             s = socket.socket(socket.AF_INET, kind)
             s.bind((host, 0))
             socks.append(s)
