@@ -104,21 +104,26 @@ def attitude_lyapunov_constant(k3: float, k4: float, alpha3: float, rng: np.rand
 
 
 def nominal_settling_time(rhs, x0: np.ndarray, n_pos: int, tolerance: float, horizon_s: float = 30.0,
-                          dt_s: float = 1e-3) -> float:
+                          dt_s: float = 1e-3):
     """Integrate x' = rhs(x) (RK4) and return the last time any of the first n_pos states is
-    above the tolerance (inf if still above at the horizon)."""
+    above the tolerance (inf if still above at the horizon).
+
+    x0 of shape (dim,) gives a float; a batch x0 of shape (M, dim) gives M times, integrated
+    together (rhs must take the batch along the leading axis, as position_error_rhs and
+    attitude_error_rhs do): one Python loop for all of them, the same numbers as M calls."""
     x = np.array(x0, dtype=float)
-    last = 0.0
+    last = np.zeros(x.shape[:-1])
     steps = int(round(horizon_s / dt_s))
     for k in range(steps):
-        if np.any(np.abs(x[:n_pos]) > tolerance):
-            last = (k + 1) * dt_s
+        above = (np.abs(x[..., :n_pos]) > tolerance).any(axis=-1)
+        last = np.where(above, (k + 1) * dt_s, last)
         k1 = rhs(x)
         k2 = rhs(x + 0.5 * dt_s * k1)
         k3 = rhs(x + 0.5 * dt_s * k2)
         k4 = rhs(x + dt_s * k3)
         x = x + dt_s / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return float("inf") if last >= horizon_s else last
+    out = np.where(last >= horizon_s, np.inf, last)
+    return float(out) if out.ndim == 0 else out
 
 
 def position_error_rhs(graph: Graph, k1: float, k2: float, alpha1: float):
@@ -127,17 +132,18 @@ def position_error_rhs(graph: Graph, k1: float, k2: float, alpha1: float):
     n = graph.n_followers
     a2 = finite_time_exponent(alpha1)
 
-    def rhs(x):
-        ex = np.concatenate([[0.0], x[:n]])
-        ev = np.concatenate([[0.0], x[n:]])
-        dx = ex[1:, None] - ex[None, :]
-        dv = ev[1:, None] - ev[None, :]
-        dev = -(a * (k1 * sig(dx, alpha1) + k2 * sig(dv, a2))).sum(axis=1)
-        return np.concatenate([x[n:], dev])
+    def rhs(x):  # x: (..., 2N), a batch along the leading axes
+        zero = np.zeros(x.shape[:-1] + (1,))
+        ex = np.concatenate([zero, x[..., :n]], axis=-1)
+        ev = np.concatenate([zero, x[..., n:]], axis=-1)
+        dx = ex[..., 1:, None] - ex[..., None, :]
+        dv = ev[..., 1:, None] - ev[..., None, :]
+        dev = -(a * (k1 * sig(dx, alpha1) + k2 * sig(dv, a2))).sum(axis=-1)
+        return np.concatenate([x[..., n:], dev], axis=-1)
     return rhs
 
 
 def attitude_error_rhs(k3: float, k4: float, alpha3: float):
     """x = [e, e'] -> x' of (40)."""
     a4 = finite_time_exponent(alpha3)
-    return lambda x: np.array([x[1], -k3 * sig(x[0], alpha3) - k4 * sig(x[1], a4)])
+    return lambda x: np.stack([x[..., 1], -k3 * sig(x[..., 0], alpha3) - k4 * sig(x[..., 1], a4)], axis=-1)

@@ -79,12 +79,13 @@ def compute_bounds(s: Scenario, record, rng: np.random.Generator) -> dict:
     ev0 = np.array([f.observer_v0_mps - f.initial.v_enu_mps for f in s.followers])
     rhs23 = bounds.position_error_rhs(s.graph, s.position.k1, s.position.k2, s.position.alpha1)
     n = len(labels)
-    t23 = max(bounds.nominal_settling_time(rhs23, np.concatenate([ex0[:, a], ev0[:, a]]), n, s.tolerance_m,
-                                           horizon_s=max(s.duration_s, 20.0), dt_s=2e-3) for a in range(3))
+    x23 = np.stack([np.concatenate([ex0[:, a], ev0[:, a]]) for a in range(3)])  # the three axes, one batch
+    t23 = float(bounds.nominal_settling_time(rhs23, x23, n, s.tolerance_m, horizon_s=max(s.duration_s, 20.0),
+                                             dt_s=2e-3).max())
     e_att0 = (record.att_d_rad[0] - record.att_rad[0] + np.pi) % (2 * np.pi) - np.pi
     rhs40 = bounds.attitude_error_rhs(s.attitude.k3, s.attitude.k4, s.attitude.alpha3)
-    t40 = max(bounds.nominal_settling_time(rhs40, np.array([e, 0.0]), 1, s.tolerance_rad, horizon_s=20.0, dt_s=2e-3)
-              for e in e_att0.ravel())
+    x40 = np.stack([e_att0.ravel(), np.zeros(e_att0.size)], axis=-1)  # every initial attitude error, one batch
+    t40 = float(bounds.nominal_settling_time(rhs40, x40, 1, s.tolerance_rad, horizon_s=20.0, dt_s=2e-3).max())
     basis = ("estimate, not a bound: the error system integrated from the initial errors, with "
              "continuous exchange and exact inner loops")
     return {
