@@ -19,6 +19,39 @@ import numpy as np
 # Both are their own inverse.
 ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
+_F8 = np.dtype(np.float64)
+
+
+def _floats3(a) -> tuple[float, float, float] | list[float]:
+    """The three Python floats of a 3-vector, as ``(float(c) for c in a)`` gives them (a float64
+    (3,) array by ``tolist``: these run on every setpoint and telemetry message, where the
+    per-element float() of an array costs more than the arithmetic)."""
+    if type(a) is np.ndarray and a.dtype is _F8 and a.shape == (3,):
+        return a.tolist()
+    x, y, z = map(float, a)
+    return x, y, z
+
+
+def _plain_floats3(v):
+    """(x, y, z) of a float64 (3,) array or of a tuple of three Python floats; None for anything
+    else (which the callers leave to numpy, with numpy's conversions and errors)."""
+    if type(v) is np.ndarray:
+        return v.tolist() if v.dtype is _F8 and v.shape == (3,) else None
+    if type(v) is tuple and len(v) == 3:
+        x, y, z = v
+        if type(x) is float and type(y) is float and type(z) is float:
+            return v
+    return None
+
+
+def _exact_permutation(x: float, y: float, z: float) -> bool:
+    """Whether the signed permutation of a matrix product (ENU_TO_NED, FLU_TO_FRD) may be taken
+    as it is: each row of such a matrix has one +-1 and two zeros, so the product's component is
+    that one term plus two signed zeros, which is the term itself unless it is a zero (the sum's
+    sign of zero then depends on the others) or a value is not finite (0 * inf is NaN). All three
+    nonzero and the product finite: the plain permutation is bit for bit the matrix product."""
+    p = x * y * z
+    return p != 0.0 and p - p == 0.0
 
 
 def wrap_pi(angle_rad: float) -> float:
@@ -102,13 +135,18 @@ def quaternion_ned_frd_from_euler(att_rad) -> np.ndarray:
     triple of (theta, psi, phi) is (yaw pi/2 - psi, pitch -theta, roll phi), see the module
     docstring; equal to quaternion_from_rotation(rotation_ned_frd_from_enu_flu(...)).
     """
-    th, ps, ph = (float(a) for a in att_rad)
+    th, ps, ph = _floats3(att_rad)
     return _quaternion_zyx(math.pi / 2.0 - ps, -th, ph)
 
 
 def euler_from_quaternion_ned_frd(q_ned_frd, reference_att_rad=None) -> np.ndarray:
     """The paper's triple of a wire quaternion, on the branch nearest reference_att_rad
     (theta in [-pi/2, pi/2] without one). Raises ValueError on a zero or non-finite q."""
+    return np.array(euler_from_quaternion_ned_frd_xyz(q_ned_frd, reference_att_rad))
+
+
+def euler_from_quaternion_ned_frd_xyz(q_ned_frd, reference_att_rad=None) -> tuple[float, float, float]:
+    """``euler_from_quaternion_ned_frd`` as a tuple of floats (the autopilot's setpoint path)."""
     w, x, y, z = (float(c) for c in q_ned_frd) if len(q_ned_frd) == 4 else (math.nan,) * 4
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not math.isfinite(n):
@@ -120,7 +158,7 @@ def euler_from_quaternion_ned_frd(q_ned_frd, reference_att_rad=None) -> np.ndarr
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     att = (-pitch, wrap_pi(math.pi / 2.0 - yaw), roll)
-    return np.array(att) if reference_att_rad is None else nearest_euler(att, reference_att_rad)
+    return att if reference_att_rad is None else nearest_euler_xyz(att, reference_att_rad)
 
 
 def nearest_euler(att_rad, reference_att_rad) -> np.ndarray:
@@ -130,18 +168,23 @@ def nearest_euler(att_rad, reference_att_rad) -> np.ndarray:
     each defined up to 2 pi per angle. Setpoints past 90 degrees of pitch (the ideal profile
     may ask for them) stay continuous only if the branch follows the previous value.
     """
-    r0, r1, r2 = (float(a) for a in reference_att_rad)
-    th, ps, ph = (float(a) for a in att_rad)
+    return np.array(nearest_euler_xyz(att_rad, reference_att_rad))
+
+
+def nearest_euler_xyz(att_rad, reference_att_rad) -> tuple[float, float, float]:
+    """``nearest_euler`` as a tuple of floats (on every setpoint of the autopilot)."""
+    r0, r1, r2 = _floats3(reference_att_rad)
+    th, ps, ph = _floats3(att_rad)
     a = (r0 + wrap_pi(th - r0), r1 + wrap_pi(ps - r1), r2 + wrap_pi(ph - r2))
     b = (r0 + wrap_pi(math.pi - th - r0), r1 + wrap_pi(ps + math.pi - r1), r2 + wrap_pi(ph + math.pi - r2))
     da = (a[0] - r0) ** 2 + (a[1] - r1) ** 2 + (a[2] - r2) ** 2
     db = (b[0] - r0) ** 2 + (b[1] - r1) ** 2 + (b[2] - r2) ** 2
-    return np.array(a if da <= db else b)
+    return a if da <= db else b
 
 
 def euler_ned_from_paper(att_rad) -> tuple[float, float, float]:
     """(roll_frd, pitch_frd, yaw_ned) in radians, as ATTITUDE carries them."""
-    th, ps, ph = (float(a) for a in att_rad)
+    th, ps, ph = _floats3(att_rad)
     return (wrap_pi(ph), wrap_pi(-th), wrap_pi(math.pi / 2.0 - ps))
 
 
@@ -152,26 +195,46 @@ def euler_paper_from_ned(roll_rad: float, pitch_rad: float, yaw_rad: float) -> n
 
 def vector_ned_from_enu(v_enu) -> np.ndarray:
     """A position, velocity or acceleration: (N, E, D) = (y, x, -z)."""
-    return ENU_TO_NED @ np.asarray(v_enu, dtype=float)
+    return _swap_xy_negate_z(v_enu)
 
 
 def vector_enu_from_ned(v_ned) -> np.ndarray:
-    return ENU_TO_NED @ np.asarray(v_ned, dtype=float)
+    return _swap_xy_negate_z(v_ned)
+
+
+def _swap_xy_negate_z(v) -> np.ndarray:
+    """ENU_TO_NED @ v: the permutation itself where it is the product bit for bit (on every
+    telemetry message both ways), else the product (a zero or non-finite component, or not a
+    plain 3-vector: its shape errors are the product's)."""
+    xyz = _plain_floats3(v)
+    if xyz is not None and _exact_permutation(*xyz):
+        x, y, z = xyz
+        return np.array((y, x, -z))
+    return ENU_TO_NED @ np.asarray(v, dtype=float)
 
 
 def rates_frd_from_flu(w_flu) -> np.ndarray:
     """A body-frame vector (angular rate, moment) from FLU to FRD."""
-    return FLU_TO_FRD @ np.asarray(w_flu, dtype=float)
+    return _negate_yz(w_flu)
 
 
 def rates_flu_from_frd(w_frd) -> np.ndarray:
-    return FLU_TO_FRD @ np.asarray(w_frd, dtype=float)
+    return _negate_yz(w_frd)
+
+
+def _negate_yz(w) -> np.ndarray:
+    """FLU_TO_FRD @ w, as ``_swap_xy_negate_z`` does ENU_TO_NED's."""
+    xyz = _plain_floats3(w)
+    if xyz is not None and _exact_permutation(*xyz):
+        x, y, z = xyz
+        return np.array((x, -y, -z))
+    return FLU_TO_FRD @ np.asarray(w, dtype=float)
 
 
 def body_rates_flu_from_euler_rates(att_rad, att_rate_radps) -> np.ndarray:
     """Body angular rate (FLU) of Euler-angle rates (theta_dot, psi_dot, phi_dot), ZYX kinematics."""
-    th, _, ph = (float(a) for a in att_rad)
-    dth, dps, dph = (float(a) for a in att_rate_radps)
+    th, _, ph = _floats3(att_rad)
+    dth, dps, dph = _floats3(att_rate_radps)
     p = dph - math.sin(th) * dps
     q = math.cos(ph) * dth + math.sin(ph) * math.cos(th) * dps
     r = -math.sin(ph) * dth + math.cos(ph) * math.cos(th) * dps

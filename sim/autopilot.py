@@ -41,7 +41,7 @@ import numpy as np
 
 from agents.attitude import AttitudeGains
 from agents.differentiator import DifferentiatorParams
-from agents.frames import (body_rates_flu_from_euler_rates, euler_from_quaternion_ned_frd,
+from agents.frames import (body_rates_flu_from_euler_rates, euler_from_quaternion_ned_frd_xyz,
                            euler_rates_from_body_rates_flu, rates_flu_from_frd)
 from agents.nominal import NominalVehicle
 from agents.thrust_attitude import desired_thrust_attitude_xyz, limit_command_xyz
@@ -223,9 +223,9 @@ class Autopilot:
             return self.state
         key = (self.inner.steps, self._resets, self.sensor_sample)
         if self._measured_key != key:
-            x = self.inner.state_vector
-            e = self.sensor.error(self.sensor_sample)
-            self._measured_cache = VehicleState(x[0:3] + e[0:3], x[3:6] + e[3:6], x[6:9] + e[6:9], x[9:12].copy())
+            m = self.inner.state_vector.copy()
+            m[0:9] += self.sensor.error(self.sensor_sample)  # the same sums, element by element
+            self._measured_cache = VehicleState.of_vector(m)
             self._measured_key = key
         return self._measured_cache
 
@@ -293,19 +293,22 @@ class Autopilot:
                 return "thrust-only setpoint before any attitude"
             att, q = prev.att_rad, self._sp_q_ned_frd
         else:
+            # On every setpoint: map() and the tuple form of the decoding, not generators and
+            # arrays (the same floats, the same checks in the same order).
             try:
-                q = tuple(float(v) for v in q_ned_frd)
+                q = tuple(map(float, q_ned_frd))
             except (TypeError, ValueError):
                 return "malformed quaternion"
-            if len(q) != 4 or not all(math.isfinite(v) for v in q):
+            if len(q) != 4 or not all(map(math.isfinite, q)):
                 return "non-finite quaternion"
-            norm = math.sqrt(sum(v * v for v in q))
+            w, x, y, z = q
+            norm = math.sqrt(sum((w * w, x * x, y * y, z * z)))
             if norm < 1e-6:
                 return "zero quaternion"
             if abs(norm - 1.0) > 1e-3:
                 return "non-unit quaternion"
             ref = prev.att_rad if prev is not None else self.inner.controller.target
-            att = tuple(float(a) for a in euler_from_quaternion_ned_frd(q, ref))
+            att = euler_from_quaternion_ned_frd_xyz(q, ref)
         if thrust_norm is None:
             tn = self._sp_thrust_norm if prev is not None else self.hover_thrust_norm
         else:

@@ -27,7 +27,7 @@ import numpy as np
 
 from agents.attitude import AttitudeController, AttitudeGains
 from agents.differentiator import DifferentiatorParams
-from agents.frames import nearest_euler, wrap_pi
+from agents.frames import nearest_euler_xyz, wrap_pi
 from agents.jit import kernel
 from agents.nominal import NominalVehicle
 from sim.vehicle import PlantSpec, Rk4Integrator, VehicleParams, VehicleState
@@ -93,7 +93,8 @@ class InnerLoop:
 
     @property
     def state(self) -> VehicleState:
-        return VehicleState.from_array(self._s[:12].copy())
+        """The plant's state now (its fields views of a fresh copy: ``VehicleState.of_vector``)."""
+        return VehicleState.of_vector(self._s[:12].copy())
 
     @property
     def x(self) -> list[float]:
@@ -150,7 +151,7 @@ class InnerLoop:
             p0, p1, p2 = prev
             att = [p0 + wrap_pi(a0 - p0), p1 + wrap_pi(a1 - p1), p2 + wrap_pi(a2 - p2)]
         else:
-            att = nearest_euler(att_rad, prev).tolist()
+            att = list(nearest_euler_xyz(att_rad, prev))
         self.controller.set_target(att, rate_ff_radps)
         self.thrust_n = float(thrust_n)
         return np.array(att)

@@ -140,6 +140,28 @@ class VehicleState:
             raise ValueError(f"state vector must have 12 components, got shape {x.shape}")
         return cls(x[0:3].copy(), x[3:6].copy(), x[6:9].copy(), x[9:12].copy())
 
+    @classmethod
+    def of_vector(cls, x: np.ndarray) -> "VehicleState":
+        """The state of a float64 12-vector [p, v, att, att_rate] the simulator made itself (the
+        autopilot's plant state, a step's measured state), taken over as it is: the four fields
+        are read-only views of it, so the caller hands over a fresh array it does not write again.
+
+        Why not the constructor: this is on every outer step of an autopilot (its state and its
+        report, several times per telemetry reply), where the constructor's per-field validation
+        (asarray, shape, isfinite on four arrays) cost more than the step's physics. The values
+        are the simulator's own, so only what the constructor guards against in them is checked,
+        once, in a single sum: a non-finite value (a diverged plant) raises its ValueError."""
+        if not math.isfinite(sum(x.tolist())):  # NaN and inf survive the sum (an overflow raises too)
+            return cls(x[0:3], x[3:6], x[6:9], x[9:12])  # the constructor's ValueError, naming the field
+        x.flags.writeable = False
+        state = object.__new__(cls)
+        setattr_ = object.__setattr__
+        setattr_(state, "p_enu_m", x[0:3])
+        setattr_(state, "v_enu_mps", x[3:6])
+        setattr_(state, "att_rad", x[6:9])
+        setattr_(state, "att_rate_radps", x[9:12])
+        return state
+
 
 @dataclass(frozen=True)
 class VehicleInput:
