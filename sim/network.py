@@ -105,13 +105,22 @@ class Fate:
     held_back: bool  # reordered: one period more
 
 
+CLEAN_FATE = Fate(False, 0.0, False, False)  # what every draw gives on a clean channel
+
+
 class Channel:
     """One directed edge's fates, message by message (step -1, 0, 1, ...), drawn in order from
-    a generator seeded by (seed, sender, receiver): the same whatever order they are asked in."""
+    a generator seeded by (seed, sender, receiver): the same whatever order they are asked in.
+
+    A clean channel (``ChannelSpec.clean``) draws nothing: each of its draws would give
+    CLEAN_FATE (u < 0 is never true, and the delay is max(0 + (2u - 1) * 0, 0) = 0), and its
+    generator is its own, so no other edge's stream moves. This is on every message of every
+    lockstep step, where the draw and its Fate cost more than the rest of the delivery."""
 
     def __init__(self, spec: ChannelSpec, sender: int, receiver: int) -> None:
         self.spec = spec
         self.sender, self.receiver = sender, receiver
+        self.clean = spec.clean
         self._rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([spec.seed, sender, receiver])))
         self._fates: list[Fate] = []
         self._bad = False  # the Gilbert-Elliott state of the last message drawn
@@ -122,6 +131,8 @@ class Channel:
             self._leave_bad = self._enter_bad = None
 
     def fate(self, step: int) -> Fate:
+        if self.clean:
+            return CLEAN_FATE
         i = step + 1
         while len(self._fates) <= i:
             self._fates.append(self._draw())
@@ -178,6 +189,9 @@ class StepDelivery:
         self.dt_s = dt_s
         spec = self.channel.spec
         self.max_lag_steps = self._lag_steps(spec.max_delay_s) + 1  # the oldest step that can still arrive
+        # A clean channel with no partition delivers every message at the next step (CLEAN_FATE):
+        # ``arrival_step`` is then step + 1 without asking (the lockstep hot path).
+        self.direct = self.channel.clean and not model.partitions
 
     def _lag_steps(self, delay_s: float) -> int:
         return int(math.ceil(delay_s / self.dt_s - 1e-9)) if delay_s > 0.0 else 0
@@ -185,6 +199,8 @@ class StepDelivery:
     def arrival_step(self, step: int, t_s: float) -> int | None:
         """The receiver step at which message ``step`` (stamped t_s) is delivered, None if it is
         lost (on the channel, or cut by a partition)."""
+        if self.direct:
+            return step + 1
         fate = self.channel.fate(step)
         if fate.lost or self.model.cut(self.sender, self.receiver, t_s):
             return None
@@ -217,18 +233,33 @@ class StepInbox:
         self.gone: set[int] = set()
         self.lost: dict[int, int] = {j: 0 for j in self.neighbours}  # sent messages that never arrive
         self._pending: dict[int, list] = {j: [] for j in self.neighbours}  # (arrival step, step, message)
+        # Per neighbour, whether its messages all arrive at the next step (StepDelivery.direct):
+        # ``advance`` then hands them over without the pending list (the same newest, in order).
+        self._direct = {j: d.direct for j, d in self.deliveries.items()}
 
     def sends(self, j: int, step: int) -> bool:
-        return j not in self.gone and not any(a <= step < b for a, b in self.absent[j])
+        if j in self.gone:
+            return False
+        absent = self.absent[j]
+        return not absent or not any(a <= step < b for a, b in absent)
 
     def needed(self, k: int) -> dict[int, int]:
         """The neighbours whose message of step k - 1 must be in before step k (and that step)."""
-        return {j: k - 1 for j in self.neighbours if self.sends(j, k - 1)}
+        sends = self.sends
+        return {j: k - 1 for j in self.neighbours if sends(j, k - 1)}
 
     def advance(self, k: int, sent) -> dict:
         """Take in the messages of step k - 1 (``sent(j, step)``: the message, or None if it never
         came: the neighbour died) and return the newest delivered message of each neighbour."""
         for j in self.neighbours:
+            if self._direct[j]:  # delivered at step k, its pending list always empty
+                if self.sends(j, k - 1):
+                    msg = sent(j, k - 1)
+                    if msg is not None:
+                        held = self.newest[j]
+                        if held is None or k - 1 > held.step:
+                            self.newest[j] = msg
+                continue
             if self.sends(j, k - 1):
                 msg = sent(j, k - 1)
                 if msg is not None:
