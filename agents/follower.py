@@ -418,7 +418,7 @@ class FollowerCore:
         from it is out of the sums (its a_ij of (6) is 0 for this step: the switching topology of
         the paper's future work); with none left the vehicle holds where it is (``holding``)."""
         rows = self._rows
-        trusted = tuple(j in inbox for j in self.neighbour_labels)
+        trusted = tuple(map(inbox.__contains__, self.neighbour_labels))
         if trusted != self._trusted:
             self._trusted = trusted
             self._nbc[:, 0] = self.weights * np.array(trusted, dtype=float)
@@ -427,7 +427,7 @@ class FollowerCore:
             msg = inbox.get(j)
             if msg is None:
                 continue
-            rows[i] = msg.row
+            rows[i] = msg.row_values()
             if self._plan_size and j != 0:
                 if len(msg.plan) != self._plan_size:
                     raise ValueError(f"follower {self.label}: neighbour {j}'s message carries a plan of "
@@ -447,7 +447,7 @@ class FollowerCore:
         out = outer_step_kernel(self._c, self._nbc, self._state, rows, float(t_s), p, v, float(att_rad[1]),
                                 self._plans, self._memory, self._pipe)
         o = out.tolist()
-        row = out[O_T:O_MSG + 21]
-        row.flags.writeable = False
-        msg = EstimateMessage.from_flat(self.label, k, t_s, tuple(o[O_MSG:O_MSG + 21]), row, tuple(o[OUT_SIZE:]))
+        # No row handed over: a receiver fills its inbox from the floats (row_values); making
+        # the read-only row here cost more than that, on every step of every follower.
+        msg = EstimateMessage.from_flat(self.label, k, t_s, tuple(o[O_MSG:O_MSG + 21]), None, tuple(o[OUT_SIZE:]))
         return OuterOutput(o[O_THRUST], out[O_ATT_D:O_ATT_D + 3], msg, out[O_U:O_U + 3], o[O_SATURATED] != 0.0)

@@ -123,9 +123,10 @@ def _quaternion_zyx(yaw: float, pitch: float, roll: float) -> np.ndarray:
     cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
     cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    q = np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                  cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
-    return -q if q[0] < 0.0 else q
+    w, x, y, z = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                  cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    # the sign flipped on the floats (the same negation as the array's), one array made
+    return np.array((-w, -x, -y, -z) if w < 0.0 else (w, x, y, z))
 
 
 def quaternion_ned_frd_from_euler(att_rad) -> np.ndarray:
@@ -147,7 +148,7 @@ def euler_from_quaternion_ned_frd(q_ned_frd, reference_att_rad=None) -> np.ndarr
 
 def euler_from_quaternion_ned_frd_xyz(q_ned_frd, reference_att_rad=None) -> tuple[float, float, float]:
     """``euler_from_quaternion_ned_frd`` as a tuple of floats (the autopilot's setpoint path)."""
-    w, x, y, z = (float(c) for c in q_ned_frd) if len(q_ned_frd) == 4 else (math.nan,) * 4
+    w, x, y, z = map(float, q_ned_frd) if len(q_ned_frd) == 4 else (math.nan,) * 4
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not math.isfinite(n):
         raise ValueError(f"quaternion must be 4 finite numbers, got {[w, x, y, z]}")
@@ -175,8 +176,11 @@ def nearest_euler_xyz(att_rad, reference_att_rad) -> tuple[float, float, float]:
     """``nearest_euler`` as a tuple of floats (on every setpoint of the autopilot)."""
     r0, r1, r2 = _floats3(reference_att_rad)
     th, ps, ph = _floats3(att_rad)
-    a = (r0 + wrap_pi(th - r0), r1 + wrap_pi(ps - r1), r2 + wrap_pi(ph - r2))
-    b = (r0 + wrap_pi(math.pi - th - r0), r1 + wrap_pi(ps + math.pi - r1), r2 + wrap_pi(ph + math.pi - r2))
+    # wrap_pi(x) = (x + pi) % tau - pi written out (six calls on every setpoint): the same operations.
+    pi, tau = math.pi, 2.0 * math.pi
+    a = (r0 + ((th - r0 + pi) % tau - pi), r1 + ((ps - r1 + pi) % tau - pi), r2 + ((ph - r2 + pi) % tau - pi))
+    b = (r0 + ((pi - th - r0 + pi) % tau - pi), r1 + ((ps + pi - r1 + pi) % tau - pi),
+         r2 + ((ph + pi - r2 + pi) % tau - pi))
     da = (a[0] - r0) ** 2 + (a[1] - r1) ** 2 + (a[2] - r2) ** 2
     db = (b[0] - r0) ** 2 + (b[1] - r1) ** 2 + (b[2] - r2) ** 2
     return a if da <= db else b

@@ -105,6 +105,13 @@ class EstimateMessage:
             object.__setattr__(self, "_row", row)
         return row
 
+    def row_values(self):
+        """``row``'s values for assignment into an array: the row if it was made, else the tuple
+        (t_s, *flat). Filling the compiled loop's inbox from the tuple costs a third of making the
+        read-only row first (a received message's row is read once, by that assignment)."""
+        row = self._row
+        return (self.t_s, *self.flat) if row is None else row
+
     @property
     def payload(self) -> tuple[float, ...]:
         """The sender's own values beyond the vectors (the controller interface,

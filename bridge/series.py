@@ -107,7 +107,8 @@ class TruthWriter(_Rows):
         if self._f is None or stamp_ms == self._last_stamp:
             return
         self._last_stamp = stamp_ms
-        x = [float(c) for c in truth_x[:9]]
+        x = truth_x[:9]
+        x = x.tolist() if type(x) is np.ndarray and x.dtype == np.float64 else [float(c) for c in x]
         m = measured.p_enu_m.tolist() + measured.v_enu_mps.tolist() + measured.att_rad.tolist()
         self._add(self._FMT % (stamp_ms, t_s, *x, *m, float(produced_thrust_n), *map(float, wind_enu_mps)))
 

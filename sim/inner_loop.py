@@ -88,6 +88,10 @@ class InnerLoop:
         self._s[_TARGET:_FF] = self.controller.target
         # The rotors start producing the vehicle's hover thrust (it spawns hovering, held).
         self._s[_LAG] = params.weight_n / k
+        # The read-only view ``state_vector`` hands out, made once: setting the flag costs more than
+        # the view, and it is read several times per outer step (the kernel writes _s in place).
+        self._x_view = self._s[:12]
+        self._x_view.flags.writeable = False
         self.thrust_n = 0.0
         self.steps = 0
 
@@ -105,9 +109,7 @@ class InnerLoop:
     def state_vector(self) -> np.ndarray:
         """The raw 12-vector [p, v, att, att_rate] as a read-only view: valid until the next
         ``advance`` or ``reset`` (the simulator's hot path; ``x`` is the copy)."""
-        view = self._s[:12]
-        view.flags.writeable = False
-        return view
+        return self._x_view
 
     @property
     def differentiator_state(self) -> tuple[list[float], list[float], list[float]]:
