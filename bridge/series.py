@@ -31,6 +31,14 @@ TRUTH_COLUMNS = (["stamp_ms", "t_s"] + [f"p_{c}" for c in "xyz"] + [f"v_{c}" for
                  + ["theta_meas", "psi_meas", "phi_meas", "thrust_produced_n"] + [f"wind_{c}" for c in "xyz"])
 
 
+# The floats of a row, written with 17 significant digits: enough for every double, so a row reads
+# back (float(), np.genfromtxt) to exactly the floats written, as repr's shortest digits do; but
+# repr searches for the shortest, which on these full-precision values costs a third more, on every
+# row of every step (an agent's and its autopilot's). t_s keeps repr: a multiple of the outer step
+# reads shorter so ("0.004", not "0.0040000000000000001"), at repr's low cost for short digits.
+_G17 = "%.17g"
+
+
 class _Rows:
     """A CSV file written FLUSH_ROWS rows at a time (one write, not one per step) and at close."""
 
@@ -70,9 +78,9 @@ class SeriesWriter(_Rows):
     """agent<k>.csv; an agent stopped by a signal closes its writer, so an interrupted run
     still leaves every completed step."""
 
-    # k, t, p, v, att, att_d, thrust, saturated, p_est, v_est, e_est, stamp (CSV_COLUMNS); floats as repr
-    _FMT = "%d," + ",".join(["%r"] * 14) + ",%d," + ",".join(["%r"] * 9) + ",%d"
-    _IDLE = "%d," + ",".join(["%r"] * 10) + ",nan" * 4 + ",0" + ",nan" * 9 + ",%d"  # a row without a control step
+    # k, t, p, v, att, att_d, thrust, saturated, p_est, v_est, e_est, stamp (CSV_COLUMNS); floats exact (_G17)
+    _FMT = "%d,%r," + ",".join([_G17] * 13) + ",%d," + ",".join([_G17] * 9) + ",%d"
+    _IDLE = "%d,%r," + ",".join([_G17] * 9) + ",nan" * 4 + ",0" + ",nan" * 9 + ",%d"  # a row without a control step
 
     def __init__(self, path: Path | None, offset_m=(0.0, 0.0, 0.0), append: bool = False) -> None:
         super().__init__(path, CSV_COLUMNS, append)
@@ -95,7 +103,7 @@ class SeriesWriter(_Rows):
 class TruthWriter(_Rows):
     """vehicle<k>_truth.csv, one row per stamp (a state sent twice at one stamp is logged once)."""
 
-    _FMT = "%d," + ",".join(["%r"] * 23)
+    _FMT = "%d,%r," + ",".join([_G17] * 22)  # stamp, t (repr), the state values (_G17)
 
     def __init__(self, path: Path | None) -> None:
         super().__init__(path, TRUTH_COLUMNS)
