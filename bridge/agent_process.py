@@ -458,7 +458,7 @@ class Agent:
                 continue
             msg = self.core.message(k, t)
             self.timing.append((k, t, time.monotonic(), 0.0))
-            self.series.row(k, t, msg.p_m, msg.v_mps, (0.0, 0.0, 0.0), None)
+            self.series.row(k, t, msg.flat[12:15], msg.flat[15:18], (0.0, 0.0, 0.0), None)  # p_m, v_mps (FIELDS_3)
             self._publish(msg)
             self.step = k
             if progress:
@@ -525,7 +525,7 @@ class Agent:
             if self.link is None:
                 msg = self.core.message(k, t)
                 self.timing.append((k, t, time.monotonic(), 0.0))
-                self.series.row(k, t, msg.p_m, msg.v_mps, (0.0, 0.0, 0.0), None)
+                self.series.row(k, t, msg.flat[12:15], msg.flat[15:18], (0.0, 0.0, 0.0), None)  # p_m, v_mps (FIELDS_3)
                 if publish:
                     self._publish(msg)
             else:

@@ -39,6 +39,11 @@ TRUTH_COLUMNS = (["stamp_ms", "t_s"] + [f"p_{c}" for c in "xyz"] + [f"v_{c}" for
 _G17 = "%.17g"
 
 
+def _floats(a) -> tuple | list:
+    """A vector's values as Python floats (an array's by tolist, cheaper than float() on each)."""
+    return a.tolist() if type(a) is np.ndarray and a.dtype == np.float64 else tuple(map(float, a))
+
+
 class _Rows:
     """A CSV file written FLUSH_ROWS rows at a time (one write, not one per step) and at close."""
 
@@ -89,7 +94,7 @@ class SeriesWriter(_Rows):
     def row(self, k: int, t: float, p, v, att, out: OuterOutput | None, stamp_ms: int = -1) -> None:
         if self._f is None:
             return
-        p, v, att = tuple(map(float, p)), tuple(map(float, v)), tuple(map(float, att))
+        p, v, att = _floats(p), _floats(v), _floats(att)
         if out is None:
             self._add(self._IDLE % (k, t, *p, *v, *att, stamp_ms))
             return

@@ -106,6 +106,7 @@ class Fate:
 
 
 CLEAN_FATE = Fate(False, 0.0, False, False)  # what every draw gives on a clean channel
+DRAW_BLOCK = 64  # messages' uniforms drawn at once (Channel._draw)
 
 
 class Channel:
@@ -123,6 +124,8 @@ class Channel:
         self.clean = spec.clean
         self._rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([spec.seed, sender, receiver])))
         self._fates: list[Fate] = []
+        self._u: list[float] = []  # the uniforms of the current block (_draw), and the next one's index
+        self._u_next = 0
         self._bad = False  # the Gilbert-Elliott state of the last message drawn
         if spec.burst > 1.0 and spec.loss > 0.0:
             self._leave_bad = 1.0 / spec.burst  # r: mean burst length 1 / r
@@ -139,15 +142,23 @@ class Channel:
         return self._fates[i]
 
     def _draw(self) -> Fate:
-        s, rng = self.spec, self._rng
-        u = rng.random(5)  # one draw per question, always, so the sequence never shifts
+        s = self.spec
+        # Five uniforms per message, one per question, always, so the sequence never shifts. They
+        # are drawn DRAW_BLOCK messages at a time: the generator's doubles come in the same order
+        # whatever the batch (random(5) twice is random(10)), and one call and one tolist per
+        # block cost less than a call and five array reads per message.
+        i = self._u_next
+        if i == len(self._u):
+            self._u, i = self._rng.random(5 * DRAW_BLOCK).tolist(), 0
+        u0, u1, u2, u3 = self._u[i:i + 4]
+        self._u_next = i + 5
         if self._enter_bad is None:
-            lost = u[0] < s.loss
+            lost = u0 < s.loss
         else:
-            self._bad = (u[0] >= self._leave_bad) if self._bad else (u[0] < self._enter_bad)
+            self._bad = (u0 >= self._leave_bad) if self._bad else (u0 < self._enter_bad)
             lost = self._bad
-        delay = max(s.delay_ms + (2.0 * u[1] - 1.0) * s.jitter_ms, 0.0) * 1e-3
-        return Fate(bool(lost), delay, bool(u[2] < s.dup), bool(u[3] < s.reorder))
+        delay = max(s.delay_ms + (2.0 * u1 - 1.0) * s.jitter_ms, 0.0) * 1e-3
+        return Fate(bool(lost), delay, bool(u2 < s.dup), bool(u3 < s.reorder))
 
 
 @dataclass(frozen=True)
