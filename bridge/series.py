@@ -108,7 +108,9 @@ class SeriesWriter(_Rows):
 class TruthWriter(_Rows):
     """vehicle<k>_truth.csv, one row per stamp (a state sent twice at one stamp is logged once)."""
 
-    _FMT = "%d,%r," + ",".join([_G17] * 22)  # stamp, t (repr), the state values (_G17)
+    # stamp, t (repr), then the state values (_G17): truth (9), report (9), thrust and wind (4)
+    _NINE = ",".join([_G17] * 9)
+    _TAIL = "," + ",".join([_G17] * 4)
 
     def __init__(self, path: Path | None) -> None:
         super().__init__(path, TRUTH_COLUMNS)
@@ -123,7 +125,13 @@ class TruthWriter(_Rows):
         x = truth_x[:9]
         x = x.tolist() if type(x) is np.ndarray and x.dtype == np.float64 else [float(c) for c in x]
         m = measured.p_enu_m.tolist() + measured.v_enu_mps.tolist() + measured.att_rad.tolist()
-        self._add(self._FMT % (stamp_ms, t_s, *x, *m, float(produced_thrust_n), *map(float, wind_enu_mps)))
+        tail = self._TAIL % (float(produced_thrust_n), *map(float, wind_enu_mps))
+        truth = self._NINE % tuple(x)
+        # Without sensor noise the report is the truth: its nine values are written once and the
+        # text used twice. Equal floats with no zero among them are the same doubles (a zero's
+        # sign is the one thing == does not see; NaN is never equal), so the text is the same.
+        same = m == x and 0.0 not in x
+        self._add("%d,%r," % (stamp_ms, t_s) + truth + "," + (truth if same else self._NINE % tuple(m)) + tail)
 
 
 def _read(path: Path, columns, optional=frozenset(), what: str = "series") -> dict[str, np.ndarray]:
