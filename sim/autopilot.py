@@ -275,12 +275,13 @@ class Autopilot:
         att, q, thrust_n, tn, ff = reason
         self._sp = AttitudeTarget(att, thrust_n, ff)
         self._sp_q_ned_frd, self._sp_thrust_norm = q, tn
-        gap = self.t_s - self._sp_last_s
+        t = self.t_s
+        gap = t - self._sp_last_s
         if gap <= self.params["COM_OF_LOSS_T"]:
             self._stream_count += 1
         else:  # a new stream starts
-            self._stream_count, self._stream_since_s = 1, self.t_s
-        self._sp_last_s = self.t_s
+            self._stream_count, self._stream_since_s = 1, t
+        self._sp_last_s = t
         self.accepted_setpoints += 1
         return None
 
