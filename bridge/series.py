@@ -31,6 +31,19 @@ TRUTH_COLUMNS = (["stamp_ms", "t_s"] + [f"p_{c}" for c in "xyz"] + [f"v_{c}" for
                  + ["theta_meas", "psi_meas", "phi_meas", "thrust_produced_n"] + [f"wind_{c}" for c in "xyz"])
 
 
+# The floats of a row, written with 17 significant digits: enough for every double, so a row reads
+# back (float(), np.genfromtxt) to exactly the floats written, as repr's shortest digits do; but
+# repr searches for the shortest, which on these full-precision values costs a third more, on every
+# row of every step (an agent's and its autopilot's). t_s keeps repr: a multiple of the outer step
+# reads shorter so ("0.004", not "0.0040000000000000001"), at repr's low cost for short digits.
+_G17 = "%.17g"
+
+
+def _floats(a) -> tuple | list:
+    """A vector's values as Python floats (an array's by tolist, cheaper than float() on each)."""
+    return a.tolist() if type(a) is np.ndarray and a.dtype == np.float64 else tuple(map(float, a))
+
+
 class _Rows:
     """A CSV file written FLUSH_ROWS rows at a time (one write, not one per step) and at close."""
 
@@ -70,9 +83,9 @@ class SeriesWriter(_Rows):
     """agent<k>.csv; an agent stopped by a signal closes its writer, so an interrupted run
     still leaves every completed step."""
 
-    # k, t, p, v, att, att_d, thrust, saturated, p_est, v_est, e_est, stamp (CSV_COLUMNS); floats as repr
-    _FMT = "%d," + ",".join(["%r"] * 14) + ",%d," + ",".join(["%r"] * 9) + ",%d"
-    _IDLE = "%d," + ",".join(["%r"] * 10) + ",nan" * 4 + ",0" + ",nan" * 9 + ",%d"  # a row without a control step
+    # k, t, p, v, att, att_d, thrust, saturated, p_est, v_est, e_est, stamp (CSV_COLUMNS); floats exact (_G17)
+    _FMT = "%d,%r," + ",".join([_G17] * 13) + ",%d," + ",".join([_G17] * 9) + ",%d"
+    _IDLE = "%d,%r," + ",".join([_G17] * 9) + ",nan" * 4 + ",0" + ",nan" * 9 + ",%d"  # a row without a control step
 
     def __init__(self, path: Path | None, offset_m=(0.0, 0.0, 0.0), append: bool = False) -> None:
         super().__init__(path, CSV_COLUMNS, append)
@@ -81,7 +94,7 @@ class SeriesWriter(_Rows):
     def row(self, k: int, t: float, p, v, att, out: OuterOutput | None, stamp_ms: int = -1) -> None:
         if self._f is None:
             return
-        p, v, att = tuple(map(float, p)), tuple(map(float, v)), tuple(map(float, att))
+        p, v, att = _floats(p), _floats(v), _floats(att)
         if out is None:
             self._add(self._IDLE % (k, t, *p, *v, *att, stamp_ms))
             return
@@ -95,7 +108,9 @@ class SeriesWriter(_Rows):
 class TruthWriter(_Rows):
     """vehicle<k>_truth.csv, one row per stamp (a state sent twice at one stamp is logged once)."""
 
-    _FMT = "%d," + ",".join(["%r"] * 23)
+    # stamp, t (repr), then the state values (_G17): truth (9), report (9), thrust and wind (4)
+    _NINE = ",".join([_G17] * 9)
+    _TAIL = "," + ",".join([_G17] * 4)
 
     def __init__(self, path: Path | None) -> None:
         super().__init__(path, TRUTH_COLUMNS)
@@ -107,9 +122,16 @@ class TruthWriter(_Rows):
         if self._f is None or stamp_ms == self._last_stamp:
             return
         self._last_stamp = stamp_ms
-        x = [float(c) for c in truth_x[:9]]
+        x = truth_x[:9]
+        x = x.tolist() if type(x) is np.ndarray and x.dtype == np.float64 else [float(c) for c in x]
         m = measured.p_enu_m.tolist() + measured.v_enu_mps.tolist() + measured.att_rad.tolist()
-        self._add(self._FMT % (stamp_ms, t_s, *x, *m, float(produced_thrust_n), *map(float, wind_enu_mps)))
+        tail = self._TAIL % (float(produced_thrust_n), *map(float, wind_enu_mps))
+        truth = self._NINE % tuple(x)
+        # Without sensor noise the report is the truth: its nine values are written once and the
+        # text used twice. Equal floats with no zero among them are the same doubles (a zero's
+        # sign is the one thing == does not see; NaN is never equal), so the text is the same.
+        same = m == x and 0.0 not in x
+        self._add("%d,%r," % (stamp_ms, t_s) + truth + "," + (truth if same else self._NINE % tuple(m)) + tail)
 
 
 def _read(path: Path, columns, optional=frozenset(), what: str = "series") -> dict[str, np.ndarray]:

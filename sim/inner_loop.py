@@ -27,7 +27,7 @@ import numpy as np
 
 from agents.attitude import AttitudeController, AttitudeGains
 from agents.differentiator import DifferentiatorParams
-from agents.frames import nearest_euler, wrap_pi
+from agents.frames import nearest_euler_xyz, wrap_pi
 from agents.jit import kernel
 from agents.nominal import NominalVehicle
 from sim.vehicle import PlantSpec, Rk4Integrator, VehicleParams, VehicleState
@@ -88,12 +88,17 @@ class InnerLoop:
         self._s[_TARGET:_FF] = self.controller.target
         # The rotors start producing the vehicle's hover thrust (it spawns hovering, held).
         self._s[_LAG] = params.weight_n / k
+        # The read-only view ``state_vector`` hands out, made once: setting the flag costs more than
+        # the view, and it is read several times per outer step (the kernel writes _s in place).
+        self._x_view = self._s[:12]
+        self._x_view.flags.writeable = False
         self.thrust_n = 0.0
         self.steps = 0
 
     @property
     def state(self) -> VehicleState:
-        return VehicleState.from_array(self._s[:12].copy())
+        """The plant's state now (its fields views of a fresh copy: ``VehicleState.of_vector``)."""
+        return VehicleState.of_vector(self._s[:12].copy())
 
     @property
     def x(self) -> list[float]:
@@ -104,9 +109,7 @@ class InnerLoop:
     def state_vector(self) -> np.ndarray:
         """The raw 12-vector [p, v, att, att_rate] as a read-only view: valid until the next
         ``advance`` or ``reset`` (the simulator's hot path; ``x`` is the copy)."""
-        view = self._s[:12]
-        view.flags.writeable = False
-        return view
+        return self._x_view
 
     @property
     def differentiator_state(self) -> tuple[list[float], list[float], list[float]]:
@@ -150,7 +153,7 @@ class InnerLoop:
             p0, p1, p2 = prev
             att = [p0 + wrap_pi(a0 - p0), p1 + wrap_pi(a1 - p1), p2 + wrap_pi(a2 - p2)]
         else:
-            att = nearest_euler(att_rad, prev).tolist()
+            att = list(nearest_euler_xyz(att_rad, prev))
         self.controller.set_target(att, rate_ff_radps)
         self.thrust_n = float(thrust_n)
         return np.array(att)
