@@ -37,7 +37,7 @@ the tlog's record stamps are wall-clock (what mavlogdump expects).
        the inner loop runs), so t becomes t + 1/outer_rate. Disarmed, the vehicle is frozen
        and t does not move: setpoints stamped t can be streamed before engagement.
     4. In both cases it immediately replies, to the sender, LOCAL_POSITION_NED then
-       ATTITUDE_QUATERNION stamped with the (new) time_boot_ms. The agent waits for the
+       ATTITUDE_QUATERNION (one datagram) stamped with the (new) time_boot_ms. The agent waits for the
        ATTITUDE_QUATERNION stamped with the time it expects, then computes the next step.
     5. A setpoint whose time_boot_ms is not the current sim time (duplicate, stale, ahead)
        is counted and dropped, and does not advance anything (no reply either). So is an
@@ -74,6 +74,7 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from bridge.mavlink_frames import attitude_quaternion_payload, local_position_ned_payload
 from bridge.mavlink_link import (LOCKSTEP_TICK, PEER_FIRST_SIGNED, PEER_FIXED, PEER_LATEST, PEER_LATEST_SIGNED, Link, Tlog,
                                  open_udp)
 from bridge.mavlink_services import GcsServices
@@ -323,13 +324,23 @@ class AutopilotNode:
         return nxt
 
     def send_state(self, link: Link) -> None:
-        """LOCAL_POSITION_NED then ATTITUDE_QUATERNION of the current state: the lockstep reply,
-        and in real time the push of each new outer period to the offboard program."""
-        link.send(self.telemetry.local_position_ned(link))
-        link.send(self.telemetry.attitude_quaternion(link))
+        """LOCAL_POSITION_NED then ATTITUDE_QUATERNION of the current state, in one datagram
+        (one send, one wake-up of the agent: MAVLink over UDP carries several packets a
+        datagram): the lockstep reply, and in real time the push of each new outer period to
+        the offboard program. On an unsigned link packed by bridge/mavlink_frames.py (the same
+        bytes as pymavlink's, for less CPU), on a signed one by pymavlink."""
+        core = self.core
+        s = core.measured_state  # read once for both messages and the truth log
+        tel = self.telemetry
+        pos, att = tel.local_position_ned_fields(s), tel.attitude_quaternion_fields(s)
+        if link.fast_encode:
+            link.send_payloads(((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, local_position_ned_payload(*pos)),
+                                (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, attitude_quaternion_payload(*att))))
+        else:
+            link.send_many([link.mav.local_position_ned_encode(*pos),
+                            link.mav.attitude_quaternion_encode(*att, [0.0, 0.0, 0.0, 0.0])])
         if self.truth_log is not None:
-            core = self.core
-            self.truth_log.row(core.time_boot_ms, core.t_s, core.inner.state_vector, core.measured_state,
+            self.truth_log.row(pos[0], core.t_s, core.inner.state_vector, s,
                                core.inner.produced_thrust_n, core.inner.wind_enu_mps)
 
     # --- loops -------------------------------------------------------------------------------

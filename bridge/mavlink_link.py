@@ -14,6 +14,13 @@ A link's peer (``remote``) is where it sends. Who may change it is the link's pe
 Signing (optional, a 32-byte key): when on, every outgoing packet is signed, and every incoming
 one is checked by bridge/mavlink_signing.py (``check_signature``); the node decides which
 messages need a good signature.
+
+The hot path (the lockstep exchange) skips pymavlink where it can, byte for byte the same on
+the wire (bridge/mavlink_frames.py): an unsigned link packs its hot messages itself
+(``send_payloads``), and ``parse`` decodes a datagram of unsigned hot messages itself; anything
+else (signed packets, other messages, anything malformed) goes through pymavlink as before.
+Several packets may share one datagram (``send_payloads``, ``send_many``: MAVLink over UDP
+allows it, the parser loops over a datagram); the tlog still gets each packet.
 """
 from __future__ import annotations
 
@@ -23,6 +30,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from bridge.mavlink_frames import frame, parse_datagram
 from bridge.mavlink_signing import (SIGNING_EPOCH_UNIX_S, UNSIGNED, SignatureCheck,  # noqa: F401 - re-exported
                                     load_signing_key, signing_timestamp_now)
 
@@ -33,6 +41,9 @@ PEER_FIXED, PEER_FIRST_SIGNED, PEER_LATEST_SIGNED, PEER_LATEST = "fixed", "first
 LOCKSTEP_TICK = mavlink.MAV_CMD_USER_1
 
 
+_TLOG_STAMP = struct.Struct(">Q")
+
+
 class Tlog:
     """A telemetry log as pymavlink writes it: 8-byte big-endian wall time in us, then the packet."""
 
@@ -41,7 +52,13 @@ class Tlog:
 
     def write(self, buf: bytes) -> None:
         if self._f is not None:
-            self._f.write(struct.pack(">Q", int(time.time() * 1e6)) + buf)
+            self._f.write(_TLOG_STAMP.pack(int(time.time() * 1e6)) + buf)
+
+    def write_many(self, bufs) -> None:
+        """Several packets of one moment (one datagram): one clock read, one file write."""
+        if self._f is not None:
+            stamp = _TLOG_STAMP.pack(int(time.time() * 1e6))
+            self._f.write(b"".join(stamp + buf for buf in bufs))
 
     def flush(self) -> None:
         if self._f is not None:
@@ -152,10 +169,58 @@ class Link:
     def send(self, msg) -> None:
         self.mav.send(msg)
 
+    def send_packets(self, bufs: list) -> None:
+        """Whole packets, in one datagram; each goes to the tlog on its own."""
+        if self.remote is None:
+            return
+        try:
+            self.sock.sendto(bufs[0] if len(bufs) == 1 else b"".join(bufs), self.remote)
+            self.sent += 1
+        except OSError:
+            self.send_errors += 1
+            return
+        if self.tlog is not None:
+            self.tlog.write_many(bufs)
+
+    def send_many(self, msgs: list) -> None:
+        """pymavlink messages, in one datagram: what ``send`` would send for each (sequence
+        numbers, signing), without a datagram each."""
+        mav, bufs = self.mav, []
+        for msg in msgs:
+            buf = bytes(msg.pack(mav))
+            bufs.append(buf)
+            mav.seq = (mav.seq + 1) % 256
+            mav.total_packets_sent += 1
+            mav.total_bytes_sent += len(buf)
+        self.send_packets(bufs)
+
+    @property
+    def fast_encode(self) -> bool:
+        """Whether ``send_payloads`` may be used: the fast frames are unsigned."""
+        return self._check is None
+
+    def send_payloads(self, items) -> None:
+        """Messages of bridge/mavlink_frames.py's FAST_IDS given as (msg_id, full payload), in one
+        datagram, packed as pymavlink would (the encoder's sequence numbers go on). Unsigned
+        links only (``fast_encode``): why it exists is the lockstep reply's CPU."""
+        mav, bufs = self.mav, []
+        seq, sys_id, comp_id = mav.seq, mav.srcSystem, mav.srcComponent
+        for msg_id, payload in items:
+            buf = frame(msg_id, payload, seq, sys_id, comp_id)
+            bufs.append(buf)
+            seq = (seq + 1) & 0xFF
+            mav.total_bytes_sent += len(buf)
+        mav.seq = seq
+        mav.total_packets_sent += len(bufs)
+        self.send_packets(bufs)
+
     def parse(self, data: bytes) -> list:
         """All messages of one datagram; the parser is reset so datagrams never mix.
         A datagram that is not MAVLink gives [None]; bytes left over that never made a whole
         packet add "TRUNCATED"."""
+        fast = parse_datagram(data)  # the hot messages, unsigned and well formed; else None
+        if fast is not None:
+            return fast
         p = self.parser
         p.buf = bytearray()
         p.buf_index = 0

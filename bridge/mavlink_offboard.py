@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.frames import euler_from_quaternion_ned_frd, quaternion_ned_frd_from_euler, vector_enu_from_ned
+from agents.frames import euler_from_quaternion_ned_frd, quaternion_ned_frd_from_euler
+from bridge.mavlink_frames import command_long_payload, frame, parse_datagram, set_attitude_target_payload
 from bridge.mavlink_link import LOCKSTEP_TICK
 from bridge.mavlink_signing import SignatureCheck, signing_timestamp_now
 
@@ -184,7 +185,21 @@ class OffboardLink:
             log.warning("vehicle %d: offboard link dropped a packet (%s): %s (total %d)",
                         self.label, reason, detail, self.rejected[reason])
 
+    def _send_fast(self, msg_id: int, payload: bytes) -> None:
+        """An unsigned packet of bridge/mavlink_frames.py's FAST_IDS, as the encoder would send
+        it (its sequence numbers go on), without building pymavlink's message objects: the
+        setpoint of every lockstep step."""
+        mav = self.mav
+        buf = frame(msg_id, payload, mav.seq, mav.srcSystem, mav.srcComponent)
+        mav.seq = (mav.seq + 1) & 0xFF
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        self._send_bytes(buf)
+
     def _parse(self, data: bytes) -> list:
+        fast = parse_datagram(data)  # a datagram of unsigned, well-formed hot messages; else pymavlink's parser
+        if fast is not None:
+            return fast
         p = self._parser
         p.buf = bytearray()
         p.buf_index = 0
@@ -262,10 +277,13 @@ class OffboardLink:
             if why is not None:
                 self._reject(why, f"telemetry stamped {msg.time_boot_ms} ms")
                 return
-            p = vector_enu_from_ned((pos.x, pos.y, pos.z))
-            v = vector_enu_from_ned((pos.vx, pos.vy, pos.vz))
+            # (E, N, U) = (y, x, -z) as agents/frames.py's vector_enu_from_ned, on floats: the
+            # matrix product costs more than the rest of the step's telemetry ("+ 0.0" and
+            # "0.0 -" give the signed zeros the product gives)
+            p = (pos.y + 0.0, pos.x + 0.0, 0.0 - pos.z)
+            v = (pos.vy + 0.0, pos.vx + 0.0, 0.0 - pos.vz)
             att = euler_from_quaternion_ned_frd((msg.q1, msg.q2, msg.q3, msg.q4))
-            self.telemetry = Telemetry(msg.time_boot_ms, tuple(p.tolist()), tuple(v.tolist()), tuple(att.tolist()))
+            self.telemetry = Telemetry(msg.time_boot_ms, p, v, tuple(att.tolist()))
         elif t == "STATUSTEXT":
             self.statustext.append(msg.text)
 
@@ -327,9 +345,14 @@ class OffboardLink:
         """Attitude (paper triple) and normalized thrust 0..1; body rates ignored."""
         if not (math.isfinite(thrust_norm) and 0.0 <= thrust_norm <= 1.0):
             raise ValueError(f"normalized thrust must be in [0, 1], got {thrust_norm}")
-        q = quaternion_ned_frd_from_euler(att_rad)
+        q = [float(c) for c in quaternion_ned_frd_from_euler(att_rad)]
+        if self._key is None:  # the lockstep step's packet: packed without pymavlink's objects
+            self._send_fast(mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+                            set_attitude_target_payload(int(time_boot_ms), self.sysid, 1, TYPEMASK_IGNORE_BODY_RATES,
+                                                        q, 0.0, 0.0, 0.0, float(thrust_norm)))
+            return
         self.mav.set_attitude_target_send(int(time_boot_ms), self.sysid, 1, TYPEMASK_IGNORE_BODY_RATES,
-                                               [float(c) for c in q], 0.0, 0.0, 0.0, float(thrust_norm))
+                                          q, 0.0, 0.0, 0.0, float(thrust_norm))
 
     def command(self, command: int, params: tuple = (), timeout_s: float = 1.0, retries: int = 3) -> None:
         """COMMAND_LONG with retries; raises LinkError unless acknowledged as accepted.
@@ -406,6 +429,10 @@ class OffboardLink:
     def send_tick(self, time_boot_ms: int) -> None:
         """Lockstep: advance the autopilot one outer period with no setpoint (a silent agent's
         vehicle keeps to the swarm's clock, DESIGN.md "Faults")."""
+        if self._key is None:
+            self._send_fast(mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+                            command_long_payload(self.sysid, 1, LOCKSTEP_TICK, 0, float(time_boot_ms), 0, 0, 0, 0, 0, 0))
+            return
         self.mav.command_long_send(self.sysid, 1, LOCKSTEP_TICK, 0, float(time_boot_ms), 0, 0, 0, 0, 0, 0)
 
     def current_mode(self, timeout_s: float) -> int:

@@ -137,18 +137,37 @@ class TelemetryBuilder:
         p, q, r = self._rates_frd()
         return link.mav.attitude_encode(self.core.time_boot_ms, roll, pitch, yaw, p, q, r)
 
-    def attitude_quaternion(self, link):
-        s = self.core.measured_state
+    # The lockstep reply's two messages, as field tuples (pymavlink's *_encode order, without
+    # ATTITUDE_QUATERNION's repr_offset_q): built once per step, packed by the link (fast frames,
+    # or pymavlink on a signed link). The 3-vector frame changes are done on floats here, not
+    # with agents/frames.py's numpy matrices (same convention: (N, E, D) = (y, x, -z), FRD =
+    # (x, -y, -z) of FLU), which cost more than the rest of the message: the "+ 0.0" and
+    # "0.0 -" give the signed zeros the matrix product gives.
+    def local_position_ned_fields(self, s=None) -> tuple:
+        """(time_boot_ms, x, y, z, vx, vy, vz) of the measured state ``s`` (default: the current)."""
+        core = self.core
+        if s is None:
+            s = core.measured_state
+        p, v = s.p_enu_m, s.v_enu_mps
+        return (core.time_boot_ms, float(p[1]) + 0.0, float(p[0]) + 0.0, 0.0 - float(p[2]),
+                float(v[1]) + 0.0, float(v[0]) + 0.0, 0.0 - float(v[2]))
+
+    def attitude_quaternion_fields(self, s=None) -> tuple:
+        """(time_boot_ms, q1, q2, q3, q4, rollspeed, pitchspeed, yawspeed) of the measured
+        attitude ``s`` (default: the current) and the true body rates."""
+        core = self.core
+        if s is None:
+            s = core.measured_state
         q = quaternion_ned_frd_from_euler(s.att_rad)
-        p, qr, r = self._rates_frd()
-        return link.mav.attitude_quaternion_encode(self.core.time_boot_ms, q[0], q[1], q[2], q[3],
-                                                   p, qr, r, [0.0, 0.0, 0.0, 0.0])
+        w = core.body_rates_flu_radps()
+        return (core.time_boot_ms, float(q[0]), float(q[1]), float(q[2]), float(q[3]),
+                float(w[0]) + 0.0, 0.0 - float(w[1]), 0.0 - float(w[2]))
+
+    def attitude_quaternion(self, link):
+        return link.mav.attitude_quaternion_encode(*self.attitude_quaternion_fields(), [0.0, 0.0, 0.0, 0.0])
 
     def local_position_ned(self, link):
-        s = self.core.measured_state
-        x, y, z = vector_ned_from_enu(s.p_enu_m)
-        vx, vy, vz = vector_ned_from_enu(s.v_enu_mps)
-        return link.mav.local_position_ned_encode(self.core.time_boot_ms, x, y, z, vx, vy, vz)
+        return link.mav.local_position_ned_encode(*self.local_position_ned_fields())
 
     def _geodetic(self, p_enu):
         o = self.origin
