@@ -316,7 +316,9 @@ class AutopilotNode:
         for link in self.links:
             if link.remote is None:
                 continue
-            due_ids, link_next = link.schedule.take_due(now)
+            # Lockstep: the agent has its state in each step's reply; the offboard link streams
+            # only what it asked for (its 1 Hz heartbeat stays: an agent connects on it).
+            due_ids, link_next = link.schedule.take_due(now, commanded_only=self.lockstep and link is self.offboard_link)
             for msg_id in due_ids:
                 if msg_id != mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET or offboard:
                     link.send(self.telemetry.build(msg_id, link))

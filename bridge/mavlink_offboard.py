@@ -327,9 +327,13 @@ class OffboardLink:
             self.poll(min(left, 0.2))
 
     def wait_telemetry(self, time_boot_ms: int | None, timeout_s: float) -> Telemetry:
-        """The first telemetry stamped time_boot_ms (None: the next one at all)."""
+        """The first telemetry stamped time_boot_ms (None: the next one at all). In lockstep
+        (``exact_pairing``) the offboard link streams nothing, so the next one at all is asked
+        for (MAV_CMD_REQUEST_MESSAGE of both messages, again every 0.2 s until it comes)."""
         deadline = time.monotonic() + timeout_s
         start = self.telemetry
+        ask = time_boot_ms is None and self.exact_pairing and self.peer is not None
+        ask_at = time.monotonic()
         while True:
             tel = self.telemetry
             if tel is not None and ((time_boot_ms is None and tel is not start) or
@@ -338,6 +342,9 @@ class OffboardLink:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise LinkError(f"vehicle {self.label}: no telemetry stamped {time_boot_ms} ms within {timeout_s:g} s")
+            if ask and time.monotonic() >= ask_at:
+                self.request_telemetry_nowait()
+                ask_at = time.monotonic() + 0.2
             self.poll(min(left, 0.2))
 
     # -- sending -----------------------------------------------------------------------------
@@ -391,6 +398,12 @@ class OffboardLink:
     def request_state_nowait(self) -> None:
         """Ask for the vehicle's state (LOCAL_POSITION_NED) and a heartbeat, without waiting."""
         for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_HEARTBEAT):
+            self.mav.command_long_send(self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
+
+    def request_telemetry_nowait(self) -> None:
+        """Ask for the vehicle's state now (LOCAL_POSITION_NED, ATTITUDE_QUATERNION), without
+        waiting: the stamp-paired telemetry of lockstep, where nothing streams."""
+        for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
             self.mav.command_long_send(self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
 
     def set_offboard(self) -> None:

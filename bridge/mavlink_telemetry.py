@@ -1,6 +1,9 @@
 """What a simulated autopilot sends: each telemetry message built from the core's state, in
 the wire frames (NED/FRD, agents/frames.py), stamped with sim time, and the per-link schedule
-of the streamed ones (PX4's default rates; MAV_CMD_SET_MESSAGE_INTERVAL changes them).
+of the streamed ones (PX4's default rates; MAV_CMD_SET_MESSAGE_INTERVAL changes them). In
+lockstep the offboard link streams only what MAV_CMD_SET_MESSAGE_INTERVAL asked of it
+(``TelemetrySchedule.commanded``): its agent gets the state as the reply to each step, and a
+wall-clock paced copy of it only costs the agent a wake-up and a parse.
 
 Position, velocity and attitude are the core's ``measured_state`` (its estimator's output:
 the truth plus the sensor errors of the current sample, sim/sensors.py), as a real autopilot
@@ -67,12 +70,16 @@ class TelemetrySchedule:
         self.default_rates_hz = dict(rates_hz)
         self.intervals_s = {TELEMETRY_IDS[k]: 1.0 / r for k, r in rates_hz.items() if r > 0}
         self.next_due_s: dict[int, float] = {}
+        self.commanded: set[int] = set()  # ids given a rate by MAV_CMD_SET_MESSAGE_INTERVAL
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """MAV_CMD_SET_MESSAGE_INTERVAL: < 0 stops the message, 0 restores its default rate.
         False for a message that is not streamed."""
         if msg_id not in TELEMETRY_IDS.values():
             return False
+        self.commanded.discard(msg_id)
+        if interval_us > 0:
+            self.commanded.add(msg_id)
         if interval_us < 0:
             self.intervals_s.pop(msg_id, None)
         elif interval_us == 0:
@@ -87,11 +94,14 @@ class TelemetrySchedule:
         self.next_due_s.pop(msg_id, None)
         return True
 
-    def take_due(self, now: float) -> tuple[list[int], float]:
+    def take_due(self, now: float, commanded_only: bool = False) -> tuple[list[int], float]:
         """The ids of the messages due at ``now`` (each rescheduled) and the earliest time
-        one is due next (inf if none is streamed)."""
+        one is due next (inf if none is streamed); with commanded_only, of the messages a
+        MAV_CMD_SET_MESSAGE_INTERVAL asked for only (the lockstep offboard link)."""
         due_ids, nxt = [], math.inf
         for msg_id, interval in self.intervals_s.items():
+            if commanded_only and msg_id not in self.commanded:
+                continue
             due = self.next_due_s.get(msg_id, now)
             if now >= due:
                 due_ids.append(msg_id)

@@ -326,7 +326,12 @@ def test_lockstep_reproduces_the_inner_loop_answers_a_resent_setpoint_and_ignore
         conn.mav.set_attitude_target_send(t_ms, sysid, 1, 7, q, 0, 0, 0, thrust)
         return wait_msg(conn, "ATTITUDE_QUATERNION", lambda m: m.time_boot_ms == expect_ms, timeout=2)
 
-    yaw0 = wait_msg(conn, "ATTITUDE").yaw
+    def requested(name, msg_id):  # in lockstep the offboard link streams nothing: ask
+        conn.mav.command_long_send(sysid, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
+        return wait_msg(conn, name, timeout=3)
+
+    assert not collect(conn, ("ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "SYSTEM_TIME"), 0.5)
+    yaw0 = requested("ATTITUDE", M.MAVLINK_MSG_ID_ATTITUDE).yaw
     q0 = q_from_rpy(0.0, 0.0, yaw0)
     for _ in range(10):  # disarmed: frozen at t = 0, each setpoint answered at t = 0
         assert setpoint(0, q0, hover, 0) is not None
@@ -352,7 +357,8 @@ def test_lockstep_reproduces_the_inner_loop_answers_a_resent_setpoint_and_ignore
             again = wait_msg(conn, "ATTITUDE_QUATERNION", lambda m: m.time_boot_ms == t_ms + step_ms, timeout=2)
             assert again is not None and [again.q1, again.q2, again.q3, again.q4] == [last.q1, last.q2, last.q3, last.q4]
         t_ms += step_ms
-    lp = wait_msg(conn, "LOCAL_POSITION_NED", lambda m: m.time_boot_ms == t_ms, timeout=2)
+    lp = requested("LOCAL_POSITION_NED", M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    assert lp.time_boot_ms == t_ms
     from agents.frames import vector_ned_from_enu, quaternion_ned_frd_from_euler
     s = ref.state
     np.testing.assert_allclose([lp.x, lp.y, lp.z], vector_ned_from_enu(s.p_enu_m), atol=2e-5)
@@ -360,13 +366,13 @@ def test_lockstep_reproduces_the_inner_loop_answers_a_resent_setpoint_and_ignore
     q_ref = quaternion_ned_frd_from_euler(s.att_rad)
     assert abs(float(np.dot([last.q1, last.q2, last.q3, last.q4], q_ref))) == pytest.approx(1.0, abs=1e-6)
     # the duplicate did not advance: sim time is exactly 60 outer steps
-    hb = wait_msg(conn, "SYSTEM_TIME", timeout=3)
+    hb = requested("SYSTEM_TIME", M.MAVLINK_MSG_ID_SYSTEM_TIME)
     assert hb.time_boot_ms == t_ms
     # a stale setpoint does not move it either; it is reported (STATUSTEXT: once a second)
     time.sleep(1.0)
     conn.mav.set_attitude_target_send(t_ms - 2 * step_ms, sysid, 1, 7, q0, 0, 0, 0, hover)
     assert wait_msg(conn, "STATUSTEXT", lambda m: "stale" in m.text, timeout=3) is not None
-    assert wait_msg(conn, "SYSTEM_TIME", timeout=3).time_boot_ms == t_ms
+    assert requested("SYSTEM_TIME", M.MAVLINK_MSG_ID_SYSTEM_TIME).time_boot_ms == t_ms
 
 
 def test_signing_rejects_unsigned_commands_and_accepts_signed(autopilot, tmp_path):
