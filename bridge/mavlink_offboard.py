@@ -238,7 +238,8 @@ class OffboardLink:
         return True
 
     def _receive(self, timeout_s: float) -> None:
-        """Read every datagram waiting (after waiting up to timeout_s for one); queue what passes."""
+        """Read the datagrams waiting (after waiting up to timeout_s for one) up to the first
+        that gives a message; queue what passes."""
         try:
             ready, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
         except InterruptedError:
@@ -256,6 +257,8 @@ class OffboardLink:
             for msg in self._parse(data):
                 if self._accept(msg, addr):
                     self._pending.extend(self.impairment.push(msg) if self.impairment is not None else (msg,))
+            if self._pending:  # what the caller waits for: the next poll reads on (after a select),
+                return  # which spares the lockstep step a recvfrom that would only raise EAGAIN
 
     # -- receiving ---------------------------------------------------------------------------
     def _handle(self, msg) -> None:
