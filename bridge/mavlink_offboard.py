@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.frames import euler_from_quaternion_ned_frd, quaternion_ned_frd_from_euler, vector_enu_from_ned
+from agents.frames import euler_from_quaternion_ned_frd, quaternion_ned_frd_from_euler
+from bridge.mavlink_frames import command_long_payload, frame, parse_datagram, set_attitude_target_payload
 from bridge.mavlink_link import LOCKSTEP_TICK
 from bridge.mavlink_signing import SignatureCheck, signing_timestamp_now
 
@@ -184,7 +185,21 @@ class OffboardLink:
             log.warning("vehicle %d: offboard link dropped a packet (%s): %s (total %d)",
                         self.label, reason, detail, self.rejected[reason])
 
+    def _send_fast(self, msg_id: int, payload: bytes) -> None:
+        """An unsigned packet of bridge/mavlink_frames.py's FAST_IDS, as the encoder would send
+        it (its sequence numbers go on), without building pymavlink's message objects: the
+        setpoint of every lockstep step."""
+        mav = self.mav
+        buf = frame(msg_id, payload, mav.seq, mav.srcSystem, mav.srcComponent)
+        mav.seq = (mav.seq + 1) & 0xFF
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        self._send_bytes(buf)
+
     def _parse(self, data: bytes) -> list:
+        fast = parse_datagram(data)  # a datagram of unsigned, well-formed hot messages; else pymavlink's parser
+        if fast is not None:
+            return fast
         p = self._parser
         p.buf = bytearray()
         p.buf_index = 0
@@ -223,7 +238,8 @@ class OffboardLink:
         return True
 
     def _receive(self, timeout_s: float) -> None:
-        """Read every datagram waiting (after waiting up to timeout_s for one); queue what passes."""
+        """Read the datagrams waiting (after waiting up to timeout_s for one) up to the first
+        that gives a message; queue what passes."""
         try:
             ready, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
         except InterruptedError:
@@ -241,6 +257,8 @@ class OffboardLink:
             for msg in self._parse(data):
                 if self._accept(msg, addr):
                     self._pending.extend(self.impairment.push(msg) if self.impairment is not None else (msg,))
+            if self._pending:  # what the caller waits for: the next poll reads on (after a select),
+                return  # which spares the lockstep step a recvfrom that would only raise EAGAIN
 
     # -- receiving ---------------------------------------------------------------------------
     def _handle(self, msg) -> None:
@@ -262,10 +280,13 @@ class OffboardLink:
             if why is not None:
                 self._reject(why, f"telemetry stamped {msg.time_boot_ms} ms")
                 return
-            p = vector_enu_from_ned((pos.x, pos.y, pos.z))
-            v = vector_enu_from_ned((pos.vx, pos.vy, pos.vz))
+            # (E, N, U) = (y, x, -z) as agents/frames.py's vector_enu_from_ned, on floats: the
+            # matrix product costs more than the rest of the step's telemetry ("+ 0.0" and
+            # "0.0 -" give the signed zeros the product gives)
+            p = (pos.y + 0.0, pos.x + 0.0, 0.0 - pos.z)
+            v = (pos.vy + 0.0, pos.vx + 0.0, 0.0 - pos.vz)
             att = euler_from_quaternion_ned_frd((msg.q1, msg.q2, msg.q3, msg.q4))
-            self.telemetry = Telemetry(msg.time_boot_ms, tuple(p.tolist()), tuple(v.tolist()), tuple(att.tolist()))
+            self.telemetry = Telemetry(msg.time_boot_ms, p, v, tuple(att.tolist()))
         elif t == "STATUSTEXT":
             self.statustext.append(msg.text)
 
@@ -309,9 +330,13 @@ class OffboardLink:
             self.poll(min(left, 0.2))
 
     def wait_telemetry(self, time_boot_ms: int | None, timeout_s: float) -> Telemetry:
-        """The first telemetry stamped time_boot_ms (None: the next one at all)."""
+        """The first telemetry stamped time_boot_ms (None: the next one at all). In lockstep
+        (``exact_pairing``) the offboard link streams nothing, so the next one at all is asked
+        for (MAV_CMD_REQUEST_MESSAGE of both messages, again every 0.2 s until it comes)."""
         deadline = time.monotonic() + timeout_s
         start = self.telemetry
+        ask = time_boot_ms is None and self.exact_pairing and self.peer is not None
+        ask_at = time.monotonic()
         while True:
             tel = self.telemetry
             if tel is not None and ((time_boot_ms is None and tel is not start) or
@@ -320,6 +345,9 @@ class OffboardLink:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise LinkError(f"vehicle {self.label}: no telemetry stamped {time_boot_ms} ms within {timeout_s:g} s")
+            if ask and time.monotonic() >= ask_at:
+                self.request_telemetry_nowait()
+                ask_at = time.monotonic() + 0.2
             self.poll(min(left, 0.2))
 
     # -- sending -----------------------------------------------------------------------------
@@ -327,9 +355,14 @@ class OffboardLink:
         """Attitude (paper triple) and normalized thrust 0..1; body rates ignored."""
         if not (math.isfinite(thrust_norm) and 0.0 <= thrust_norm <= 1.0):
             raise ValueError(f"normalized thrust must be in [0, 1], got {thrust_norm}")
-        q = quaternion_ned_frd_from_euler(att_rad)
+        q = [float(c) for c in quaternion_ned_frd_from_euler(att_rad)]
+        if self._key is None:  # the lockstep step's packet: packed without pymavlink's objects
+            self._send_fast(mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+                            set_attitude_target_payload(int(time_boot_ms), self.sysid, 1, TYPEMASK_IGNORE_BODY_RATES,
+                                                        q, 0.0, 0.0, 0.0, float(thrust_norm)))
+            return
         self.mav.set_attitude_target_send(int(time_boot_ms), self.sysid, 1, TYPEMASK_IGNORE_BODY_RATES,
-                                               [float(c) for c in q], 0.0, 0.0, 0.0, float(thrust_norm))
+                                          q, 0.0, 0.0, 0.0, float(thrust_norm))
 
     def command(self, command: int, params: tuple = (), timeout_s: float = 1.0, retries: int = 3) -> None:
         """COMMAND_LONG with retries; raises LinkError unless acknowledged as accepted.
@@ -370,6 +403,12 @@ class OffboardLink:
         for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_HEARTBEAT):
             self.mav.command_long_send(self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
 
+    def request_telemetry_nowait(self) -> None:
+        """Ask for the vehicle's state now (LOCAL_POSITION_NED, ATTITUDE_QUATERNION), without
+        waiting: the stamp-paired telemetry of lockstep, where nothing streams."""
+        for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
+            self.mav.command_long_send(self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
+
     def set_offboard(self) -> None:
         self.command(mavlink.MAV_CMD_DO_SET_MODE, (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_OFFBOARD, 0))
 
@@ -406,6 +445,10 @@ class OffboardLink:
     def send_tick(self, time_boot_ms: int) -> None:
         """Lockstep: advance the autopilot one outer period with no setpoint (a silent agent's
         vehicle keeps to the swarm's clock, DESIGN.md "Faults")."""
+        if self._key is None:
+            self._send_fast(mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+                            command_long_payload(self.sysid, 1, LOCKSTEP_TICK, 0, float(time_boot_ms), 0, 0, 0, 0, 0, 0))
+            return
         self.mav.command_long_send(self.sysid, 1, LOCKSTEP_TICK, 0, float(time_boot_ms), 0, 0, 0, 0, 0, 0)
 
     def current_mode(self, timeout_s: float) -> int:

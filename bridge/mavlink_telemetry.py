@@ -1,6 +1,9 @@
 """What a simulated autopilot sends: each telemetry message built from the core's state, in
 the wire frames (NED/FRD, agents/frames.py), stamped with sim time, and the per-link schedule
-of the streamed ones (PX4's default rates; MAV_CMD_SET_MESSAGE_INTERVAL changes them).
+of the streamed ones (PX4's default rates; MAV_CMD_SET_MESSAGE_INTERVAL changes them). In
+lockstep the offboard link streams only what MAV_CMD_SET_MESSAGE_INTERVAL asked of it
+(``TelemetrySchedule.commanded``): its agent gets the state as the reply to each step, and a
+wall-clock paced copy of it only costs the agent a wake-up and a parse.
 
 Position, velocity and attitude are the core's ``measured_state`` (its estimator's output:
 the truth plus the sensor errors of the current sample, sim/sensors.py), as a real autopilot
@@ -67,12 +70,16 @@ class TelemetrySchedule:
         self.default_rates_hz = dict(rates_hz)
         self.intervals_s = {TELEMETRY_IDS[k]: 1.0 / r for k, r in rates_hz.items() if r > 0}
         self.next_due_s: dict[int, float] = {}
+        self.commanded: set[int] = set()  # ids given a rate by MAV_CMD_SET_MESSAGE_INTERVAL
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """MAV_CMD_SET_MESSAGE_INTERVAL: < 0 stops the message, 0 restores its default rate.
         False for a message that is not streamed."""
         if msg_id not in TELEMETRY_IDS.values():
             return False
+        self.commanded.discard(msg_id)
+        if interval_us > 0:
+            self.commanded.add(msg_id)
         if interval_us < 0:
             self.intervals_s.pop(msg_id, None)
         elif interval_us == 0:
@@ -87,11 +94,14 @@ class TelemetrySchedule:
         self.next_due_s.pop(msg_id, None)
         return True
 
-    def take_due(self, now: float) -> tuple[list[int], float]:
+    def take_due(self, now: float, commanded_only: bool = False) -> tuple[list[int], float]:
         """The ids of the messages due at ``now`` (each rescheduled) and the earliest time
-        one is due next (inf if none is streamed)."""
+        one is due next (inf if none is streamed); with commanded_only, of the messages a
+        MAV_CMD_SET_MESSAGE_INTERVAL asked for only (the lockstep offboard link)."""
         due_ids, nxt = [], math.inf
         for msg_id, interval in self.intervals_s.items():
+            if commanded_only and msg_id not in self.commanded:
+                continue
             due = self.next_due_s.get(msg_id, now)
             if now >= due:
                 due_ids.append(msg_id)
@@ -137,18 +147,37 @@ class TelemetryBuilder:
         p, q, r = self._rates_frd()
         return link.mav.attitude_encode(self.core.time_boot_ms, roll, pitch, yaw, p, q, r)
 
-    def attitude_quaternion(self, link):
-        s = self.core.measured_state
+    # The lockstep reply's two messages, as field tuples (pymavlink's *_encode order, without
+    # ATTITUDE_QUATERNION's repr_offset_q): built once per step, packed by the link (fast frames,
+    # or pymavlink on a signed link). The 3-vector frame changes are done on floats here, not
+    # with agents/frames.py's numpy matrices (same convention: (N, E, D) = (y, x, -z), FRD =
+    # (x, -y, -z) of FLU), which cost more than the rest of the message: the "+ 0.0" and
+    # "0.0 -" give the signed zeros the matrix product gives.
+    def local_position_ned_fields(self, s=None) -> tuple:
+        """(time_boot_ms, x, y, z, vx, vy, vz) of the measured state ``s`` (default: the current)."""
+        core = self.core
+        if s is None:
+            s = core.measured_state
+        p, v = s.p_enu_m, s.v_enu_mps
+        return (core.time_boot_ms, float(p[1]) + 0.0, float(p[0]) + 0.0, 0.0 - float(p[2]),
+                float(v[1]) + 0.0, float(v[0]) + 0.0, 0.0 - float(v[2]))
+
+    def attitude_quaternion_fields(self, s=None) -> tuple:
+        """(time_boot_ms, q1, q2, q3, q4, rollspeed, pitchspeed, yawspeed) of the measured
+        attitude ``s`` (default: the current) and the true body rates."""
+        core = self.core
+        if s is None:
+            s = core.measured_state
         q = quaternion_ned_frd_from_euler(s.att_rad)
-        p, qr, r = self._rates_frd()
-        return link.mav.attitude_quaternion_encode(self.core.time_boot_ms, q[0], q[1], q[2], q[3],
-                                                   p, qr, r, [0.0, 0.0, 0.0, 0.0])
+        w = core.body_rates_flu_radps()
+        return (core.time_boot_ms, float(q[0]), float(q[1]), float(q[2]), float(q[3]),
+                float(w[0]) + 0.0, 0.0 - float(w[1]), 0.0 - float(w[2]))
+
+    def attitude_quaternion(self, link):
+        return link.mav.attitude_quaternion_encode(*self.attitude_quaternion_fields(), [0.0, 0.0, 0.0, 0.0])
 
     def local_position_ned(self, link):
-        s = self.core.measured_state
-        x, y, z = vector_ned_from_enu(s.p_enu_m)
-        vx, vy, vz = vector_ned_from_enu(s.v_enu_mps)
-        return link.mav.local_position_ned_encode(self.core.time_boot_ms, x, y, z, vx, vy, vz)
+        return link.mav.local_position_ned_encode(*self.local_position_ned_fields())
 
     def _geodetic(self, p_enu):
         o = self.origin
