@@ -29,7 +29,7 @@ them (the agent's stepping thread: ``step_inbox``, ``latest``, ...) takes them o
 them itself. No Python callback runs on Zenoh's receive threads and no sample is handed from
 thread to thread: measured with benchmarks/bench_zenoh_pingpong.py, a channel read by the
 thread that waits costs several times less CPU than a callback that wakes it. It is also what
-makes Zenoh's lowlatency transport safe to use (``BusConfig.lowlatency``): there, a Python
+makes Zenoh's lowlatency transport usable (``BusConfig.lowlatency``): there, a Python
 callback on the receive thread can deadlock against a ``put`` of the same process (seen: a
 ping-pong hung). A thread that waits blocks in the channel of the first neighbour it still
 needs; a helper thread ("waker") ends such a wait every ``WAKE_PERIOD_S``, or at once when a
@@ -97,10 +97,13 @@ class BusConfig:
     lease_ms : transport lease [ms]: how long a silent (hung, unplugged) peer is kept before
         its tokens are dropped. A peer whose process ends is noticed at once (the socket closes).
     lowlatency : Zenoh's lowlatency unicast transport (QoS off, no batching, each message
-        written straight to the link): about half the CPU per message (measured:
-        benchmarks/bench_zenoh_pingpong.py). Every end of a link must have it, routers
-        included, or the link falls back to the default transport; None (default) means on in
-        peer mode (this bus is every end) and off in client mode (the router is not ours).
+        written straight to the link): less CPU per message (benchmarks/bench_zenoh_pingpong.py)
+        and lockstep about 5% faster. Off by default, and `formation agent` turns it on only for
+        a lockstep peer session: in real time, after one agent of a peer mesh was killed, a
+        delivery between two live agents stalled for about 95 ms (while their sessions retried
+        the dead peer), long enough to drop a neighbour from the sums: 2 runs in 3 of the
+        real-time kill-and-restart test, none in 3 with the default transport. In lockstep a
+        stall costs only wall time. Every end of a link must have it (routers included).
     tls_root_ca : path of the CA certificate that signed the router's (``tls/...`` endpoints;
         bridge/certs.py makes one); None: no TLS.
     username, password : user/password authentication with the router (both or neither; read
@@ -116,7 +119,7 @@ class BusConfig:
     connect_retry_init_ms: int = 100
     connect_retry_max_ms: int = 1000
     lease_ms: int = 10000
-    lowlatency: bool | None = None
+    lowlatency: bool = False
     tls_root_ca: str | None = None
     username: str | None = None
     password: str | None = field(default=None, repr=False)
@@ -145,10 +148,6 @@ class BusConfig:
         if self.tls_root_ca is not None and not all(ep.startswith("tls/") for ep in self.listen + self.connect):
             raise ValueError(f"with tls_root_ca every endpoint must be tls/..., got {list(self.listen + self.connect)}")
 
-    @property
-    def uses_lowlatency(self) -> bool:
-        return self.mode == "peer" if self.lowlatency is None else bool(self.lowlatency)
-
     def to_zenoh_config(self):
         """The ``zenoh.Config`` of this session (no I/O)."""
         cfg = zenoh.Config()
@@ -165,7 +164,7 @@ class BusConfig:
         # Peer mode otherwise waits scouting/delay (500 ms) in open() for connections to form.
         cfg.insert_json5("scouting/delay", "0")
         cfg.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
-        if self.uses_lowlatency:
+        if self.lowlatency:
             cfg.insert_json5("transport/unicast/lowlatency", "true")
             cfg.insert_json5("transport/unicast/qos/enabled", "false")  # lowlatency requires it off
         if self.tls_root_ca is not None:
