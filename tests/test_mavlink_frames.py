@@ -125,6 +125,14 @@ def test_a_datagram_of_two_packets_parses_to_both_on_both_ends():
         agent.close()
 
 
+def _receiver() -> socket.socket:
+    """A UDP socket on a free loopback port, to receive what a link sends."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    return rx
+
+
 def _link(signing_key: bytes | None = None, tlog: Tlog | None = None, remote=None) -> Link:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -166,9 +174,7 @@ def test_signed_corrupted_foreign_and_truncated_datagrams_go_to_pymavlink_as_bef
 
 
 def test_the_lockstep_reply_is_one_datagram_of_pymavlinks_packets_each_in_the_tlog(tmp_path):
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    rx.settimeout(2.0)
+    rx = _receiver()
     tlog = Tlog(str(tmp_path / "t.tlog"))
     link = _link(tlog=tlog, remote=rx.getsockname())
     ref = M.MAVLink(None, srcSystem=2, srcComponent=1)
@@ -198,9 +204,7 @@ def test_the_lockstep_reply_is_one_datagram_of_pymavlinks_packets_each_in_the_tl
 
 
 def test_a_signed_link_sends_the_reply_in_one_datagram_through_pymavlink():
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    rx.settimeout(2.0)
+    rx = _receiver()
     key = bytes(range(32))
     link = _link(signing_key=key, remote=rx.getsockname())
     try:
@@ -223,9 +227,7 @@ def test_a_signed_link_sends_the_reply_in_one_datagram_through_pymavlink():
 
 
 def test_the_agents_fast_setpoint_and_tick_are_pymavlinks_bytes():
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    rx.settimeout(2.0)
+    rx = _receiver()
     agent = OffboardLink(0, 1, autopilot=rx.getsockname()).open()
     ref = M.MAVLink(None, srcSystem=2, srcComponent=191)
     try:
