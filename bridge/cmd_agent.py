@@ -227,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
             cfg = BusConfig(swarm_id=args.swarm or s.swarm_id, mode="client", connect=(args.zenoh_router,), **security)
         else:
             cfg = BusConfig(swarm_id=args.swarm or s.swarm_id, listen=tuple(args.zenoh_listen),
-                            connect=tuple(args.zenoh_connect), lowlatency=args.lockstep, **security)
+                            connect=tuple(args.zenoh_connect), **security)
     except (OSError, ValueError) as exc:
         print(f"formation agent: {exc}", file=sys.stderr)
         return 2

@@ -98,12 +98,12 @@ class BusConfig:
         its tokens are dropped. A peer whose process ends is noticed at once (the socket closes).
     lowlatency : Zenoh's lowlatency unicast transport (QoS off, no batching, each message
         written straight to the link): less CPU per message (benchmarks/bench_zenoh_pingpong.py)
-        and lockstep about 5% faster. Off by default, and `formation agent` turns it on only for
-        a lockstep peer session: in real time, after one agent of a peer mesh was killed, a
-        delivery between two live agents stalled for about 95 ms (while their sessions retried
-        the dead peer), long enough to drop a neighbour from the sums: 2 runs in 3 of the
-        real-time kill-and-restart test, none in 3 with the default transport. In lockstep a
-        stall costs only wall time. Every end of a link must have it (routers included).
+        and lockstep `paper` about 5% faster. Off, and the swarm does not use it: every end of
+        a link must have it (a session without it, such as a user's monitor, cannot connect),
+        and in real time, after one agent of a peer mesh was killed, a delivery between two
+        live agents stalled for about 95 ms (while their sessions retried the dead peer), long
+        enough to drop a neighbour from the sums: 2 runs in 3 of the real-time kill-and-restart
+        test, none in 3 with the default transport.
     tls_root_ca : path of the CA certificate that signed the router's (``tls/...`` endpoints;
         bridge/certs.py makes one); None: no TLS.
     username, password : user/password authentication with the router (both or neither; read
