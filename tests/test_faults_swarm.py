@@ -160,7 +160,7 @@ def test_hostile_input_to_the_agents_is_counted_and_dropped_and_the_swarm_flies_
 
     out = tmp_path / "fuzz"
     proc = subprocess.Popen(FORMATION + ["run", "paper", "--lockstep", "--port-base", "0", "--no-gcs", "--out",
-                                         str(out), "--json", "--duration", "3"], stdout=subprocess.PIPE,
+                                         str(out), "--json", "--duration", "10"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
@@ -196,7 +196,12 @@ def test_hostile_input_to_the_agents_is_counted_and_dropped_and_the_swarm_flies_
             far[6:14] = struct.pack("<q", 2 ** 62)
             far[14:22] = struct.pack("<d", 600.0)  # a plausible time, a step far from it
             future = encode_estimate(EstimateMessage(1, 250_000, 1000.0, z, z, z, z, z, z, z))
-            time.sleep(1.0)  # the session joins the mesh
+            # Forge once this session is linked with agent 2 (a message of agent 2 came: its
+            # subscriptions are known here too), not after a fixed sleep: a fast run could end first.
+            genuine = session.declare_subscriber(estimate_key("paper", 2), zenoh.handlers.RingChannel(1))
+            while genuine.try_recv() is None:
+                assert time.monotonic() < deadline and proc.poll() is None, "the forger never joined the mesh"
+                time.sleep(0.01)
             for payload in (bytes(huge), bytes(nan), bytes(far), future, b"FMN\x01short"):
                 for _ in range(4):
                     session.put(key, payload)
