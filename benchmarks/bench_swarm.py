@@ -14,7 +14,8 @@ each, one lockstep run and one real-time run, every process real (Zenoh bus, MAV
   and per follower, in lockstep, over the middle of the run (start-up excluded) [us];
 - PSS: the swarm's peak proportional resident set (shared pages counted once) [MB], and
   the largest single process's RSS [MB];
-- settle: the lockstep run's formation settling time, worst follower and axis (1 cm) [s];
+- settle: the lockstep run's formation settling time of the positions, worst follower and
+  axis (1 cm) [s];
   "> D" if still outside the band at the end of the run.
 On this machine's 2 cores, real time with every process is CPU-bound beyond a few followers;
 the figures say how far.
@@ -114,7 +115,7 @@ def lockstep_figures(run: dict, out: Path, followers: int) -> dict:
     steps_a, steps_b = np.interp([a, b], slow["wall_s"], slow["step"])
     cpu_us = 1e6 * (cpu_b - cpu_a) / max(steps_b - steps_a, 1.0) / followers
     settle = run["summary"]["formation_settling_s"]
-    worst = max(max(v) if all(x is not None for x in v) else float("inf") for v in settle.values())
+    worst = max(max(v[:3]) if all(x is not None for x in v[:3]) else float("inf") for v in settle.values())  # positions
     return {"rate": rate, "cpu_us": cpu_us, "settle_s": worst, "pss_mb": run["pss_kb"] / 1024,
             "rss_mb": run["rss_kb"] / 1024}
 
@@ -153,8 +154,11 @@ def main() -> None:
         rt = {"late": float("nan"), "age_p50_ms": float("nan"), "age_p99_ms": float("nan")}
         if not args.no_realtime:
             rt_dir = tmp / f"{name}-realtime"
-            run_swarm(name, "realtime", args.realtime_duration, rate_hz, rt_dir)
-            rt = realtime_figures(rt_dir, nominal)
+            try:
+                run_swarm(name, "realtime", args.realtime_duration, rate_hz, rt_dir)
+                rt = realtime_figures(rt_dir, nominal)
+            except SystemExit as exc:  # an overloaded real-time swarm may not even get every agent stepping
+                print(f"  real time, {name}: the run failed: {str(exc).splitlines()[-1][:200]}", flush=True)
         settle = f"{lock['settle_s']:8.2f}" if np.isfinite(lock["settle_s"]) else f"{'> ' + format(args.lockstep_duration, 'g'):>8}"
         print(f"{n:9d} {name:9} {1 / nominal:4.0f} {lock['rate']:12.2f} {100 * rt['late']:6.1f}% "
               f"{rt['age_p50_ms']:7.1f}/{rt['age_p99_ms']:<7.1f} {lock['cpu_us']:15.0f} {lock['pss_mb']:7.0f} "

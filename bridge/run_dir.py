@@ -24,6 +24,7 @@ that two directories both hold or that none holds.
 from __future__ import annotations
 
 import json
+import logging
 import re
 from collections import Counter
 from pathlib import Path
@@ -31,9 +32,11 @@ from pathlib import Path
 import numpy as np
 
 from bridge.scenario_file import apply_overrides, load_scenario
-from bridge.series import read_series, read_truth
+from bridge.series import CSV_COLUMNS, EmptySeries, read_series, read_truth
 from sim.reference import RunRecord
 from sim.scenario import Scenario
+
+log = logging.getLogger(__name__)
 
 
 def scenario_of(run_dir: Path) -> tuple[Scenario, dict]:
@@ -125,6 +128,19 @@ def series_paths(run_dirs: list[Path], scenario: Scenario) -> dict[int, Path]:
     return where
 
 
+def _series_or_empty(path: Path) -> dict[str, np.ndarray]:
+    """A follower's series; one whose agent logged no step (it died engaging, say) becomes a
+    single row of NaN at t = 0, so that the rest of the swarm is still reported (the launcher
+    names the failure)."""
+    try:
+        return read_series(path)
+    except EmptySeries:
+        log.warning("%s: no step logged; that follower is reported as NaN", path)
+        out = {c: np.array([np.nan]) for c in CSV_COLUMNS}
+        out["t_s"], out["step"], out["stamp_ms"] = np.array([0.0]), np.array([0.0]), np.array([-1.0])
+        return out
+
+
 def load_record(run_dir: str | Path, *more_dirs: str | Path) -> RunRecord:
     dirs = [Path(run_dir), *map(Path, more_dirs)]
     s, meta = scenario_of(dirs[0])
@@ -135,7 +151,7 @@ def load_record(run_dir: str | Path, *more_dirs: str | Path) -> RunRecord:
                 raise ValueError(f"{d} is not part of the run in {dirs[0]}: {key} {other.get(key)!r} != {meta.get(key)!r}")
     paths = series_paths(dirs, s)
     labels = [f.label for f in s.followers]
-    series = {l: read_series(paths[l]) for l in labels}
+    series = {l: _series_or_empty(paths[l]) for l in labels}
     leader = read_series(paths[0]) if 0 in paths else None
     dt = 1.0 / s.outer_rate_hz
     # To the end of the longest series (real time steps at irregular instants); a series that ends
@@ -155,9 +171,10 @@ def load_record(run_dir: str | Path, *more_dirs: str | Path) -> RunRecord:
         """(truth, measured): each (rows, 9) p, v, att at the agent's rows."""
         measured = columns(sr, ["p_x", "p_y", "p_z", "v_x", "v_y", "v_z", "theta", "psi", "phi"])
         path = paths[label].parent / f"vehicle{label}_truth.csv"  # the vehicle's host's directory
-        if not path.exists():
+        try:
+            tr = read_truth(path)
+        except (FileNotFoundError, EmptySeries):  # no truth log, or its vehicle never stepped
             return measured, measured
-        tr = read_truth(path)
         cols = ["p_x", "p_y", "p_z", "v_x", "v_y", "v_z", "theta", "psi", "phi"]
         truth = np.stack([np.interp(sr["stamp_ms"], tr["stamp_ms"], tr[c]) for c in cols], axis=-1)
         return truth, measured

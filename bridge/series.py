@@ -134,6 +134,10 @@ class TruthWriter(_Rows):
         self._add("%d,%r," % (stamp_ms, t_s) + truth + "," + (truth if same else self._NINE % tuple(m)) + tail)
 
 
+class EmptySeries(ValueError):
+    """A series file with its header only: its process logged no step (it died before its first)."""
+
+
 def _read(path: Path, columns, optional=frozenset(), what: str = "series") -> dict[str, np.ndarray]:
     data = np.genfromtxt(path, delimiter=",", names=True, dtype=float, invalid_raise=False)
     data = np.atleast_1d(data)
@@ -142,7 +146,7 @@ def _read(path: Path, columns, optional=frozenset(), what: str = "series") -> di
     if missing:
         raise ValueError(f"{path}: not {what} (missing columns {missing})")
     if data.size == 0 or data.shape == ():
-        raise ValueError(f"{path}: no row (the {what.split()[-1]} logged no step)")
+        raise EmptySeries(f"{path}: no row (the {what.split()[-1]} logged no step)")
     return {c: data[c] for c in columns if c in names}
 
 
