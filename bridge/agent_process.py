@@ -187,6 +187,7 @@ class Agent:
         self.opt = options
         self.core = build_core(scenario, label)
         self.gate: StepGate | None = None  # lockstep: a hold before steps (None: none)
+        self._own_offset_m = scenario.offsets()[label]  # this vehicle's formation offset d_i0 (ENU, m)
         self.dt = 1.0 / scenario.outer_rate_hz
         self.n_steps = int(round(options.duration_s / self.dt))
         self.neighbours = list(getattr(self.core, "neighbour_labels", ()))
@@ -249,7 +250,7 @@ class Agent:
             return {}
         n0 = len(self.trust.changes)
         own = self._last_published
-        own_error = formation_error_m(own, self.s.offsets()[self.label], t) if own is not None else 0.0
+        own_error = formation_error_m(own, self._own_offset_m, t) if own is not None else 0.0
         inbox = self.trust.inbox(t, newest, self.feed.gone, own_error)
         for c in self.trust.changes[n0:]:
             log.warning("agent %d: t=%.3f s: neighbour %d %s (%s)", self.label, c.t_s, c.neighbour,
