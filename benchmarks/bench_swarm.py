@@ -12,6 +12,7 @@ each, one lockstep run and one real-time run, every process real (Zenoh bus, MAV
 - age p50/p99: the age of the neighbour estimates when they are used, in real time [ms];
 - CPU/veh-step: CPU of every child process (agents, autopilots, the leader) per outer step
   and per follower, in lockstep, over the middle of the run (start-up excluded) [us];
+- agent+AP: the same without the leader's agent: a follower's agent plus its autopilot [us];
 - PSS: the swarm's peak proportional resident set (shared pages counted once) [MB], and
   the largest single process's RSS [MB];
 - settle: the lockstep run's formation settling time of the positions, worst follower and
@@ -43,15 +44,16 @@ def timings(run_dir: Path) -> list[np.ndarray]:
     return out
 
 
-def _children(out: Path) -> list[int]:
-    pids = []
+def _children(out: Path) -> dict[int, bool]:
+    """The run's agent and autopilot processes: pid -> whether it is the leader's agent (label 0)."""
+    pids = {}
     for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
         try:
             argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
         if b"bridge.cli" in argv and (b"agent" in argv or b"autopilot" in argv) and str(out).encode() in b" ".join(argv):
-            pids.append(pid)
+            pids[pid] = b"agent" in argv and argv[argv.index(b"--vehicle") + 1] == b"0"
     return pids
 
 
@@ -82,14 +84,17 @@ def run_swarm(scenario: str, mode: str, duration_s: float, outer_hz: float | Non
         cmd += ["--outer-rate", str(outer_hz)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     cpu_last: dict[int, float] = {}
+    leader: set[int] = set()
     samples, pss_peak, rss_peak, last_mem = [], 0, 0, 0.0
     while proc.poll() is None:
         pids = _children(out)
+        leader.update(pid for pid, is_leader in pids.items() if is_leader)
         for pid in pids:
             c = _cpu_s(pid)
             if c is not None:
                 cpu_last[pid] = c
-        samples.append((time.monotonic(), sum(cpu_last.values())))
+        samples.append((time.monotonic(), sum(cpu_last.values()),
+                        sum(c for pid, c in cpu_last.items() if pid not in leader)))
         if time.monotonic() - last_mem > 2.0 and pids:
             mem = [_memory_kb(pid) for pid in pids]
             pss_peak = max(pss_peak, sum(m[0] for m in mem))
@@ -112,11 +117,13 @@ def lockstep_figures(run: dict, out: Path, followers: int) -> dict:
     a, b = w0 + 0.2 * (w1 - w0), w0 + 0.9 * (w1 - w0)
     s = run["samples"]
     cpu_a, cpu_b = np.interp([a, b], s[:, 0], s[:, 1])
+    veh_a, veh_b = np.interp([a, b], s[:, 0], s[:, 2])
     steps_a, steps_b = np.interp([a, b], slow["wall_s"], slow["step"])
     cpu_us = 1e6 * (cpu_b - cpu_a) / max(steps_b - steps_a, 1.0) / followers
+    vehicle_us = 1e6 * (veh_b - veh_a) / max(steps_b - steps_a, 1.0) / followers
     settle = run["summary"]["formation_settling_s"]
     worst = max(max(v[:3]) if all(x is not None for x in v[:3]) else float("inf") for v in settle.values())  # positions
-    return {"rate": rate, "cpu_us": cpu_us, "settle_s": worst, "pss_mb": run["pss_kb"] / 1024,
+    return {"rate": rate, "cpu_us": cpu_us, "vehicle_us": vehicle_us, "settle_s": worst, "pss_mb": run["pss_kb"] / 1024,
             "rss_mb": run["rss_kb"] / 1024}
 
 
@@ -144,7 +151,7 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_swarm_"))
     print(f"{os.cpu_count()} cores; run directories under {tmp}")
     print(f"{'followers':>9} {'scenario':9} {'Hz':>4} {'lockstep xRT':>12} {'late':>7} {'age p50/p99 ms':>15} "
-          f"{'CPU/veh-step us':>15} {'PSS MB':>7} {'max RSS MB':>10} {'settle s':>8}", flush=True)
+          f"{'CPU/veh-step us':>15} {'agent+AP us':>11} {'PSS MB':>7} {'max RSS MB':>10} {'settle s':>8}", flush=True)
     for n in (int(x) for x in args.sizes.split(",")):
         name = "paper" if n == 3 else f"swarm{n}"
         rate_hz = None if n == 3 else args.outer_rate
@@ -161,7 +168,7 @@ def main() -> None:
                 print(f"  real time, {name}: the run failed: {str(exc).splitlines()[-1][:200]}", flush=True)
         settle = f"{lock['settle_s']:8.2f}" if np.isfinite(lock["settle_s"]) else f"{'> ' + format(args.lockstep_duration, 'g'):>8}"
         print(f"{n:9d} {name:9} {1 / nominal:4.0f} {lock['rate']:12.2f} {100 * rt['late']:6.1f}% "
-              f"{rt['age_p50_ms']:7.1f}/{rt['age_p99_ms']:<7.1f} {lock['cpu_us']:15.0f} {lock['pss_mb']:7.0f} "
+              f"{rt['age_p50_ms']:7.1f}/{rt['age_p99_ms']:<7.1f} {lock['cpu_us']:15.0f} {lock['vehicle_us']:11.0f} {lock['pss_mb']:7.0f} "
               f"{lock['rss_mb']:10.0f} {settle}", flush=True)
 
 
