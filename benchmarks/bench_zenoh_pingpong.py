@@ -45,7 +45,7 @@ def zenoh_side(role: str, mode: str, port_me: int, port_other: int, n: int) -> N
     cfg.insert_json5("scouting/delay", "0")
     lowlatency = mode.endswith("+lowlatency")
     mode = mode.removesuffix("+lowlatency")
-    if lowlatency:  # as the swarm's peer sessions (bridge/zenoh_bus.py BusConfig.lowlatency)
+    if lowlatency:  # measured, not used by the swarm (bridge/zenoh_bus.py says why)
         cfg.insert_json5("transport/unicast/lowlatency", "true")
         cfg.insert_json5("transport/unicast/qos/enabled", "false")
     session = zenoh.open(cfg)

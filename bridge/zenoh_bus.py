@@ -28,14 +28,19 @@ Each neighbour's samples wait in a Zenoh ring channel of its own, and the thread
 them (the agent's stepping thread: ``step_inbox``, ``latest``, ...) takes them out and handles
 them itself. No Python callback runs on Zenoh's receive threads and no sample is handed from
 thread to thread: measured with benchmarks/bench_zenoh_pingpong.py, a channel read by the
-thread that waits costs several times less CPU than a callback that wakes it. It is also what
-makes Zenoh's lowlatency transport usable (``BusConfig.lowlatency``): there, a Python
-callback on the receive thread can deadlock against a ``put`` of the same process (seen: a
-ping-pong hung). A thread that waits blocks in the channel of the first neighbour it still
-needs; a helper thread ("waker") ends such a wait every ``WAKE_PERIOD_S``, or at once when a
-liveliness token comes or goes, by putting a token known only to this bus on that neighbour's
-key, delivered to this session only (``Locality.SESSION_LOCAL``: it never leaves the process).
-Liveliness changes are read from their own channel by a thread of their own (they are rare).
+thread that waits cost 168 us of CPU per round trip where a callback that wakes it cost 263 us.
+A thread that waits blocks in the channel of the first neighbour it still needs; a helper
+thread ("waker") ends such a wait every ``WAKE_PERIOD_S``, or at once when a liveliness token
+comes or goes, by putting a token known only to this bus on that neighbour's key, delivered to
+this session only (``Locality.SESSION_LOCAL``: it never leaves the process). Liveliness
+changes are read from their own channel by a thread of their own (they are rare).
+
+Zenoh's lowlatency transport (measured in the same benchmark) is not used, for about 5% of
+lockstep speed: a Python callback on its receive thread can deadlock against a ``put`` of the
+same process (seen: a ping-pong hung); a session without it cannot connect to one with it (a
+user's monitor); and in real time, after one agent of a peer mesh was killed, a delivery
+between two live agents stalled for about 95 ms with it (2 runs in 3 of the real-time
+kill-and-restart test, none in 3 without).
 """
 from __future__ import annotations
 
@@ -61,7 +66,7 @@ from sim.network import NetworkModel, StepInbox
 log = logging.getLogger(__name__)
 
 # Reasons a received payload is dropped (keys of EstimateBus.dropped).
-DROP_REASONS = PAYLOAD_REASONS + ("foreign_key", "not_neighbour", "time", "future", "stale", "delete",
+DROP_REASONS = PAYLOAD_REASONS + ("foreign_key", "time", "future", "stale", "delete",
                                   "callback_error")
 
 # ---------------------------------------------------------------------------------------------
@@ -96,14 +101,6 @@ class BusConfig:
         yet [ms], so the mesh completes soon after the last process starts.
     lease_ms : transport lease [ms]: how long a silent (hung, unplugged) peer is kept before
         its tokens are dropped. A peer whose process ends is noticed at once (the socket closes).
-    lowlatency : Zenoh's lowlatency unicast transport (QoS off, no batching, each message
-        written straight to the link): less CPU per message (benchmarks/bench_zenoh_pingpong.py)
-        and lockstep `paper` about 5% faster. Off, and the swarm does not use it: every end of
-        a link must have it (a session without it, such as a user's monitor, cannot connect),
-        and in real time, after one agent of a peer mesh was killed, a delivery between two
-        live agents stalled for about 95 ms (while their sessions retried the dead peer), long
-        enough to drop a neighbour from the sums: 2 runs in 3 of the real-time kill-and-restart
-        test, none in 3 with the default transport.
     tls_root_ca : path of the CA certificate that signed the router's (``tls/...`` endpoints;
         bridge/certs.py makes one); None: no TLS.
     username, password : user/password authentication with the router (both or neither; read
@@ -119,7 +116,6 @@ class BusConfig:
     connect_retry_init_ms: int = 100
     connect_retry_max_ms: int = 1000
     lease_ms: int = 10000
-    lowlatency: bool = False
     tls_root_ca: str | None = None
     username: str | None = None
     password: str | None = field(default=None, repr=False)
@@ -164,9 +160,6 @@ class BusConfig:
         # Peer mode otherwise waits scouting/delay (500 ms) in open() for connections to form.
         cfg.insert_json5("scouting/delay", "0")
         cfg.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
-        if self.lowlatency:
-            cfg.insert_json5("transport/unicast/lowlatency", "true")
-            cfg.insert_json5("transport/unicast/qos/enabled", "false")  # lowlatency requires it off
         if self.tls_root_ca is not None:
             cfg.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(self.tls_root_ca)))
         if self.username is not None:
@@ -488,12 +481,11 @@ class EstimateBus:
             if key != self._keys.get(label):  # each subscriber is on one exact key (no wildcard)
                 self._drop("foreign_key", f"key {key!r} on the subscriber of {label}")
                 return
-            key_label = label
             data = sample.payload.to_bytes()
             if data == self._wake_token:
                 return  # a wake-up of a blocked wait, not a message (_wake_blocked)
             try:
-                msg = decode_estimate(data, expected_label=key_label)
+                msg = decode_estimate(data, expected_label=label)
             except PayloadError as exc:
                 self._drop(exc.reason, f"{key}: {exc}")
                 return
@@ -509,27 +501,27 @@ class EstimateBus:
                 with self._cond:
                     if self._clock_offset_s is None or offset < self._clock_offset_s:
                         self._clock_offset_s = offset
-            channel = self._channels.get(key_label)
+            channel = self._channels.get(label)
             if channel is None:
-                self._accept(key_label, msg)
+                self._accept(label, msg)
                 return
             fate = channel.fate(msg.step)
-            if fate.lost or self.network.cut(key_label, self.label, msg.t_s):
+            if fate.lost or self.network.cut(label, self.label, msg.t_s):
                 with self._cond:
-                    self._emulated_lost[key_label] += 1
+                    self._emulated_lost[label] += 1
                 return
             delay = fate.delay_s + (max(channel.spec.delay_ms * 1e-3, self.dt_s or 0.0) if fate.held_back else 0.0)
             copies = 2 if fate.duplicated else 1
             if delay <= 0.0:
                 for _ in range(copies):
-                    self._accept(key_label, msg)
+                    self._accept(label, msg)
                 return
             with self._cond:
                 for _ in range(copies):
                     self._delayed_seq += 1
-                    heapq.heappush(self._delayed, (time.monotonic() + delay, self._delayed_seq, key_label, msg))
+                    heapq.heappush(self._delayed, (time.monotonic() + delay, self._delayed_seq, label, msg))
                 self._cond.notify_all()
-        except Exception:  # never raise into Zenoh
+        except Exception:  # a sample that breaks its handling is counted, never raised into the waiting thread
             log.exception("agent %d: error handling a sample", self.label)
             with self._cond:
                 self._dropped["callback_error"] += 1
