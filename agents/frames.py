@@ -176,11 +176,8 @@ def nearest_euler_xyz(att_rad, reference_att_rad) -> tuple[float, float, float]:
     """``nearest_euler`` as a tuple of floats (on every setpoint of the autopilot)."""
     r0, r1, r2 = _floats3(reference_att_rad)
     th, ps, ph = _floats3(att_rad)
-    # wrap_pi(x) = (x + pi) % tau - pi written out (six calls on every setpoint): the same operations.
-    pi, tau = math.pi, 2.0 * math.pi
-    a = (r0 + ((th - r0 + pi) % tau - pi), r1 + ((ps - r1 + pi) % tau - pi), r2 + ((ph - r2 + pi) % tau - pi))
-    b = (r0 + ((pi - th - r0 + pi) % tau - pi), r1 + ((ps + pi - r1 + pi) % tau - pi),
-         r2 + ((ph + pi - r2 + pi) % tau - pi))
+    a = (r0 + wrap_pi(th - r0), r1 + wrap_pi(ps - r1), r2 + wrap_pi(ph - r2))
+    b = (r0 + wrap_pi(math.pi - th - r0), r1 + wrap_pi(ps + math.pi - r1), r2 + wrap_pi(ph + math.pi - r2))
     da = (a[0] - r0) ** 2 + (a[1] - r1) ** 2 + (a[2] - r2) ** 2
     db = (b[0] - r0) ** 2 + (b[1] - r1) ** 2 + (b[2] - r2) ** 2
     return a if da <= db else b
@@ -204,6 +201,18 @@ def vector_ned_from_enu(v_enu) -> np.ndarray:
 
 def vector_enu_from_ned(v_ned) -> np.ndarray:
     return _swap_xy_negate_z(v_ned)
+
+
+def ned_from_enu_xyz(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``vector_ned_from_enu`` (and ``vector_enu_from_ned``: its own inverse) on three floats,
+    as a tuple: (y, x, -z), where "+ 0.0" and "0.0 -" give a zero component the signed zero the
+    matrix product gives for the finite values of telemetry (the hot MAVLink path, both ends)."""
+    return y + 0.0, x + 0.0, 0.0 - z
+
+
+def frd_from_flu_xyz(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``rates_frd_from_flu`` on three floats, as a tuple: (x, -y, -z), zeros as ned_from_enu_xyz."""
+    return x + 0.0, 0.0 - y, 0.0 - z
 
 
 def _swap_xy_negate_z(v) -> np.ndarray:

@@ -28,16 +28,8 @@ class TrustChange:
 
 def formation_error_m(msg, offset_m, t_s: float) -> float:
     """|e| of (22) a message says its sender steers by, brought to t_s: |xhat - x + d_i0|."""
-    # On every step of every agent (its own error, for re-admissions): the arithmetic of
-    # ``EstimateMessage.predicted_xyz`` for the two vectors used, written out.
-    dt = t_s - msg.t_s
-    h = 0.5 * dt * dt
-    f = msg.flat  # p_est f[0:3], its rate f[3:6]; p f[12:15], v f[15:18], a f[18:21] (FIELDS_3)
-    o0, o1, o2 = offset_m[0], offset_m[1], offset_m[2]
-    e0 = (f[0] + dt * f[3]) - (f[12] + dt * f[15] + h * f[18]) + o0
-    e1 = (f[1] + dt * f[4]) - (f[13] + dt * f[16] + h * f[19]) + o1
-    e2 = (f[2] + dt * f[5]) - (f[14] + dt * f[17] + h * f[20]) + o2
-    return math.sqrt(sum((e0 ** 2, e1 ** 2, e2 ** 2)))
+    p_est, _, p, _ = msg.predicted_xyz(t_s)
+    return math.sqrt(sum((p_est[a] - p[a] + offset_m[a]) ** 2 for a in range(3)))
 
 
 class NeighbourTrust:

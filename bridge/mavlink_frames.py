@@ -66,6 +66,16 @@ def frame(msg_id: int, payload: bytes, seq: int, sys_id: int, comp_id: int) -> b
     return body + crc16(body[1:] + _CRC_EXTRA[msg_id]).to_bytes(2, "little")
 
 
+def next_frame(mav, msg_id: int, payload: bytes) -> bytes:
+    """The unsigned packet pymavlink's encoder ``mav`` would send next for this payload, with
+    the encoder's sequence number and counters moved on as its ``send`` moves them."""
+    buf = frame(msg_id, payload, mav.seq, mav.srcSystem, mav.srcComponent)
+    mav.seq = (mav.seq + 1) & 0xFF
+    mav.total_packets_sent += 1
+    mav.total_bytes_sent += len(buf)
+    return buf
+
+
 def local_position_ned_payload(time_boot_ms: int, x: float, y: float, z: float, vx: float, vy: float,
                                vz: float) -> bytes:
     return LOCAL_POSITION_NED.pack(time_boot_ms, x, y, z, vx, vy, vz)

@@ -30,7 +30,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.mavlink_frames import frame, parse_datagram
+from bridge.mavlink_frames import next_frame, parse_datagram
 from bridge.mavlink_signing import (SIGNING_EPOCH_UNIX_S, UNSIGNED, SignatureCheck,  # noqa: F401 - re-exported
                                     load_signing_key, signing_timestamp_now)
 
@@ -203,16 +203,7 @@ class Link:
         """Messages of bridge/mavlink_frames.py's FAST_IDS given as (msg_id, full payload), in one
         datagram, packed as pymavlink would (the encoder's sequence numbers go on). Unsigned
         links only (``fast_encode``): why it exists is the lockstep reply's CPU."""
-        mav, bufs = self.mav, []
-        seq, sys_id, comp_id = mav.seq, mav.srcSystem, mav.srcComponent
-        for msg_id, payload in items:
-            buf = frame(msg_id, payload, seq, sys_id, comp_id)
-            bufs.append(buf)
-            seq = (seq + 1) & 0xFF
-            mav.total_bytes_sent += len(buf)
-        mav.seq = seq
-        mav.total_packets_sent += len(bufs)
-        self.send_packets(bufs)
+        self.send_packets([next_frame(self.mav, msg_id, payload) for msg_id, payload in items])
 
     def parse(self, data: bytes) -> list:
         """All messages of one datagram; the parser is reset so datagrams never mix.

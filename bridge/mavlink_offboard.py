@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.frames import euler_from_quaternion_ned_frd, quaternion_ned_frd_from_euler
-from bridge.mavlink_frames import command_long_payload, frame, parse_datagram, set_attitude_target_payload
+from agents.frames import euler_from_quaternion_ned_frd, ned_from_enu_xyz, quaternion_ned_frd_from_euler
+from bridge.mavlink_frames import command_long_payload, next_frame, parse_datagram, set_attitude_target_payload
 from bridge.mavlink_link import LOCKSTEP_TICK
 from bridge.mavlink_signing import SignatureCheck, signing_timestamp_now
 
@@ -189,12 +189,7 @@ class OffboardLink:
         """An unsigned packet of bridge/mavlink_frames.py's FAST_IDS, as the encoder would send
         it (its sequence numbers go on), without building pymavlink's message objects: the
         setpoint of every lockstep step."""
-        mav = self.mav
-        buf = frame(msg_id, payload, mav.seq, mav.srcSystem, mav.srcComponent)
-        mav.seq = (mav.seq + 1) & 0xFF
-        mav.total_packets_sent += 1
-        mav.total_bytes_sent += len(buf)
-        self._send_bytes(buf)
+        self._send_bytes(next_frame(self.mav, msg_id, payload))
 
     def _parse(self, data: bytes) -> list:
         fast = parse_datagram(data)  # a datagram of unsigned, well-formed hot messages; else pymavlink's parser
@@ -280,11 +275,8 @@ class OffboardLink:
             if why is not None:
                 self._reject(why, f"telemetry stamped {msg.time_boot_ms} ms")
                 return
-            # (E, N, U) = (y, x, -z) as agents/frames.py's vector_enu_from_ned, on floats: the
-            # matrix product costs more than the rest of the step's telemetry ("+ 0.0" and
-            # "0.0 -" give the signed zeros the product gives)
-            p = (pos.y + 0.0, pos.x + 0.0, 0.0 - pos.z)
-            v = (pos.vy + 0.0, pos.vx + 0.0, 0.0 - pos.vz)
+            p = ned_from_enu_xyz(pos.x, pos.y, pos.z)  # ENU from NED: the same swap, on floats
+            v = ned_from_enu_xyz(pos.vx, pos.vy, pos.vz)
             att = euler_from_quaternion_ned_frd((msg.q1, msg.q2, msg.q3, msg.q4))
             self.telemetry = Telemetry(msg.time_boot_ms, p, v, tuple(att.tolist()))
         elif t == "STATUSTEXT":

@@ -17,8 +17,8 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.frames import (euler_ned_from_paper, geodetic_from_enu, quaternion_ned_frd_from_euler,
-                           rates_frd_from_flu, vector_ned_from_enu)
+from agents.frames import (euler_ned_from_paper, frd_from_flu_xyz, geodetic_from_enu, ned_from_enu_xyz,
+                           quaternion_ned_frd_from_euler, rates_frd_from_flu, vector_ned_from_enu)
 from sim.autopilot import Autopilot, Mode
 from sim.scenario import GeodeticOrigin
 
@@ -149,18 +149,14 @@ class TelemetryBuilder:
 
     # The lockstep reply's two messages, as field tuples (pymavlink's *_encode order, without
     # ATTITUDE_QUATERNION's repr_offset_q): built once per step, packed by the link (fast frames,
-    # or pymavlink on a signed link). The 3-vector frame changes are done on floats here, not
-    # with agents/frames.py's numpy matrices (same convention: (N, E, D) = (y, x, -z), FRD =
-    # (x, -y, -z) of FLU), which cost more than the rest of the message: the "+ 0.0" and
-    # "0.0 -" give the signed zeros the matrix product gives.
+    # or pymavlink on a signed link). The 3-vector frame changes are agents/frames.py's float
+    # forms: the numpy matrices cost more than the rest of the message.
     def local_position_ned_fields(self, s=None) -> tuple:
         """(time_boot_ms, x, y, z, vx, vy, vz) of the measured state ``s`` (default: the current)."""
         core = self.core
         if s is None:
             s = core.measured_state
-        p, v = s.p_enu_m, s.v_enu_mps
-        return (core.time_boot_ms, float(p[1]) + 0.0, float(p[0]) + 0.0, 0.0 - float(p[2]),
-                float(v[1]) + 0.0, float(v[0]) + 0.0, 0.0 - float(v[2]))
+        return (core.time_boot_ms, *ned_from_enu_xyz(*s.p_enu_m.tolist()), *ned_from_enu_xyz(*s.v_enu_mps.tolist()))
 
     def attitude_quaternion_fields(self, s=None) -> tuple:
         """(time_boot_ms, q1, q2, q3, q4, rollspeed, pitchspeed, yawspeed) of the measured
@@ -169,9 +165,7 @@ class TelemetryBuilder:
         if s is None:
             s = core.measured_state
         q = quaternion_ned_frd_from_euler(s.att_rad)
-        w = core.body_rates_flu_radps()
-        return (core.time_boot_ms, float(q[0]), float(q[1]), float(q[2]), float(q[3]),
-                float(w[0]) + 0.0, 0.0 - float(w[1]), 0.0 - float(w[2]))
+        return (core.time_boot_ms, *q.tolist(), *frd_from_flu_xyz(*map(float, core.body_rates_flu_radps())))
 
     def attitude_quaternion(self, link):
         return link.mav.attitude_quaternion_encode(*self.attitude_quaternion_fields(), [0.0, 0.0, 0.0, 0.0])

@@ -39,9 +39,9 @@ TRUTH_COLUMNS = (["stamp_ms", "t_s"] + [f"p_{c}" for c in "xyz"] + [f"v_{c}" for
 _G17 = "%.17g"
 
 
-def _floats(a) -> tuple | list:
+def _floats(a) -> list:
     """A vector's values as Python floats (an array's by tolist, cheaper than float() on each)."""
-    return a.tolist() if type(a) is np.ndarray and a.dtype == np.float64 else tuple(map(float, a))
+    return a.tolist() if type(a) is np.ndarray and a.dtype == np.float64 else list(map(float, a))
 
 
 class _Rows:
@@ -122,8 +122,7 @@ class TruthWriter(_Rows):
         if self._f is None or stamp_ms == self._last_stamp:
             return
         self._last_stamp = stamp_ms
-        x = truth_x[:9]
-        x = x.tolist() if type(x) is np.ndarray and x.dtype == np.float64 else [float(c) for c in x]
+        x = _floats(truth_x[:9])
         m = measured.p_enu_m.tolist() + measured.v_enu_mps.tolist() + measured.att_rad.tolist()
         tail = self._TAIL % (float(produced_thrust_n), *map(float, wind_enu_mps))
         truth = self._NINE % tuple(x)
