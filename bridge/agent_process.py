@@ -491,6 +491,8 @@ class Agent:
                 tel = self.link.wait_telemetry(None, self.opt.link_timeout_s)
             except LinkError as exc:
                 raise AgentError(str(exc)) from None
+        if self.link is not None:
+            self.link.stop_unread_streams()
         joining = now() > 1.0  # started (again) while the swarm flies: no engagement sequence
         if not joining:
             self._engage_realtime(now, tel)

@@ -78,7 +78,7 @@ from bridge.mavlink_frames import attitude_quaternion_payload, local_position_ne
 from bridge.mavlink_link import (LOCKSTEP_TICK, PEER_FIRST_SIGNED, PEER_FIXED, PEER_LATEST, PEER_LATEST_SIGNED, Link, Tlog,
                                  open_udp)
 from bridge.mavlink_services import GcsServices
-from bridge.mavlink_telemetry import GCS_RATES_HZ, OFFBOARD_RATES_HZ, TelemetryBuilder, TelemetrySchedule
+from bridge.mavlink_telemetry import GCS_RATES_HZ, OFFBOARD_RATES_HZ, STATE_IDS, TelemetryBuilder, TelemetrySchedule
 from bridge.ports import HOST, PortPlan
 from bridge.series import TruthWriter
 from sim.autopilot import Autopilot, Mode
@@ -405,6 +405,7 @@ class AutopilotNode:
             link = self.offboard_link
             if core.mode is Mode.OFFBOARD and core.armed and link is not None and link.remote is not None:
                 self.send_state(link)
+                link.schedule.served(STATE_IDS, self._clock())
         if due_steps > first:
             done = self._clock()
             # period j (steps j*n_out .. j*n_out+n_out-1) is due at t0 + (j+1) period

@@ -40,6 +40,23 @@ PEER_FIXED, PEER_FIRST_SIGNED, PEER_LATEST_SIGNED, PEER_LATEST = "fixed", "first
 # time_boot_ms the autopilot is at), answered as a setpoint is (bridge/autopilot_node.py).
 LOCKSTEP_TICK = mavlink.MAV_CMD_USER_1
 
+# The messages an autopilot streams (bridge/mavlink_telemetry.py sets their rates).
+TELEMETRY_IDS = {
+    "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    "LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    "GLOBAL_POSITION_INT": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "GPS_RAW_INT": mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+    "SYS_STATUS": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    "EXTENDED_SYS_STATE": mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    "HOME_POSITION": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+    "SYSTEM_TIME": mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+    "ATTITUDE_TARGET": mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+}
+# The state as one datagram carries it (the lockstep reply, the real-time push in OFFBOARD):
+# all an offboard program needs of the streams.
+STATE_IDS = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+
 
 _TLOG_STAMP = struct.Struct(">Q")
 

@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from agents.frames import euler_from_quaternion_ned_frd, ned_from_enu_xyz, quaternion_ned_frd_from_euler
 from bridge.mavlink_frames import command_long_payload, next_frame, parse_datagram, set_attitude_target_payload
-from bridge.mavlink_link import LOCKSTEP_TICK
+from bridge.mavlink_link import LOCKSTEP_TICK, STATE_IDS, TELEMETRY_IDS
 from bridge.mavlink_signing import SignatureCheck, signing_timestamp_now
 
 log = logging.getLogger("formation.link")
@@ -400,6 +400,18 @@ class OffboardLink:
         waiting: the stamp-paired telemetry of lockstep, where nothing streams."""
         for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
             self.mav.command_long_send(self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
+
+    def stop_unread_streams(self) -> None:
+        """Real time: ask the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL, interval -1) to stop
+        streaming on this link what this program never reads: everything but the state
+        (STATE_IDS) and the heartbeat, as an offboard program sets the rates of what it
+        subscribes to. Each stopped stream spares both ends an encode, a datagram and a parse
+        (about 45 a second at PX4's onboard rates); a ground station's link is not touched.
+        Not waited for: a lost command only leaves a stream on."""
+        for msg_id in TELEMETRY_IDS.values():
+            if msg_id not in STATE_IDS:
+                self.mav.command_long_send(self.sysid, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, -1,
+                                           0, 0, 0, 0, 0)
 
     def set_offboard(self) -> None:
         self.command(mavlink.MAV_CMD_DO_SET_MODE, (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_OFFBOARD, 0))

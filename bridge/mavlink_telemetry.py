@@ -19,24 +19,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from agents.frames import (euler_ned_from_paper, frd_from_flu_xyz, geodetic_from_enu, ned_from_enu_xyz,
                            quaternion_ned_frd_from_euler, rates_frd_from_flu, vector_ned_from_enu)
+from bridge.mavlink_link import STATE_IDS, TELEMETRY_IDS  # noqa: F401 - re-exported
 from sim.autopilot import Autopilot, Mode
 from sim.scenario import GeodeticOrigin
 
 PX4_VERSION = (1, 15, 0)  # the PX4 release whose MAVLink behaviour this mimics
 
-# The streamed messages, and their default rates (Hz) on the offboard and the GCS link.
-TELEMETRY_IDS = {
-    "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
-    "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-    "LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    "GLOBAL_POSITION_INT": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    "GPS_RAW_INT": mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
-    "SYS_STATUS": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
-    "EXTENDED_SYS_STATE": mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    "HOME_POSITION": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
-    "SYSTEM_TIME": mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
-    "ATTITUDE_TARGET": mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
-}
+# The streamed messages' default rates (Hz) on the offboard and the GCS link (the ids:
+# bridge/mavlink_link.py's TELEMETRY_IDS).
 OFFBOARD_RATES_HZ = {"ATTITUDE": 20.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 50.0,
                      "GLOBAL_POSITION_INT": 10.0, "GPS_RAW_INT": 5.0, "SYS_STATUS": 2.0,
                      "EXTENDED_SYS_STATE": 2.0, "HOME_POSITION": 0.5, "SYSTEM_TIME": 1.0,
@@ -93,6 +83,15 @@ class TelemetrySchedule:
             self.intervals_s[msg_id] = max(interval_us * 1e-6, 1e-3)
         self.next_due_s.pop(msg_id, None)
         return True
+
+    def served(self, msg_ids, now: float) -> None:
+        """The messages ``msg_ids`` went out at ``now`` outside the schedule (the real-time push
+        of each outer period's state to the offboard program): each streamed one is next due an
+        interval later, so that the stream does not send the same state again."""
+        for msg_id in msg_ids:
+            interval = self.intervals_s.get(msg_id)
+            if interval is not None:
+                self.next_due_s[msg_id] = now + interval
 
     def take_due(self, now: float, commanded_only: bool = False) -> tuple[list[int], float]:
         """The ids of the messages due at ``now`` (each rescheduled) and the earliest time

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from collections import Counter
 import os
 import struct
 import subprocess
@@ -447,3 +448,54 @@ def test_formation_cli_has_the_autopilot_subcommand():
     for flag in ("--scenario", "--vehicle", "--port-base", "--gcs", "--realtime", "--lockstep", "--signing-key",
                  "--log-dir"):
         assert flag in out.stdout
+
+
+def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_once(autopilot):
+    """The agent's end (bridge/mavlink_offboard.py) against the real autopilot process in real
+    time: after stop_unread_streams only the heartbeat, the state (LOCAL_POSITION_NED +
+    ATTITUDE_QUATERNION) and the commands' acks arrive; and in OFFBOARD the push of each outer
+    period serves the state's streams, so no state is sent twice (a push and a stream copy)."""
+    from bridge.mavlink_offboard import OffboardLink
+
+    ap = autopilot()
+    link = OffboardLink(int(ap.ports["offboard_port"]), ap.sysid - 1).open()
+    try:
+        link.wait_heartbeat(5.0)
+        link.stop_unread_streams()
+        seen = Counter()
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            msg = link.poll(0.05)
+            if msg is not None:
+                seen[msg.get_type()] += 1
+        assert seen["COMMAND_ACK"] == 8 and seen["LOCAL_POSITION_NED"] > 0, seen
+        late = Counter()
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            msg = link.poll(0.05)
+            if msg is not None:
+                late[msg.get_type()] += 1
+        assert set(late) <= {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"}, late
+        assert 40 <= late["LOCAL_POSITION_NED"] <= 60, late  # its 50 Hz stream, disarmed in HOLD
+        tel = link.telemetry
+        hover = 1.0 / 2.5
+        link.keepalive = lambda: link.send_attitude_target(0, (0.0, tel.att_rad[1], 0.0), hover)
+        deadline = time.monotonic() + 1.2  # PX4 wants a second of setpoints before OFFBOARD
+        while time.monotonic() < deadline:
+            link.keepalive()
+            time.sleep(0.02)
+            link.drain()
+        link.set_offboard()
+        link.arm()
+        stamps = []
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:
+            link.keepalive()
+            msg = link.poll(0.004)
+            if msg is not None and msg.get_type() == "LOCAL_POSITION_NED":
+                stamps.append(msg.time_boot_ms)
+        link.keepalive = None
+    finally:
+        link.close()
+    assert len(stamps) > 0.5 * 250 * 0.8, len(stamps)  # a push each 4 ms outer period
+    assert len(stamps) == len(set(stamps)), sorted(stamps)  # and no stream copy of a pushed state
