@@ -509,6 +509,7 @@ class Agent:
         last_new_wall = time.monotonic()
         next_t = max(now(), 0.0)
         first = True
+        out = None  # the last step's output (its setpoint is sent again while no new state comes)
         last_loop_wall = time.monotonic()
         while True:
             if self.link is None:
@@ -525,14 +526,25 @@ class Agent:
                 tel = self.link.telemetry
                 if tel.time_boot_ms != last_stamp:
                     last_stamp, last_new_wall = tel.time_boot_ms, time.monotonic()
+                elif out is not None:
+                    # No new state within two periods (a late push): nothing new to compute. Keep
+                    # the setpoint stream going and wait again. A step on the old state took the
+                    # next step index, so the steps after it ran one index ahead of their state
+                    # time, and every receiver dropped their messages (|t - k dt| > dt) until a
+                    # skipped push let the index catch up: a 0.1 s hole that dropped this agent
+                    # from its neighbours' sums for the rest of the run up to "in formation".
+                    self._autopilot_silent(time.monotonic() - last_new_wall)
+                    self._setpoint(tel.time_boot_ms, out)
+                    last_loop_wall = time.monotonic()
+                    continue
                 else:
                     self._autopilot_silent(time.monotonic() - last_new_wall)
                 t = self.clock.state_time(tel.time_boot_ms, now())
             if t > self.opt.duration_s + 0.5 * self.dt:
                 break
-            # The swarm's step index (a restarted agent goes on with it), one more than the last
-            # step's; a message whose step is more than a step from t / dt would be refused, so a
-            # step on a state not newer than the last (a late push) is not published.
+            # The swarm's step index (a restarted agent goes on with it), at least one more than
+            # the last step's; a message whose step is more than a step from t / dt would be
+            # refused, so such a step (a state less than half a period newer) is not published.
             k = max(int(round(t / self.dt)), self.step + 1, 0)
             publish = abs(t - k * self.dt) <= self.dt
             self.now_s = t

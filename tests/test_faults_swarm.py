@@ -62,6 +62,18 @@ def assert_reforms(t, e, by_s: float, band_m: float = 0.01) -> None:
     assert (e[late] <= band_m).all(), (by_s, e[late].max(axis=0))
 
 
+def assert_steps_follow_state_time(out: Path) -> None:
+    """Every real-time step after the first is indexed by its state's time (|t - k dt| <= dt).
+    A step on an old state (a late push) once took the next index, and the steps after it ran
+    an index ahead: their messages failed every receiver's time check and the agent went
+    unheard for 0.1 s or more (the neighbours dropped it from their sums)."""
+    for path in sorted(out.glob("agent*_timing.csv")):
+        rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        k, t = rows[1:, 0], rows[1:, 1]
+        ahead = np.abs(t - k * DT) > DT * (1 + 1e-6)
+        assert not ahead.any(), f"{path.name}: steps {k[ahead][:5].astype(int).tolist()} off their state time"
+
+
 def test_lockstep_kill_and_restart_of_an_agent_is_deterministic_and_the_formation_reforms(tmp_path):
     """Agent 2 killed at t = 6 s and restarted at t = 8 s, in lockstep, twice: its vehicle fails
     safe within COM_OF_LOSS_T plus a step, followers 1 and 3 drop it and keep their slots, take it
@@ -100,6 +112,7 @@ def test_real_time_kill_and_restart_of_an_agent_rejoins_the_flying_swarm(tmp_pat
     assert e[(t >= 6.0) & (t < 8.0)][:, [0, 2]].max() < 0.5
     assert_reforms(t, e, 18.0)  # measured under load: inside 1 cm from about 15 s
     assert "joining the swarm" in (out / "agent2-1.stderr").read_text()
+    assert_steps_follow_state_time(out)
 
 
 @pytest.mark.parametrize("mode", ["--lockstep", "--realtime"])
@@ -116,6 +129,8 @@ def test_an_agent_hung_for_2_s_is_dropped_reengages_and_the_formation_reforms(tm
     assert e[t >= 6.0][:, [0, 2]].max() < 0.5
     assert_reforms(t, e, 8.0 + 10.0)
     assert summary["neighbour_changes"]["1"] >= 2 and summary["neighbour_changes"]["3"] >= 2
+    if mode == "--realtime":
+        assert_steps_follow_state_time(out)
 
 
 def test_a_killed_autopilot_ends_its_agent_with_a_clear_error_and_the_others_fly_on(tmp_path):
