@@ -26,6 +26,7 @@ from agents.messages import FIELDS_3
 from bridge.agent_process import (CONTROLLER_EXIT_CODE, Agent, AgentError, AgentOptions, StepGate, absent_windows,
                                   bus_neighbours, rejoin_holds)
 from bridge.disturbance_args import add_disturbance_arguments, disturbance_overrides
+from bridge.heap import freeze_startup_heap
 from bridge.link_emulation import AGENT_LINK_ID, Impairment
 from bridge.mavlink_offboard import LinkError, OffboardLink
 from bridge.mavlink_signing import load_signing_key, readable_by_others
@@ -286,6 +287,7 @@ def run(args: argparse.Namespace) -> int:
                 last[0] = now
                 say(f"PROGRESS {k} {n}")
 
+        freeze_startup_heap()
         say("ENGAGED")
         if args.lockstep:
             agent.run_lockstep(progress)

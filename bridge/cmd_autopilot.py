@@ -25,6 +25,7 @@ from pathlib import Path
 
 from bridge.autopilot_node import AutopilotNode, open_links
 from bridge.disturbance_args import add_disturbance_arguments, disturbance_overrides
+from bridge.heap import freeze_startup_heap
 from bridge.mavlink_link import Tlog
 from bridge.mavlink_signing import load_signing_key, readable_by_others
 from bridge.mavlink_telemetry import GCS_RATES_HZ, OFFBOARD_RATES_HZ, TELEMETRY_IDS
@@ -145,6 +146,7 @@ def serve(scenario_name: str, label: int, *, port_base: int | None = None, gcs: 
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     off, gcs_link = links[0], (links[1] if len(links) > 1 else None)
+    freeze_startup_heap()
     print(f"READY sysid={label + 1} offboard_port={plan.offboard_remote} "
           f"gcs_port={plan.gcs_remote if gcs_link else 'off'} offboard_local_port={off.local_port} "
           f"gcs_local_port={gcs_link.local_port if gcs_link else 'off'} local_port={off.local_port} "
