@@ -3,8 +3,9 @@
 A full (generation 2) collection walks every tracked object. After the imports (numpy, numba's
 compiled kernels, Zenoh, pymavlink) an agent or autopilot holds about 110 000 of them, and a
 full collection takes 20-100 ms; the swarm's processes start together and allocate alike, so
-they collect together, and on 2 cores that stalls the whole swarm for a real-time step or more
-(measured with ``gc.callbacks``: 40-100 ms full collections in every agent at once).
+they collect together (measured with ``gc.callbacks`` in a real-time `paper` run: 40-100 ms
+full collections in every agent within 10 ms of each other), and on 2 cores that can stall the
+whole swarm for many real-time steps. After the freeze a full collection takes 0.1-0.3 ms.
 ``gc.freeze()`` moves what start-up made to a generation no collection visits (CPython's
 advice for long-running services); what the run allocates is still collected as before.
 """
