@@ -50,12 +50,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
 from agents.controller import ControllerError
 from agents.follower import OuterOutput
 from agents.messages import EstimateMessage
 from agents.trust import NeighbourTrust, formation_error_m
-from bridge.mavlink_offboard import LinkError, Telemetry
+from bridge.mavlink_offboard import CommandRefused, LinkError, Telemetry
 from bridge.series import SeriesWriter
 from bridge.zenoh_bus import BusTimeout
 from sim.controllers import build_controller
@@ -143,6 +144,11 @@ def leader_children(scenario: Scenario) -> list[int]:
 # path; they still hold it within this window (and a neighbour's samples wait in a ring of
 # bridge/zenoh_bus.py RECEIVE_CAPACITY, far more).
 LEADER_AHEAD_STEPS = 8
+# Real time: PX4 selects OFFBOARD only after more than a second of setpoints (by its own clock):
+# an agent streams at least this long before asking, and asks again while it is refused.
+OFFBOARD_STREAM_S = 1.2
+OFFBOARD_RETRY_S = 0.5
+OFFBOARD_ATTEMPTS = 6
 DIE_FLUSH_S = 0.2  # wall time a scheduled kill leaves Zenoh's sender thread to put the last message out
 
 
@@ -582,8 +588,9 @@ class Agent:
             initial = self.core.step(-1, 0.0, np.array(tel.p_enu_m), np.array(tel.v_enu_mps)).message
         else:
             initial = self.core.initial_message(0.0, tel.p_enu_m, tel.v_enu_mps)
-        sent = 0
-        while now() < 0.0 or (self.link is not None and sent < self.opt.stream_setpoints):
+        sent, first_wall = 0, time.monotonic()
+        while now() < 0.0 or (self.link is not None and (sent < self.opt.stream_setpoints
+                                                         or time.monotonic() - first_wall < OFFBOARD_STREAM_S)):
             self._publish(initial)
             if self.link is not None:
                 while self.link.poll(0.0) is not None:
@@ -595,11 +602,30 @@ class Agent:
         if self.link is not None:
             hover = (0.0, tel.att_rad[1], 0.0)
             self.link.keepalive = lambda: self.link.send_attitude_target(0, hover, self.link_hover_norm())
-            self.link.set_offboard()
+            self._request_offboard_streaming()
             self.link.arm()
             self.link.keepalive = None
             self.engaged = True
             log.info("agent %d: engaged in OFFBOARD at t = %.3f s (real time)", self.label, now())
+
+    def _request_offboard_streaming(self) -> None:
+        """Real time: select OFFBOARD; while the autopilot answers "temporarily rejected" (its
+        clock has not yet seen a second of setpoints: an overloaded machine runs it late), keep
+        the setpoints streaming and ask again, up to OFFBOARD_ATTEMPTS times."""
+        for attempt in range(1, OFFBOARD_ATTEMPTS + 1):
+            try:
+                self.link.set_offboard()
+                return
+            except CommandRefused as exc:
+                if exc.result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED or attempt == OFFBOARD_ATTEMPTS:
+                    raise
+                log.warning("agent %d: OFFBOARD not yet accepted (%s); streaming on, attempt %d of %d",
+                            self.label, exc, attempt + 1, OFFBOARD_ATTEMPTS)
+                until = time.monotonic() + OFFBOARD_RETRY_S
+                while time.monotonic() < until:
+                    self.link.keepalive()
+                    self.link.drain()
+                    time.sleep(0.02)
 
     def _watch_mode(self, t: float, joined_now: bool) -> None:
         """Real time: a vehicle that left OFFBOARD while this agent was away (a failsafe fired

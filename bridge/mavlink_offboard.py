@@ -50,6 +50,14 @@ class LinkError(RuntimeError):
     """The autopilot did not answer, or refused a command; the message says which."""
 
 
+class CommandRefused(LinkError):
+    """The autopilot answered a command with a result other than MAV_RESULT_ACCEPTED."""
+
+    def __init__(self, message: str, command: int, result: int) -> None:
+        super().__init__(message)
+        self.command, self.result = command, result
+
+
 def telemetry_problem(pos, att) -> str | None:
     """Why a LOCAL_POSITION_NED + ATTITUDE_QUATERNION pair cannot be a vehicle's state (None if
     it can): non-finite or absurd values, a quaternion far from unit length."""
@@ -380,8 +388,9 @@ class OffboardLink:
                 if msg is not None and msg.get_type() == "COMMAND_ACK" and msg.command == command:
                     if msg.result == mavlink.MAV_RESULT_ACCEPTED:
                         return
-                    raise LinkError(f"vehicle {self.label} refused command {command}: result {msg.result}"
-                                    + (f" ({self.statustext[-1]})" if self.statustext else ""))
+                    raise CommandRefused(f"vehicle {self.label} refused command {command}: result {msg.result}"
+                                         + (f" ({self.statustext[-1]})" if self.statustext else ""),
+                                         command, msg.result)
         raise LinkError(f"vehicle {self.label}: command {command} not acknowledged after {retries} tries")
 
     def request_offboard_nowait(self) -> None:

@@ -455,7 +455,7 @@ def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_on
     time: after stop_unread_streams only the heartbeat, the state (LOCAL_POSITION_NED +
     ATTITUDE_QUATERNION) and the commands' acks arrive; and in OFFBOARD the push of each outer
     period serves the state's streams, so no state is sent twice (a push and a stream copy)."""
-    from bridge.mavlink_offboard import OffboardLink
+    from bridge.mavlink_offboard import CommandRefused, OffboardLink
 
     ap = autopilot()
     link = OffboardLink(int(ap.ports["offboard_port"]), ap.sysid - 1).open()
@@ -480,6 +480,9 @@ def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_on
         tel = link.telemetry
         hover = 1.0 / 2.5
         link.keepalive = lambda: link.send_attitude_target(0, (0.0, tel.att_rad[1], 0.0), hover)
+        with pytest.raises(CommandRefused) as refused:  # too short a stream: refused, for now (the agent asks again)
+            link.set_offboard()
+        assert refused.value.result == M.MAV_RESULT_TEMPORARILY_REJECTED and refused.value.command == 176
         deadline = time.monotonic() + 1.2  # PX4 wants a second of setpoints before OFFBOARD
         while time.monotonic() < deadline:
             link.keepalive()
