@@ -462,19 +462,18 @@ def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_on
     try:
         link.wait_heartbeat(5.0)
         link.stop_unread_streams()
-        seen = Counter()
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
-            msg = link.poll(0.05)
-            if msg is not None:
-                seen[msg.get_type()] += 1
+
+        def received(duration_s: float) -> Counter:
+            types, deadline = Counter(), time.monotonic() + duration_s
+            while time.monotonic() < deadline:
+                msg = link.poll(0.05)
+                if msg is not None:
+                    types[msg.get_type()] += 1
+            return types
+
+        seen = received(1.0)
         assert seen["COMMAND_ACK"] == 8 and seen["LOCAL_POSITION_NED"] > 0, seen
-        late = Counter()
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
-            msg = link.poll(0.05)
-            if msg is not None:
-                late[msg.get_type()] += 1
+        late = received(1.0)
         assert set(late) <= {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"}, late
         assert 40 <= late["LOCAL_POSITION_NED"] <= 60, late  # its 50 Hz stream, disarmed in HOLD
         tel = link.telemetry
