@@ -501,3 +501,37 @@ def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_on
         link.close()
     assert len(stamps) > 0.5 * 250 * 0.8, len(stamps)  # a push each 4 ms outer period
     assert len(stamps) == len(set(stamps)), sorted(stamps)  # and no stream copy of a pushed state
+
+
+def test_an_agent_refused_offboard_for_too_short_a_stream_streams_on_and_asks_again(autopilot, caplog):
+    """Real time: an agent that starts after the swarm's t = 0 has streamed its setpoints for
+    less than PX4's second when it asks for OFFBOARD. Refused "temporarily", it keeps the stream
+    going and asks again until the autopilot takes it (bridge/agent_process.py), against the
+    real autopilot process."""
+    from types import SimpleNamespace
+
+    from bridge.agent_process import Agent
+    from bridge.mavlink_offboard import OffboardLink
+
+    ap = autopilot()
+    link = OffboardLink(int(ap.ports["offboard_port"]), ap.sysid - 1).open()
+    try:
+        link.wait_heartbeat(5.0)
+        link.wait_telemetry(None, 5.0)
+        yaw = link.telemetry.att_rad[1]
+        link.keepalive = lambda: link.send_attitude_target(0, (0.0, yaw, 0.0), 1.0 / 2.5)
+        for _ in range(10):  # 0.2 s of setpoints: too short
+            link.keepalive()
+            time.sleep(0.02)
+        with caplog.at_level("WARNING", logger="formation.agent"):
+            Agent._request_offboard_streaming(SimpleNamespace(link=link, label=ap.sysid - 1))
+        hb = link.heartbeat
+        deadline = time.monotonic() + 2.0
+        while hb.custom_mode != PX4_OFFBOARD and time.monotonic() < deadline:
+            link.keepalive()
+            link.poll(0.02)
+            hb = link.heartbeat
+    finally:
+        link.close()
+    assert hb.custom_mode == PX4_OFFBOARD
+    assert any("OFFBOARD not yet accepted" in r.getMessage() for r in caplog.records), caplog.text
