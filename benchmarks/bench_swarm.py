@@ -2,7 +2,7 @@
 vehicle-step, memory and settling, in one table (issue 10's targets; README "Scale").
 
     python benchmarks/bench_swarm.py [--sizes 3,10,16,32,50] [--lockstep-duration 12]
-                                     [--realtime-duration 8] [--outer-rate 100]
+                                     [--realtime-duration 8] [--outer-rate 100] [--repeat 1]
 
 Each size runs a built-in scenario: 3 followers `paper` (at its own 250 Hz), N followers
 `swarmN` (generated: circle, 2 nearest each side, pipelined exchange) at --outer-rate. For
@@ -19,7 +19,9 @@ each, one lockstep run and one real-time run, every process real (Zenoh bus, MAV
   axis (1 cm) [s];
   "> D" if still outside the band at the end of the run.
 On this machine's 2 cores, real time with every process is CPU-bound beyond a few followers;
-the figures say how far.
+the figures say how far. They vary between runs of the same code (lockstep swarm16 gave 0.78x
+and 1.36x back to back): with --repeat N each size runs N times and every figure is the median,
+with the range of lockstep speed and late steps beside it.
 """
 from __future__ import annotations
 
@@ -146,6 +148,7 @@ def main() -> None:
     ap.add_argument("--realtime-duration", type=float, default=8.0, help="sim seconds of each real-time run")
     ap.add_argument("--outer-rate", type=float, default=100.0, help="outer rate [Hz] of the generated swarms")
     ap.add_argument("--no-realtime", action="store_true")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per size; figures are their medians")
     args = ap.parse_args()
     from bridge.scenario_file import load_scenario
     tmp = Path(tempfile.mkdtemp(prefix="bench_swarm_"))
@@ -156,20 +159,35 @@ def main() -> None:
         name = "paper" if n == 3 else f"swarm{n}"
         rate_hz = None if n == 3 else args.outer_rate
         nominal = 1.0 / (rate_hz or load_scenario(name).outer_rate_hz)
-        lock_dir = tmp / f"{name}-lockstep"
-        lock = lockstep_figures(run_swarm(name, "lockstep", args.lockstep_duration, rate_hz, lock_dir), lock_dir, n)
-        rt = {"late": float("nan"), "age_p50_ms": float("nan"), "age_p99_ms": float("nan")}
-        if not args.no_realtime:
-            rt_dir = tmp / f"{name}-realtime"
+        locks, rts = [], []
+        for r in range(max(args.repeat, 1)):
+            lock_dir = tmp / f"{name}-lockstep-{r}"
+            locks.append(lockstep_figures(run_swarm(name, "lockstep", args.lockstep_duration, rate_hz, lock_dir),
+                                          lock_dir, n))
+            if args.no_realtime:
+                continue
+            rt_dir = tmp / f"{name}-realtime-{r}"
             try:
                 run_swarm(name, "realtime", args.realtime_duration, rate_hz, rt_dir)
-                rt = realtime_figures(rt_dir, nominal)
+                rts.append(realtime_figures(rt_dir, nominal))
             except SystemExit as exc:  # an overloaded real-time swarm may not even get every agent stepping
                 print(f"  real time, {name}: the run failed: {str(exc).splitlines()[-1][:200]}", flush=True)
+        lock = _median(locks)
+        rt = _median(rts) if rts else {"late": float("nan"), "age_p50_ms": float("nan"), "age_p99_ms": float("nan")}
         settle = f"{lock['settle_s']:8.2f}" if np.isfinite(lock["settle_s"]) else f"{'> ' + format(args.lockstep_duration, 'g'):>8}"
         print(f"{n:9d} {name:9} {1 / nominal:4.0f} {lock['rate']:12.2f} {100 * rt['late']:6.1f}% "
               f"{rt['age_p50_ms']:7.1f}/{rt['age_p99_ms']:<7.1f} {lock['cpu_us']:15.0f} {lock['vehicle_us']:11.0f} {lock['pss_mb']:7.0f} "
               f"{lock['rss_mb']:10.0f} {settle}", flush=True)
+        if len(locks) > 1:
+            rates, lates = [x["rate"] for x in locks], [100 * x["late"] for x in rts]
+            print(f"{'':9} medians of {len(locks)} runs: lockstep xRT {min(rates):.2f}-{max(rates):.2f}"
+                  + (f", late {min(lates):.1f}-{max(lates):.1f}% over {len(rts)} real-time runs" if rts else ""),
+                  flush=True)
+
+
+def _median(figures: list[dict]) -> dict:
+    """Each figure's median over runs (NaN stays NaN if any run has it)."""
+    return {k: float(np.median([f[k] for f in figures])) for k in figures[0]}
 
 
 if __name__ == "__main__":
