@@ -532,19 +532,18 @@ class Agent:
                 tel = self.link.telemetry
                 if tel.time_boot_ms != last_stamp:
                     last_stamp, last_new_wall = tel.time_boot_ms, time.monotonic()
-                elif out is not None:
-                    # No new state within two periods (a late push): nothing new to compute. Keep
-                    # the setpoint stream going and wait again. A step on the old state took the
-                    # next step index, so the steps after it ran one index ahead of their state
-                    # time, and every receiver dropped their messages (|t - k dt| > dt) until a
-                    # skipped push let the index catch up: a 0.1 s hole that dropped this agent
-                    # from its neighbours' sums for the rest of the run up to "in formation".
-                    self._autopilot_silent(time.monotonic() - last_new_wall)
-                    self._setpoint(tel.time_boot_ms, out)
-                    last_loop_wall = time.monotonic()
-                    continue
                 else:
                     self._autopilot_silent(time.monotonic() - last_new_wall)
+                    if out is not None:
+                        # No new state within two periods (a late push): nothing new to compute.
+                        # Keep the setpoint stream going and wait again. A step on the old state
+                        # took the next step index, so the steps after it ran one index ahead of
+                        # their state time, and every receiver dropped their messages
+                        # (|t - k dt| > dt) until a skipped push let the index catch up: a 0.1 s
+                        # hole, and this agent out of its neighbours' sums until "in formation".
+                        self._setpoint(tel.time_boot_ms, out)
+                        last_loop_wall = time.monotonic()
+                        continue
                 t = self.clock.state_time(tel.time_boot_ms, now())
             if t > self.opt.duration_s + 0.5 * self.dt:
                 break

@@ -75,10 +75,10 @@ from typing import Callable
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.mavlink_frames import attitude_quaternion_payload, local_position_ned_payload
-from bridge.mavlink_link import (LOCKSTEP_TICK, PEER_FIRST_SIGNED, PEER_FIXED, PEER_LATEST, PEER_LATEST_SIGNED, Link, Tlog,
-                                 open_udp)
+from bridge.mavlink_link import (LOCKSTEP_TICK, PEER_FIRST_SIGNED, PEER_FIXED, PEER_LATEST, PEER_LATEST_SIGNED, STATE_IDS,
+                                 Link, Tlog, open_udp)
 from bridge.mavlink_services import GcsServices
-from bridge.mavlink_telemetry import GCS_RATES_HZ, OFFBOARD_RATES_HZ, STATE_IDS, TelemetryBuilder, TelemetrySchedule
+from bridge.mavlink_telemetry import GCS_RATES_HZ, OFFBOARD_RATES_HZ, TelemetryBuilder, TelemetrySchedule
 from bridge.ports import HOST, PortPlan
 from bridge.series import TruthWriter
 from sim.autopilot import Autopilot, Mode

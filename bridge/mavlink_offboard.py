@@ -399,16 +399,19 @@ class OffboardLink:
         self.mav.command_long_send(self.sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
                                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_OFFBOARD, 0, 0, 0, 0, 0)
 
+    def _request_messages_nowait(self, msg_ids) -> None:
+        """MAV_CMD_REQUEST_MESSAGE of each id, without waiting for the answers."""
+        for msg_id in msg_ids:
+            self.mav.command_long_send(self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
+
     def request_state_nowait(self) -> None:
         """Ask for the vehicle's state (LOCAL_POSITION_NED) and a heartbeat, without waiting."""
-        for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_HEARTBEAT):
-            self.mav.command_long_send(self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
+        self._request_messages_nowait((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_HEARTBEAT))
 
     def request_telemetry_nowait(self) -> None:
         """Ask for the vehicle's state now (LOCAL_POSITION_NED, ATTITUDE_QUATERNION), without
         waiting: the stamp-paired telemetry of lockstep, where nothing streams."""
-        for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
-            self.mav.command_long_send(self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
+        self._request_messages_nowait(STATE_IDS)
 
     def stop_unread_streams(self) -> None:
         """Real time: ask the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL, interval -1) to stop

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from agents.frames import (euler_ned_from_paper, frd_from_flu_xyz, geodetic_from_enu, ned_from_enu_xyz,
                            quaternion_ned_frd_from_euler, rates_frd_from_flu, vector_ned_from_enu)
-from bridge.mavlink_link import STATE_IDS, TELEMETRY_IDS  # noqa: F401 - re-exported
+from bridge.mavlink_link import TELEMETRY_IDS
 from sim.autopilot import Autopilot, Mode
 from sim.scenario import GeodeticOrigin
 

@@ -263,34 +263,33 @@ class StepInbox:
         """Take in the messages of step k - 1 (``sent(j, step)``: the message, or None if it never
         came: the neighbour died) and return the newest delivered message of each neighbour."""
         for j in self.neighbours:
-            if self._direct[j]:  # delivered at step k, its pending list always empty
-                if self.sends(j, k - 1):
-                    msg = sent(j, k - 1)
-                    if msg is not None:
-                        held = self.newest[j]
-                        if held is None or k - 1 > held.step:
-                            self.newest[j] = msg
-                continue
-            if self.sends(j, k - 1):
-                msg = sent(j, k - 1)
-                if msg is not None:
+            direct = self._direct[j]
+            msg = sent(j, k - 1) if self.sends(j, k - 1) else None
+            if msg is not None:
+                if direct:  # delivered at step k: taken now, its pending list always empty
+                    self._take(j, k - 1, msg)
+                else:
                     arrival = self.deliveries[j].arrival_step(k - 1, msg.t_s)
                     if arrival is None:
                         self.lost[j] += 1
                     else:
                         self._pending[j].append((arrival, k - 1, msg))
-            pending = self._pending[j]
+            pending = None if direct else self._pending[j]
             if pending:
                 keep = []
                 for arrival, step, msg in pending:
                     if arrival <= k:
-                        held = self.newest[j]
-                        if held is None or step > held.step:
-                            self.newest[j] = msg
+                        self._take(j, step, msg)
                     else:
                         keep.append((arrival, step, msg))
                 self._pending[j] = keep
         return self.newest
+
+    def _take(self, j: int, step: int, msg) -> None:
+        """Neighbour j's message of ``step`` has arrived: the newest, unless a later one came first."""
+        held = self.newest[j]
+        if held is None or step > held.step:
+            self.newest[j] = msg
 
 
 def rejoin_steps(model: NetworkModel, receiver: int, senders, dt_s: float, join_step: int) -> tuple[int, int]:
