@@ -4,11 +4,11 @@ report, written (summary.json, plots) into the first."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from bridge.cmd_run import build_summary, print_summary
+from bridge.json_file import write_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError, KeyError) as exc:
         print(f"formation report: {' '.join(map(str, dirs))}: {exc}", file=sys.stderr)
         return 1
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(run_dir / "summary.json", summary)
     if args.plot:
         from bridge.plots import write_plots
         summary["plots"] = [str(p) for p in write_plots(record, run_dir)]

@@ -21,6 +21,7 @@ import numpy as np
 
 from agents.controller import ControllerError
 from bridge.disturbance_args import add_disturbance_arguments, disturbance_overrides
+from bridge.json_file import write_json
 from bridge.launcher import LaunchError, Swarm
 from bridge.report import format_report, summarize
 from bridge.run_dir import fault_summary, load_record, scenario_of
@@ -275,7 +276,7 @@ def finish_run(plan: RunPlan, status: str, code: int, wall_s: float, plot: bool 
         meta = json.loads(meta_path.read_text())
         meta.update({"exit": status, "wall_s": wall_s, "pids": swarm.pids(), "failures": swarm.failures,
                      "processes_left": swarm.processes_left()})
-        meta_path.write_text(json.dumps(meta, indent=2))
+        write_json(meta_path, meta)
     if plan.vehicles is not None and set(plan.vehicles) != set(s.labels):
         print(f"this host ran vehicles {','.join(map(str, plan.vehicles))} of {len(s.labels)}: "
               f"`formation report {out} <the other hosts' run directories>` merges them into one report", file=err)
@@ -285,7 +286,7 @@ def finish_run(plan: RunPlan, status: str, code: int, wall_s: float, plot: bool 
     except (OSError, ValueError, KeyError) as exc:
         print(f"formation run: no report ({exc})", file=err)
         return None, None, code or 1
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
     if plot:
         from bridge.plots import write_plots
         summary["plots"] = [str(p) for p in write_plots(record, out)]

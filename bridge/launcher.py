@@ -35,6 +35,7 @@ from pathlib import Path
 from bridge.agent_process import CONTROLLER_EXIT_CODE
 from bridge.controller_loader import child_python_path
 from bridge.disturbance_args import disturbance_flags
+from bridge.json_file import write_json
 from bridge.options import option_argv
 from bridge.ports import PortInUse, PortPlan, PortPlanError, check_port_plan, check_udp_ports_free, free_udp_ports, gcs_port
 from bridge.zenoh_bus import peer_mesh_configs
@@ -123,7 +124,7 @@ class Swarm:
         path = self.out / "run.json"
         meta = json.loads(path.read_text())
         meta["pids"] = self.pids()
-        path.write_text(json.dumps(meta, indent=2))
+        write_json(path, meta)
 
     def _spawn(self, name: str, argv: list[str]) -> Child:
         n = sum(c.role == name for c in self.children)
@@ -193,7 +194,7 @@ class Swarm:
                 "labels": labels, "gcs": gcs_arg, "started_unix_s": time.time(),
                 "swarm_labels": list(s.labels), "signing": sorted(self.signing_keys),
                 "faults": [str(f) for f in s.faults]}
-        (self.out / "run.json").write_text(json.dumps(meta, indent=2))
+        write_json(self.out / "run.json", meta)
         offboard_ports = {}
         pending = []
         fault_argv = option_argv({k: v for k, v in self.overrides.items() if k in ("net", "link_net", "partition",
@@ -213,11 +214,11 @@ class Swarm:
             fields = dict(f.split("=", 1) for f in line.split()[1:] if "=" in f)
             offboard_ports[k] = (int(fields["offboard_port"]), int(fields["offboard_local_port"]))
         meta["offboard_ports"] = {str(k): p[0] for k, p in offboard_ports.items()}  # where each agent listens
-        (self.out / "run.json").write_text(json.dumps(meta, indent=2))
+        write_json(self.out / "run.json", meta)
         mesh = None if self.zenoh_router else peer_mesh_configs(len(labels), self.s.swarm_id)
         if mesh is not None:
             meta["zenoh_listen"] = {str(k): list(mesh[i].listen) for i, k in enumerate(labels)}
-            (self.out / "run.json").write_text(json.dumps(meta, indent=2))
+            write_json(self.out / "run.json", meta)
         agents = []
         for i, k in enumerate(labels):
             argv = ["agent", "--scenario", self.ref, "--vehicle", str(k), mode, "--out", str(self.out), "--go-stdin",
@@ -266,7 +267,7 @@ class Swarm:
             entry["wall_t_s"] = time.time() - self.epoch  # when it happened on the swarm's clock
         with self._lock:
             self.faults_done.append(entry)
-        (self.out / "faults.json").write_text(json.dumps(self.faults_done, indent=2))
+        write_json(self.out / "faults.json", self.faults_done)
 
     def _signal(self, name: str, sig: int) -> int | None:
         child = self._current.get(name)

@@ -22,3 +22,35 @@ def test_a_file_that_is_not_a_series_still_fails(tmp_path):
     path.write_text("a,b\n1,2\n")
     with pytest.raises(ValueError, match="missing columns"):
         _series_or_empty(path)
+
+
+def test_run_json_rewritten_while_read_is_always_whole(tmp_path):
+    """The launcher rewrites run.json while watchers read it: a reader must never catch it
+    truncated (bridge/json_file.py)."""
+    import json
+    import threading
+
+    from bridge.json_file import write_json
+
+    path = tmp_path / "run.json"
+    write_json(path, {"pids": []})
+    done = threading.Event()
+    bad = []
+
+    def read() -> None:
+        while not done.is_set():
+            try:
+                json.loads(path.read_text())
+            except ValueError as exc:
+                bad.append(exc)
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    try:
+        for i in range(2000):
+            write_json(path, {"pids": list(range(i % 50)), "zenoh_listen": {"1": ["tcp/127.0.0.1:1"]}})
+    finally:
+        done.set()
+        reader.join()
+    assert not bad, bad[:3]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.json"]  # no temporary file left
