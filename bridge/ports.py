@@ -18,7 +18,7 @@ So no two ports of a plan are equal for any swarm of up to 1000 vehicles
 (``check_port_plan``, run by the launcher before anything starts; tests/test_ports.py
 checks every size up to 250). A port base b shifts every port by b (the plan must then stay
 below 65536); base 0 means free ports, picked now (``free_udp_ports``: distinct, held
-together while picked, between 27000 and the ephemeral range).
+together while picked, from 27000 up, outside the ephemeral range).
 """
 from __future__ import annotations
 
@@ -141,30 +141,34 @@ class PortPlan:
         return {self.offboard_remote: "offboard API", self.offboard_local: "autopilot", self.gcs_local: "autopilot GCS link"}
 
 
-FREE_PORT_LOW = 27000  # free ports are picked from here to below the ephemeral range (above the plan's blocks)
+FREE_PORT_LOW = 27000  # free ports are picked from here up, outside the ephemeral range (above the plan's blocks)
 _PICKER = random.Random()  # its own generator: a test that seeds the global one must not pick our ports
 
 
-def _ephemeral_low() -> int:
-    """The first port the kernel hands out to unbound sockets (connects, sendto)."""
+def _ephemeral_range() -> tuple[int, int]:
+    """The ports the kernel hands out to unbound sockets (connects, sendto), first and last."""
     try:
-        return int(open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[0])
-    except (OSError, ValueError, IndexError):
-        return 32768
+        low, high = map(int, open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[:2])
+        return low, high
+    except (OSError, ValueError):
+        return 32768, 60999
 
 
 def _free_ports(n: int, kind: int, host: str) -> list[int]:
     """n distinct ports of one socket kind that were free on ``host`` a moment ago, held bound
     together while picked (so that no two are the same).
 
-    Picked at random between FREE_PORT_LOW and the kernel's ephemeral range, not with bind(0):
-    a port from the ephemeral range can be taken, between now and the moment its process
-    binds it, as the local port of any outgoing connection of this host (a Zenoh mesh makes
-    one per pair of agents): seen as "Address already in use" from a swarm's agent. Outside
-    that range only another explicit bind can take it. Falls back to bind(0) if the range is
-    exhausted."""
-    high = _ephemeral_low()
-    candidates = list(range(FREE_PORT_LOW, high)) if high - FREE_PORT_LOW >= 4 * n else []
+    Picked at random outside the kernel's ephemeral range (from FREE_PORT_LOW up to it, and
+    above it), not with bind(0): a port from the ephemeral range can be taken, between now and
+    the moment its process binds it, as the local port of any outgoing connection of this host
+    (a Zenoh mesh makes one per pair of agents): seen as "Address already in use" from a
+    swarm's agent. Outside that range only another explicit bind can take it, such as another
+    launcher's pick made at the same moment (seen once, two runs started at once); the wider
+    the range, the rarer that is. Falls back to bind(0) if the range is exhausted."""
+    low, high = _ephemeral_range()
+    candidates = [*range(FREE_PORT_LOW, low), *range(high + 1, 65536)]
+    if len(candidates) < 4 * n:
+        candidates = []
     _PICKER.shuffle(candidates)
     socks = []
     try:

@@ -54,9 +54,11 @@ def test_the_check_names_what_collides_or_overflows():
     assert len(check_port_plan(range(20), None, gcs=None)) == 60
 
 
-def test_free_ports_picked_together_are_distinct():
+def test_free_ports_picked_together_are_distinct_and_outside_the_ephemeral_range():
     ports = free_udp_ports(300)
     assert len(set(ports)) == 300
+    low, high = map(int, open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[:2])
+    assert not [p for p in ports if low <= p <= high or p < 27000]  # no outgoing connection takes them
 
 
 def test_the_launcher_checks_the_plan_before_starting_anything(tmp_path):
