@@ -128,6 +128,21 @@ def series_paths(run_dirs: list[Path], scenario: Scenario) -> dict[int, Path]:
     return where
 
 
+def record_end_s(series_ends_s: list[float], dt_s: float) -> float:
+    """The time the record of a run ends: the last step that every follower that ran to the end
+    reached (to half a period).
+
+    In real time each agent steps on its own vehicle's state, at its own instants, and stops at
+    the first state past the run's duration: an agent whose last push or two came late (drained
+    together, the newest past the end) ends a step or two short of the others. Ending the record
+    at the longest series would leave such a follower NaN at the end: reported as never settling,
+    with no final error, though it flew to the end. A series ending more than two periods before
+    the longest one died (a fault) and does not shorten the record."""
+    longest = max(series_ends_s)
+    ran_to_end = [t for t in series_ends_s if t >= longest - 2.5 * dt_s]
+    return min(ran_to_end) + 0.5 * dt_s
+
+
 def _series_or_empty(path: Path) -> dict[str, np.ndarray]:
     """A follower's series; one whose agent logged no step (it died engaging, say) becomes a
     single row of NaN at t = 0, so that the rest of the swarm is still reported (the launcher
@@ -154,9 +169,8 @@ def load_record(run_dir: str | Path, *more_dirs: str | Path) -> RunRecord:
     series = {l: _series_or_empty(paths[l]) for l in labels}
     leader = read_series(paths[0]) if 0 in paths else None
     dt = 1.0 / s.outer_rate_hz
-    # To the end of the longest series (real time steps at irregular instants); a series that ends
-    # earlier (its agent died and was not restarted) is NaN after its end, not held.
-    t_end = max(float(sr["t_s"][-1]) for sr in series.values())
+    # A series that ends early (its agent died and was not restarted) is NaN after its end, not held.
+    t_end = record_end_s([float(sr["t_s"][-1]) for sr in series.values()], dt)
     grid = np.arange(int(np.floor(t_end / dt + 1e-9)) + 1) * dt
 
     def on_grid(t, values):
