@@ -43,6 +43,20 @@ class CampaignSpec:
     duration_s: float | None = None
     profile: str = "realistic"
     jobs: int = 1
+    controller: str | None = None  # every follower runs this MODULE:CLASS (formation run --controller)
+    controller_params: tuple[str, ...] = ()  # its KEY=VALUE params (--controller-param)
+
+    def controller_overrides(self) -> dict:
+        """The controller as scenario overrides (bridge/scenario_file.py apply_overrides)."""
+        if self.controller is None:
+            return {}
+        return {"controller": self.controller, "controller_param": list(self.controller_params)}
+
+    def controller_argv(self) -> list[str]:
+        """The controller as `formation run` options."""
+        if self.controller is None:
+            return []
+        return ["--controller", self.controller, *(a for p in self.controller_params for a in ("--controller-param", p))]
 
 
 def _worst(values) -> float | None:
@@ -111,7 +125,7 @@ def row_from(condition: Condition, summary: dict, record, wall_s: float, exit_: 
 def run_swarm_condition(spec: CampaignSpec, condition: Condition) -> dict:
     out = spec.out_dir / condition.name
     argv = [sys.executable, "-m", "bridge.cli", "run", spec.scenario, "--lockstep", "--port-base", "0", "--no-gcs",
-            "--out", str(out), "--json", "--profile", spec.profile, *condition.flags()]
+            "--out", str(out), "--json", "--profile", spec.profile, *spec.controller_argv(), *condition.flags()]
     if spec.duration_s is not None:
         argv += ["--duration", repr(spec.duration_s)]
     t0 = time.monotonic()
@@ -144,7 +158,8 @@ def run_reference_condition(spec: CampaignSpec, condition: Condition) -> dict:
     if condition.has_process_faults:
         return {"condition": condition.name, "label": condition.label, "formed": None,
                 "exit": "n/a: process faults need the swarm (--engine swarm)"}
-    options = {"profile": spec.profile, **({"duration_s": spec.duration_s} if spec.duration_s else {})}
+    options = {"profile": spec.profile, **({"duration_s": spec.duration_s} if spec.duration_s else {}),
+               **spec.controller_overrides()}
     s = apply_overrides(apply_overrides(load_scenario(spec.scenario), options), condition.overrides)
     t0 = time.monotonic()
     record = ReferenceSimulator(s).run()

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from bridge.campaign import ENGINES, CampaignSpec, default_jobs, format_table, run_campaign
 from bridge.conditions import FAULT_MATRIX, ROBUSTNESS_TABLE, SWEEPS, Condition
+from bridge.options import add_controller_arguments, controller_options
 
 BUILTIN = {"default": FAULT_MATRIX, "robustness": ROBUSTNESS_TABLE,
            **{f"sweep-{k.replace(', ', '-').replace(' ', '-')}": v for k, v in SWEEPS.items()}}
@@ -30,6 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", default="realistic", help="actuator profile (default realistic)")
     p.add_argument("--out", metavar="DIR", help="where the table, the figure and the runs go (default: a temporary dir)")
     p.add_argument("--json", action="store_true", help="print the rows as JSON instead of the table")
+    add_controller_arguments(p)
 
 
 def load_matrix(name: str) -> tuple[Condition, ...]:
@@ -61,16 +63,36 @@ def load_matrix(name: str) -> tuple[Condition, ...]:
     return tuple(out)
 
 
+def _checked_controller(args: argparse.Namespace) -> dict:
+    """The --controller overrides, loaded once against the scenario (the class imports, its
+    params parse); raises ValueError naming what is wrong."""
+    options = controller_options(args)
+    if options or args.controller_param:
+        from bridge.scenario_file import ScenarioError, apply_overrides, load_scenario
+
+        try:
+            apply_overrides(load_scenario(args.scenario), {"controller_param": [], **options})
+        except (ScenarioError, OSError) as exc:
+            raise ValueError(str(exc)) from None
+    return options
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         conditions = load_matrix(args.matrix)
     except ValueError as exc:
         print(f"formation campaign: {exc}", file=sys.stderr)
         return 2
+    try:
+        controller = _checked_controller(args)
+    except ValueError as exc:  # before any condition runs: one bad controller, not a table of failed rows
+        print(f"formation campaign: {exc}", file=sys.stderr)
+        return 2
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="campaign-"))
     out.mkdir(parents=True, exist_ok=True)
     spec = CampaignSpec(args.scenario, conditions, args.engine, out, args.duration, args.profile,
-                        args.jobs or default_jobs(args.engine))
+                        args.jobs or default_jobs(args.engine), controller.get("controller"),
+                        tuple(controller.get("controller_param", ())))
     err = sys.stderr
     tty = err.isatty()
 
@@ -80,8 +102,9 @@ def run(args: argparse.Namespace) -> int:
         err.write(("\r" + text.ljust(100)) if tty else text + "\n")
         err.flush()
 
-    print(f"campaign: {len(conditions)} conditions on {args.scenario}, engine {args.engine}, {spec.jobs} at a time, "
-          f"in {out}", file=err)
+    print(f"campaign: {len(conditions)} conditions on {args.scenario}"
+          + (f" with controller {spec.controller}" if spec.controller else "")
+          + f", engine {args.engine}, {spec.jobs} at a time, in {out}", file=err)
     rows = run_campaign(spec, progress)
     if tty:
         err.write("\n")

@@ -2,6 +2,7 @@
 and a broken matrix file refused by name."""
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -10,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bridge.campaign import CampaignSpec
+from bridge.cmd_run import add_arguments
 from bridge.run_dir import load_record
 
 FORMATION = [sys.executable, "-m", "bridge.cli"]
@@ -70,6 +73,41 @@ def test_the_swarm_engine_runs_a_condition_as_a_lockstep_swarm(tmp_path):
     rec = load_record(run_dir)  # the largest error while the fault lasted: of followers 1 and 3, from 1 s on
     e = np.linalg.norm(rec.formation_error_m, axis=2)[rec.t_s >= 1.0][:, [0, 2]]
     assert row["fault_max_m"] == pytest.approx(float(e.max()))
+
+
+EXAMPLE = f"{Path(__file__).resolve().parents[1] / 'examples' / 'linear_consensus.py'}:LinearConsensus"
+
+
+def test_a_campaign_flies_the_controller_it_is_given_and_refuses_a_broken_one_before_running(tmp_path):
+    """--controller as `formation run` and `simulate` take it: each condition flies that class
+    (the reference engine's row is what `formation simulate` gives with it)."""
+    matrix = tmp_path / "matrix.toml"
+    matrix.write_text('[[conditions]]\nname = "clean"\n')
+    proc = campaign(tmp_path, "--engine", "reference", "--matrix", str(matrix), "--duration", "4",
+                    "--controller", EXAMPLE, "--controller-param", "kp=3")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (row,) = json.loads(proc.stdout)
+    assert "with controller" in proc.stderr and "LinearConsensus" in proc.stderr
+    sim = subprocess.run(FORMATION + ["simulate", "paper", "--profile", "realistic", "--duration", "4", "--no-bounds",
+                                      "--json", "--controller", EXAMPLE, "--controller-param", "kp=3"],
+                         capture_output=True, text=True, timeout=120)
+    assert sim.returncode == 0, sim.stderr[-2000:]
+    paper = subprocess.run(FORMATION + ["simulate", "paper", "--profile", "realistic", "--duration", "4", "--no-bounds",
+                                        "--json"], capture_output=True, text=True, timeout=120)
+    flown, papers = json.loads(sim.stdout)["steady_max_m"], json.loads(paper.stdout)["steady_max_m"]
+    assert row["steady_max_m"] == pytest.approx(max(flown.values()), rel=1e-9)
+    assert abs(row["steady_max_m"] - max(papers.values())) > 1e-3  # not the paper's controller
+    broken = campaign(tmp_path, "--engine", "reference", "--matrix", str(matrix), "--controller",
+                      str(tmp_path / "nowhere.py") + ":X")
+    assert broken.returncode == 2 and "nowhere.py" in broken.stderr and "no such file" in broken.stderr
+    orphan = campaign(tmp_path, "--engine", "reference", "--matrix", str(matrix), "--controller-param", "kp=3")
+    assert orphan.returncode == 2 and "--controller-param goes with --controller" in orphan.stderr
+    # the swarm engine passes it to each `formation run` as that command's options
+    spec = CampaignSpec("paper", (), controller=EXAMPLE, controller_params=("kp=3", "kv=2"))
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["paper", *spec.controller_argv()])
+    assert args.controller == EXAMPLE and args.controller_param == ["kp=3", "kv=2"]
 
 
 @pytest.mark.parametrize("text, words", [
