@@ -24,6 +24,7 @@ import ctypes
 import json
 import os
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -55,6 +56,25 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
 
 class LaunchError(RuntimeError):
     """The swarm could not start or a child failed; the message names it and why."""
+
+
+# What a run writes into its directory (the launcher, the agents, the autopilots, cmd_run); keys/
+# (signing keys) is left alone.
+RUN_OUTPUT = re.compile(r"(agent\d+(\.csv|_timing\.csv|_trust\.csv|_inputs\.json|(-\d+)?\.stderr)"
+                        r"|autopilot\d+(-\d+)?\.stderr|vehicle\d+(\.log|\.tlog|_truth\.csv)"
+                        r"|run\.json|summary\.json|faults\.json)")
+
+
+def clear_earlier_run(out: Path) -> list[str]:
+    """Remove what an earlier run left in ``out`` (only files a run writes, RUN_OUTPUT); returns
+    their names. A reused run directory must not mix runs: the files of labels this run does not
+    have would stay, and the report and the step-clock speed (every agent*_timing.csv) read them."""
+    gone = []
+    for path in sorted(out.iterdir()):
+        if path.is_file() and RUN_OUTPUT.fullmatch(path.name):
+            path.unlink()
+            gone.append(path.name)
+    return gone
 
 
 @dataclass
@@ -167,6 +187,10 @@ class Swarm:
 
     def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
+        stale = clear_earlier_run(self.out)
+        if stale:
+            print(f"formation run: removed {len(stale)} files of an earlier run in {self.out} "
+                  f"({', '.join(stale[:3])}{', ...' if len(stale) > 3 else ''})", file=sys.stderr, flush=True)
         s = self.s
         labels = list(s.labels) if self.vehicles is None else list(self.vehicles)
         vehicles = [l for l in labels if not (l == 0 and s.leader_kind == "virtual")]

@@ -68,3 +68,23 @@ def test_a_real_time_record_ends_where_every_follower_that_flew_to_the_end_reach
     assert record_end_s([20.0019, 19.9829], dt) == 19.9829 + 0.005  # two steps short
     assert record_end_s([20.0019, 10.0], dt) == 20.0019 + 0.005  # the second died at 10 s
     assert record_end_s([12.0, 12.0, 12.0], 0.004) == 12.002  # lockstep: all end together
+
+
+def test_a_reused_run_directory_loses_the_earlier_runs_files_and_keeps_everything_else(tmp_path):
+    """A run into a directory that holds an earlier one: the earlier run's outputs go (an
+    agent16_timing.csv of a bigger swarm would set the new run's step-clock speed), the user's
+    own files and the signing keys stay."""
+    from bridge.launcher import clear_earlier_run
+
+    earlier = ["run.json", "summary.json", "faults.json", "agent16.csv", "agent16_timing.csv", "agent16_trust.csv",
+               "agent16_inputs.json", "agent16.stderr", "agent2-1.stderr", "autopilot16.stderr", "autopilot3-2.stderr",
+               "vehicle16.log", "vehicle16.tlog", "vehicle16_truth.csv"]
+    mine = ["notes.txt", "agent16.csv.bak", "my_run.json", "vehicle_map.csv"]
+    for name in earlier + mine:
+        (tmp_path / name).write_text("x")
+    (tmp_path / "keys").mkdir()
+    (tmp_path / "keys" / "vehicle1.key").write_text("k")
+    assert sorted(clear_earlier_run(tmp_path)) == sorted(earlier)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(mine + ["keys"])
+    assert (tmp_path / "keys" / "vehicle1.key").exists()
+    assert clear_earlier_run(tmp_path) == []
