@@ -18,13 +18,20 @@ So no two ports of a plan are equal for any swarm of up to 1000 vehicles
 (``check_port_plan``, run by the launcher before anything starts; tests/test_ports.py
 checks every size up to 250). A port base b shifts every port by b (the plan must then stay
 below 65536); base 0 means free ports, picked now (``free_udp_ports``: distinct, held
-together while picked, from 27000 up, outside the ephemeral range).
+together while picked, from 27000 up, outside the ephemeral range, none that a process of this
+host picked in the last 5 minutes).
 """
 from __future__ import annotations
 
+import fcntl
+import os
 import random
 import socket
+import tempfile
+import time
+from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 
 OFFBOARD_API_PORT = 14540  # + k: where the agent of vehicle k listens (k <= 9)
 AUTOPILOT_OFFBOARD_PORT = 14580  # + k: the autopilot's end of the offboard link (k <= 9)
@@ -154,42 +161,93 @@ def _ephemeral_range() -> tuple[int, int]:
         return 32768, 60999
 
 
+PICK_HOLD_S = 300.0  # a free port picked on this host is not picked again for this long
+
+
+def _ledger_path() -> Path:
+    """This host's (and user's) ledger of the free ports picked lately (``_picked_lately``)."""
+    return Path(tempfile.gettempdir()) / f"formation-sitl-picked-ports-{os.getuid()}"
+
+
+def _unexpired(lines: list[str], now_s: float, hold_s: float = PICK_HOLD_S) -> dict[tuple[str, int], float]:
+    """The ledger's entries ("kind port unix_time" lines) picked less than hold_s ago; a line
+    that is not one is dropped."""
+    out = {}
+    for line in lines:
+        try:
+            kind, port, t = line.split()
+            if now_s - float(t) < hold_s:
+                out[(kind, int(port))] = float(t)
+        except ValueError:
+            continue
+    return out
+
+
+@contextmanager
+def _picked_lately():
+    """The free ports every process of this host picked in the last PICK_HOLD_S (a dict of
+    (kind, port) -> time, to add this pick to), under an exclusive lock of the ledger.
+
+    A picked port is released at once and bound later by the child it is for: until then only
+    this ledger keeps another launcher started at the same moment from picking it too (seen:
+    two runs started at once took one Zenoh port, "Address already in use"). Without a ledger
+    (an unwritable temporary directory) the pick is still random and checked free."""
+    try:
+        f = open(_ledger_path(), "a+")  # noqa: SIM115 - closed below, after the lock
+    except OSError:
+        yield {}
+        return
+    with f:
+        fcntl.flock(f, fcntl.LOCK_EX)  # released when f closes
+        f.seek(0)
+        now = time.time()
+        picked = _unexpired(f.read().splitlines(), now)
+        yield picked
+        f.seek(0)
+        f.truncate()  # what expired goes
+        f.write("".join(f"{kind} {port} {t:.3f}\n" for (kind, port), t in picked.items()))
+
+
 def _free_ports(n: int, kind: int, host: str) -> list[int]:
     """n distinct ports of one socket kind that were free on ``host`` a moment ago, held bound
-    together while picked (so that no two are the same).
+    together while picked (so that no two are the same), and none picked on this host in the
+    last PICK_HOLD_S (``_picked_lately``).
 
     Picked at random outside the kernel's ephemeral range (from FREE_PORT_LOW up to it, and
     above it), not with bind(0): a port from the ephemeral range can be taken, between now and
     the moment its process binds it, as the local port of any outgoing connection of this host
     (a Zenoh mesh makes one per pair of agents): seen as "Address already in use" from a
-    swarm's agent. Outside that range only another explicit bind can take it, such as another
-    launcher's pick made at the same moment (seen once, two runs started at once); the wider
-    the range, the rarer that is. Falls back to bind(0) if the range is exhausted."""
+    swarm's agent. Falls back to bind(0) if the range is exhausted."""
     low, high = _ephemeral_range()
-    candidates = [*range(FREE_PORT_LOW, low), *range(high + 1, 65536)]
-    if len(candidates) < 4 * n:
-        candidates = []
-    _PICKER.shuffle(candidates)
-    socks = []
-    try:
-        for port in candidates:
-            if len(socks) == n:
-                break
-            s = socket.socket(socket.AF_INET, kind)
-            try:
-                s.bind((host, port))
-            except OSError:
+    name = "udp" if kind == socket.SOCK_DGRAM else "tcp"
+    with _picked_lately() as picked:
+        candidates = [p for p in (*range(FREE_PORT_LOW, low), *range(high + 1, 65536)) if (name, p) not in picked]
+        if len(candidates) < 4 * n:
+            candidates = []
+        _PICKER.shuffle(candidates)
+        socks = []
+        try:
+            for port in candidates:
+                if len(socks) == n:
+                    break
+                s = socket.socket(socket.AF_INET, kind)
+                try:
+                    s.bind((host, port))
+                except OSError:
+                    s.close()
+                    continue
+                socks.append(s)
+            while len(socks) < n:
+                s = socket.socket(socket.AF_INET, kind)
+                s.bind((host, 0))
+                socks.append(s)
+            ports = [s.getsockname()[1] for s in socks]
+        finally:
+            for s in socks:
                 s.close()
-                continue
-            socks.append(s)
-        while len(socks) < n:
-            s = socket.socket(socket.AF_INET, kind)
-            s.bind((host, 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+        now = time.time()
+        picked.update({(name, p): now for p in ports})
+    return ports
 
 
 def free_udp_ports(n: int, host: str = HOST) -> list[int]:

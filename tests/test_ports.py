@@ -61,6 +61,37 @@ def test_free_ports_picked_together_are_distinct_and_outside_the_ephemeral_range
     assert not [p for p in ports if low <= p <= high or p < 27000]  # no outgoing connection takes them
 
 
+def test_launchers_picking_free_ports_at_the_same_moment_never_pick_the_same_one():
+    """Picked ports are released and bound later by the children they are for: the host's
+    ledger of recent picks keeps simultaneous pickers apart. Four processes pick 250 UDP ports
+    each at once; out of the ~10 000 candidates, random picks alone would share about 35."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from bridge.ports import free_udp_ports; sys.stdin.readline(); "
+            "print(' '.join(map(str, free_udp_ports(250))))")
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+             for _ in range(4)]
+    try:
+        for p in procs:  # all started (imports done), then all told to pick at once
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        picks = [set(map(int, p.communicate(timeout=60)[0].split())) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert [len(x) for x in picks] == [250] * 4
+    assert len(set.union(*picks)) == 1000
+
+
+def test_the_ledger_of_picks_forgets_what_is_older_than_the_hold_and_any_line_it_cannot_read():
+    from bridge.ports import PICK_HOLD_S, _unexpired
+
+    now = 1_000_000.0
+    lines = [f"udp 28000 {now - 1:.3f}", f"tcp 28000 {now - PICK_HOLD_S - 1:.3f}", "garbage", "udp x 1", ""]
+    assert _unexpired(lines, now) == {("udp", 28000): now - 1}
+
+
 def test_the_launcher_checks_the_plan_before_starting_anything(tmp_path):
     s = load_scenario("swarm16").with_overrides(profile="realistic")
     swarm = Swarm("swarm16", s, lockstep=True, out_dir=tmp_path / "run", overrides={}, port_base=50000)
