@@ -128,17 +128,23 @@ def series_paths(run_dirs: list[Path], scenario: Scenario) -> dict[int, Path]:
     return where
 
 
-def record_end_s(series_ends_s: list[float], dt_s: float) -> float:
-    """The time the record of a run ends: the last step that every follower that ran to the end
-    reached (to half a period).
+def record_end_s(series_ends_s: list[float], dt_s: float, real_time: bool) -> float:
+    """The time the record of a run ends (to half a period past its last step).
 
-    In real time each agent steps on its own vehicle's state, at its own instants, and stops at
-    the first state past the run's duration: an agent whose last push or two came late (drained
-    together, the newest past the end) ends a step or two short of the others. Ending the record
-    at the longest series would leave such a follower NaN at the end: reported as never settling,
-    with no final error, though it flew to the end. A series ending more than two periods before
-    the longest one died (a fault) and does not shorten the record."""
+    Lockstep: where the longest series ends; every agent that lives steps to the same last
+    step, so a shorter series is one whose agent died (even a step before the others stopped:
+    they wait for it), and it is NaN after its end.
+
+    Real time: the last step that every follower that flew to the end reached. Each agent steps
+    on its own vehicle's state, at its own instants, and stops at the first state past the run's
+    duration: an agent whose last push or two came late (drained together, the newest past the
+    end) ends a step or two short of the others. Ending the record at the longest series would
+    leave such a follower NaN at the end: reported as never settling, with no final error, though
+    it flew to the end. A series ending more than two periods before the longest one died (a
+    fault) and does not shorten the record."""
     longest = max(series_ends_s)
+    if not real_time:
+        return longest + 0.5 * dt_s
     ran_to_end = [t for t in series_ends_s if t >= longest - 2.5 * dt_s]
     return min(ran_to_end) + 0.5 * dt_s
 
@@ -170,7 +176,7 @@ def load_record(run_dir: str | Path, *more_dirs: str | Path) -> RunRecord:
     leader = read_series(paths[0]) if 0 in paths else None
     dt = 1.0 / s.outer_rate_hz
     # A series that ends early (its agent died and was not restarted) is NaN after its end, not held.
-    t_end = record_end_s([float(sr["t_s"][-1]) for sr in series.values()], dt)
+    t_end = record_end_s([float(sr["t_s"][-1]) for sr in series.values()], dt, meta.get("mode") == "realtime")
     grid = np.arange(int(np.floor(t_end / dt + 1e-9)) + 1) * dt
 
     def on_grid(t, values):

@@ -60,14 +60,16 @@ def test_run_json_rewritten_while_read_is_always_whole(tmp_path):
 def test_a_real_time_record_ends_where_every_follower_that_flew_to_the_end_reached():
     """Real-time agents stop at their own instants: one whose last state came just before the
     others' last step ran to the end and sets the record's end; one that ended long before died
-    and does not."""
+    and does not. In lockstep any shorter series died."""
     from bridge.run_dir import record_end_s
 
     dt = 0.01
-    assert record_end_s([20.0019, 20.0036, 19.9929], dt) == 19.9929 + 0.005  # grid to 19.99 s
-    assert record_end_s([20.0019, 19.9829], dt) == 19.9829 + 0.005  # two steps short
-    assert record_end_s([20.0019, 10.0], dt) == 20.0019 + 0.005  # the second died at 10 s
-    assert record_end_s([12.0, 12.0, 12.0], 0.004) == 12.002  # lockstep: all end together
+    assert record_end_s([20.0019, 20.0036, 19.9929], dt, True) == 19.9929 + 0.005  # grid to 19.99 s
+    assert record_end_s([20.0019, 19.9829], dt, True) == 19.9829 + 0.005  # two steps short
+    assert record_end_s([20.0019, 10.0], dt, True) == 20.0019 + 0.005  # the second died at 10 s
+    # lockstep: the living end together; one a step short died (its controller failed at step 50)
+    assert record_end_s([12.0, 12.0, 12.0], 0.004, False) == 12.002
+    assert record_end_s([0.2, 0.196, 0.2], 0.004, False) == 0.2 + 0.002
 
 
 def test_a_reused_run_directory_loses_the_earlier_runs_files_and_keeps_everything_else(tmp_path):
