@@ -285,10 +285,13 @@ class Swarm:
         return epoch
 
     # -- faults ----------------------------------------------------------------------------
-    def _record_fault(self, fault, what: str, pid: int | None) -> None:
-        entry = {"fault": str(fault), "t_s": fault.t_s, "done": what, "wall_unix_s": time.time(), "pid": pid}
+    def _record_fault(self, fault, what: str, pid: int | None, at_unix_s: float | None = None, **more) -> None:
+        """faults.json: what was done for ``fault`` and when (at_unix_s: when it was done, default
+        now), on the wall clock and the swarm's; ``more``: further keys."""
+        at = time.time() if at_unix_s is None else at_unix_s
+        entry = {"fault": str(fault), "t_s": fault.t_s, "done": what, "wall_unix_s": at, "pid": pid, **more}
         if self.epoch is not None:
-            entry["wall_t_s"] = time.time() - self.epoch  # when it happened on the swarm's clock
+            entry["wall_t_s"] = at - self.epoch  # when it happened on the swarm's clock
         with self._lock:
             self.faults_done.append(entry)
         write_json(self.out / "faults.json", self.faults_done)
@@ -344,6 +347,7 @@ class Swarm:
         elif f.verb == "restart":
             # --join-step: a restart, whose series and logs go on after the killed process's
             step = int(round(f.t_s * self.s.outer_rate_hz))
+            started = time.time()
             child = self._spawn(name, self._agent_argv[f.label] + ["--join-step", str(max(step, 1))])
             try:
                 self._await_line(child, "READY", self.ready_timeout_s)
@@ -351,7 +355,10 @@ class Swarm:
                 child.proc.stdin.flush()
             except (LaunchError, OSError) as exc:
                 self._fail(child.name, child.proc.poll(), f"the restart failed: {exc}")
-            self._record_fault(f, "started a new process", child.proc.pid)
+            # Recorded when the process was started; it flies once it is up (imports, its Zenoh
+            # session, its link: about a second), which ready_wall_t_s says.
+            self._record_fault(f, "started a new process", child.proc.pid, at_unix_s=started,
+                               ready_wall_t_s=time.time() - self.epoch)
 
     def _resume(self, fault, name: str) -> None:
         self._record_fault(fault, "SIGCONT", self._signal(name, signal.SIGCONT))

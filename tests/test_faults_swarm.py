@@ -106,6 +106,9 @@ def test_real_time_kill_and_restart_of_an_agent_rejoins_the_flying_swarm(tmp_pat
     assert 6.0 + COM_OF_LOSS_T <= summary["failsafe_s"]["2"] <= 6.0 + COM_OF_LOSS_T + 5 * DT
     assert summary["failsafe_s"]["1"] is None and summary["failsafe_s"]["3"] is None and not summary["failures"]
     assert [f["done"] for f in summary["faults"]] == ["SIGKILL", "started a new process"]
+    kill, restart = summary["faults"]  # recorded when done, on the swarm's clock: at the schedule
+    assert kill["wall_t_s"] == pytest.approx(6.0, abs=0.1) and restart["wall_t_s"] == pytest.approx(8.0, abs=0.1)
+    assert restart["ready_wall_t_s"] > restart["wall_t_s"]  # the new process up (it then joins)
     for label in (1, 3):
         assert [(j, trusted) for _, j, trusted in trust_changes(out, label)] == [(2, 0), (2, 1)]
     t, e = formation_errors(out)
