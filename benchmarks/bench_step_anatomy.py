@@ -1,0 +1,111 @@
+"""Where a lockstep step's CPU goes, thread by thread: CPU and context switches per outer step.
+
+    python benchmarks/bench_step_anatomy.py [--scenario paper] [--duration 40] [--window 5]
+
+Runs `formation run SCENARIO --lockstep` (every process real) and, from --window wall seconds
+after start-up for --window seconds, reads /proc/PID/task/*/{stat,status} of every agent and
+autopilot: per thread (the Python main thread, Zenoh's runtime threads rx-*, tx-*, net-*, acc-*,
+app-*) the CPU [us] and the voluntary / involuntary context switches per outer step of the
+swarm, and each process's total. Steps: the window times the run's stepping rate
+(`stepping_x_real_time` of its summary, over the whole run; the window is in its middle).
+Threads that switch less than once in 20 steps (timers, the GC, idle pools) are left out of the
+per-thread lines but counted in the totals.
+
+Why it matters (README, "Measured"): in the swarm each piece of a step costs several times what
+it costs in a warm loop (a MAVLink state datagram's parse and checks: about 12 us in a loop of
+one process, about 85 us of the agent's thread CPU in the run), because 7 processes on 2 cores
+switch every ~100 us and every thread runs cold. The number of wake-ups per step is the lever.
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def swarm_processes(out: Path) -> dict[str, int]:
+    """'agent1', 'autopilot2', ... -> PID, of the run writing to ``out``."""
+    found = {}
+    for pid in (p for p in os.listdir("/proc") if p.isdigit()):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"bridge.cli" not in argv or str(out).encode() not in b" ".join(argv):
+            continue
+        for role in (b"agent", b"autopilot"):
+            if role in argv:
+                found[(role + argv[argv.index(b"--vehicle") + 1]).decode()] = int(pid)
+    return found
+
+
+def thread_counters(processes: dict[str, int]) -> dict[tuple[str, str], tuple[int, int, int]]:
+    """(process, thread name) -> (voluntary switches, involuntary switches, CPU clock ticks),
+    summed over the threads of that name."""
+    out: dict[tuple[str, str], tuple[int, int, int]] = {}
+    for role, pid in processes.items():
+        for task in glob.glob(f"/proc/{pid}/task/*"):
+            try:
+                status = Path(task, "status").read_text()
+                name = Path(task, "comm").read_text().strip()
+                stat = Path(task, "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            vol = int(status.split("\nvoluntary_ctxt_switches:")[1].split()[0])
+            invol = int(status.split("nonvoluntary_ctxt_switches:")[1].split()[0])
+            ticks = int(stat[11]) + int(stat[12])
+            a = out.get((role, name), (0, 0, 0))
+            out[(role, name)] = (a[0] + vol, a[1] + invol, a[2] + ticks)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--duration", type=float, default=40.0, help="sim seconds of the run (long enough to outlast the window)")
+    ap.add_argument("--window", type=float, default=5.0, help="wall seconds measured, after as many of start-up")
+    ap.add_argument("--startup", type=float, default=12.0, help="wall seconds from launch to the window")
+    args = ap.parse_args()
+    out = Path(tempfile.mkdtemp(prefix="bench_anatomy_")) / "run"
+    cmd = [sys.executable, "-m", "bridge.cli", "run", args.scenario, "--lockstep", "--duration", str(args.duration),
+           "--port-base", "0", "--no-gcs", "--out", str(out), "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(args.startup)
+        processes = swarm_processes(out)
+        before = thread_counters(processes)
+        time.sleep(args.window)
+        after = thread_counters(processes)
+        stdout, stderr = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{stderr[-3000:]}")
+    summary = json.loads(stdout)
+    outer_hz = summary["outer_rate_hz"]
+    steps = args.window * summary["stepping_x_real_time"] * outer_hz
+    tick_us = 1e6 / os.sysconf("SC_CLK_TCK")
+    print(f"{args.scenario}, lockstep at {summary['stepping_x_real_time']:.2f}x real time ({outer_hz:g} Hz): "
+          f"{steps:.0f} steps in the {args.window:g} s window; per outer step:")
+    print(f"{'process':11} {'thread':16} {'voluntary':>9} {'involuntary':>11} {'CPU us':>7}")
+    totals: dict[str, list[float]] = {}
+    for (role, name), b in sorted(after.items()):
+        a = before.get((role, name), (0, 0, 0))
+        vol, invol, cpu = (b[0] - a[0]) / steps, (b[1] - a[1]) / steps, (b[2] - a[2]) * tick_us / steps
+        t = totals.setdefault(role, [0.0, 0.0, 0.0])
+        t[0], t[1], t[2] = t[0] + vol, t[1] + invol, t[2] + cpu
+        if vol + invol >= 0.05:
+            print(f"{role:11} {name:16} {vol:9.2f} {invol:11.2f} {cpu:7.0f}")
+    for role, (vol, invol, cpu) in sorted(totals.items()):
+        print(f"{role:11} {'all threads':16} {vol:9.2f} {invol:11.2f} {cpu:7.0f}")
+
+
+if __name__ == "__main__":
+    main()
