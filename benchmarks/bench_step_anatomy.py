@@ -2,8 +2,8 @@
 
     python benchmarks/bench_step_anatomy.py [--scenario paper] [--duration 40] [--window 5]
 
-Runs `formation run SCENARIO --lockstep` (every process real) and, from --window wall seconds
-after start-up for --window seconds, reads /proc/PID/task/*/{stat,status} of every agent and
+Runs `formation run SCENARIO --lockstep` (every process real) and, from --settle wall seconds
+after the launcher reports the swarm up, for --window seconds, reads /proc/PID/task/*/{stat,status} of every agent and
 autopilot: per thread (the Python main thread, Zenoh's runtime threads rx-*, tx-*, net-*, acc-*,
 app-*) the CPU [us] and the voluntary / involuntary context switches per outer step of the
 swarm, and each process's total. Steps: the window times the run's stepping rate
@@ -25,6 +25,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -69,23 +70,38 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", default="paper")
     ap.add_argument("--duration", type=float, default=40.0, help="sim seconds of the run (long enough to outlast the window)")
-    ap.add_argument("--window", type=float, default=5.0, help="wall seconds measured, after as many of start-up")
-    ap.add_argument("--startup", type=float, default=12.0, help="wall seconds from launch to the window")
+    ap.add_argument("--window", type=float, default=5.0, help="wall seconds measured")
+    ap.add_argument("--settle", type=float, default=3.0, help="wall seconds from the swarm up to the window")
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="bench_anatomy_")) / "run"
     cmd = [sys.executable, "-m", "bridge.cli", "run", args.scenario, "--lockstep", "--duration", str(args.duration),
            "--port-base", "0", "--no-gcs", "--out", str(out), "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err_lines: list[str] = []
+    up = threading.Event()
+
+    def read_stderr() -> None:
+        for line in proc.stderr:
+            err_lines.append(line)
+            if line.startswith("swarm up"):
+                up.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
     try:
-        time.sleep(args.startup)
+        if not up.wait(timeout=300):
+            raise SystemExit("the swarm did not come up within 300 s:\n" + "".join(err_lines[-20:]))
+        time.sleep(args.settle)  # engaged and stepping
         processes = swarm_processes(out)
         before = thread_counters(processes)
         time.sleep(args.window)
         after = thread_counters(processes)
-        stdout, stderr = proc.communicate(timeout=600)
+        stdout = proc.communicate(timeout=600)[0]
+        reader.join(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
+    stderr = "".join(err_lines)
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{stderr[-3000:]}")
     summary = json.loads(stdout)
