@@ -29,21 +29,7 @@ import threading
 import time
 from pathlib import Path
 
-
-def swarm_processes(out: Path) -> dict[str, int]:
-    """'agent1', 'autopilot2', ... -> PID, of the run writing to ``out``."""
-    found = {}
-    for pid in (p for p in os.listdir("/proc") if p.isdigit()):
-        try:
-            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if b"bridge.cli" not in argv or str(out).encode() not in b" ".join(argv):
-            continue
-        for role in (b"agent", b"autopilot"):
-            if role in argv:
-                found[(role + argv[argv.index(b"--vehicle") + 1]).decode()] = int(pid)
-    return found
+from bench_swarm import swarm_processes  # this script's directory is on sys.path
 
 
 def thread_counters(processes: dict[str, int]) -> dict[tuple[str, str], tuple[int, int, int]]:

@@ -46,17 +46,25 @@ def timings(run_dir: Path) -> list[np.ndarray]:
     return out
 
 
-def _children(out: Path) -> dict[int, bool]:
-    """The run's agent and autopilot processes: pid -> whether it is the leader's agent (label 0)."""
-    pids = {}
-    for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
+def swarm_processes(out: Path) -> dict[str, int]:
+    """The agent and autopilot processes of the run writing to ``out``: 'agent1', 'autopilot2', ... -> PID."""
+    found = {}
+    for pid in (p for p in os.listdir("/proc") if p.isdigit()):
         try:
             argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"bridge.cli" in argv and (b"agent" in argv or b"autopilot" in argv) and str(out).encode() in b" ".join(argv):
-            pids[pid] = b"agent" in argv and argv[argv.index(b"--vehicle") + 1] == b"0"
-    return pids
+        if b"bridge.cli" not in argv or str(out).encode() not in b" ".join(argv):
+            continue
+        for role in (b"agent", b"autopilot"):
+            if role in argv:
+                found[(role + argv[argv.index(b"--vehicle") + 1]).decode()] = int(pid)
+    return found
+
+
+def _children(out: Path) -> dict[int, bool]:
+    """The run's agent and autopilot processes: pid -> whether it is the leader's agent (label 0)."""
+    return {pid: role == "agent0" for role, pid in swarm_processes(out).items()}
 
 
 def _cpu_s(pid: int) -> float | None:

@@ -26,9 +26,8 @@ from pathlib import Path
 from bridge.autopilot_node import AutopilotNode, open_links
 from bridge.disturbance_args import add_disturbance_arguments, disturbance_overrides
 from bridge.heap import freeze_startup_heap
-from bridge.mavlink_link import Tlog
+from bridge.mavlink_link import TELEMETRY_IDS, Tlog
 from bridge.mavlink_signing import load_signing_key, readable_by_others
-from bridge.mavlink_link import TELEMETRY_IDS
 from bridge.mavlink_telemetry import GCS_RATES_HZ, OFFBOARD_RATES_HZ
 from bridge.link_emulation import AGENT_LINK_ID, Impairment
 from bridge.options import add_fault_arguments, add_network_arguments, network_options
