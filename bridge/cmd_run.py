@@ -22,7 +22,7 @@ import numpy as np
 from agents.controller import ControllerError
 from bridge.disturbance_args import add_disturbance_arguments, disturbance_overrides
 from bridge.json_file import write_json
-from bridge.launcher import LaunchError, Swarm
+from bridge.launcher import SPAWN_MODES, LaunchError, Swarm
 from bridge.report import format_report, summarize
 from bridge.run_dir import fault_summary, load_record, scenario_of
 from bridge.options import (add_controller_arguments, add_fault_arguments, add_network_arguments, controller_options,
@@ -57,6 +57,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_controller_arguments(p)
     p.add_argument("--link-timeout", type=float, default=10.0, metavar="S",
                    help="wall seconds before an agent gives up on a silent autopilot or neighbour (default 10)")
+    p.add_argument("--spawn", choices=SPAWN_MODES, default="fork",
+                   help="fork: every agent and autopilot is a fork of one process that imported everything and "
+                        "loaded the compiled kernels (fast start, shared memory); exec: each is a new interpreter")
     p.add_argument("--stop-on-failure", action="store_true",
                    help="stop the whole swarm when a child fails (default: name it and keep the rest flying)")
     p.add_argument("--zenoh-tls-ca", metavar="FILE", help="TLS to the router: the CA that signed its certificate")
@@ -248,7 +251,8 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
     swarm = Swarm(ref, s, lockstep=args.lockstep, out_dir=out, overrides=overrides, port_base=args.port_base,
                   gcs=None if args.no_gcs else args.gcs, zenoh_router=args.zenoh_router, vehicles=vehicles,
                   signing_keys={k: str(p) for k, p in keys.items()}, agent_args=agent_args,
-                  stop_on_failure=args.stop_on_failure, link_timeout_s=args.link_timeout)
+                  stop_on_failure=args.stop_on_failure, link_timeout_s=args.link_timeout,
+                  spawn=args.spawn)
     return RunPlan(s, overrides, out, swarm, vehicles)
 
 

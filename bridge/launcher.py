@@ -20,7 +20,6 @@ SIGSTOP/SIGCONT when the swarm reaches its step (its agent waits: the result doe
 """
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import queue
@@ -36,22 +35,14 @@ from pathlib import Path
 from bridge.agent_process import CONTROLLER_EXIT_CODE
 from bridge.controller_loader import child_python_path
 from bridge.disturbance_args import disturbance_flags
+from bridge.fork_server import ForkedProcess, ForkServer, ForkServerError, die_with_parent
 from bridge.json_file import write_json
 from bridge.options import option_argv
 from bridge.ports import PortInUse, PortPlan, PortPlanError, check_port_plan, check_udp_ports_free, free_udp_ports, gcs_port
 from bridge.zenoh_bus import peer_mesh_configs
 from sim.scenario import Scenario
 
-PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    # The signal comes when the *thread* that started the child ends, not the process: a
-    # thread that starts children must live as long as they should (see _realtime_faults).
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
+SPAWN_MODES = ("fork", "exec")
 
 
 class LaunchError(RuntimeError):
@@ -62,7 +53,7 @@ class LaunchError(RuntimeError):
 # (signing keys) is left alone.
 RUN_OUTPUT = re.compile(r"(agent\d+(\.csv|_timing\.csv|_trust\.csv|_inputs\.json|(-\d+)?\.stderr)"
                         r"|autopilot\d+(-\d+)?\.stderr|vehicle\d+(\.log|\.tlog|_truth\.csv)"
-                        r"|run\.json|summary\.json|faults\.json)")
+                        r"|run\.json|summary\.json|faults\.json|fork_server\.stderr)")
 
 
 def clear_earlier_run(out: Path) -> list[str]:
@@ -80,7 +71,7 @@ def clear_earlier_run(out: Path) -> list[str]:
 @dataclass
 class Child:
     name: str  # "autopilot1", "agent0"
-    proc: subprocess.Popen
+    proc: subprocess.Popen | ForkedProcess
     stderr_path: Path
     lines: "queue.Queue[str]" = field(default_factory=queue.Queue)
     done: bool = False
@@ -110,7 +101,9 @@ class Swarm:
                  ready_timeout_s: float = 90.0, python: str = sys.executable,
                  zenoh_router: str | None = None, vehicles: list[int] | None = None,
                  signing_keys: dict[int, str] | None = None, agent_args: list[str] = (),
-                 stop_on_failure: bool = False, link_timeout_s: float | None = None) -> None:
+                 stop_on_failure: bool = False, link_timeout_s: float | None = None, spawn: str = "fork") -> None:
+        if spawn not in SPAWN_MODES:
+            raise ValueError(f"spawn must be one of {SPAWN_MODES}, got {spawn!r}")
         self.ref = scenario_ref
         self.s = scenario
         self.lockstep = lockstep
@@ -137,6 +130,8 @@ class Swarm:
         self.gate_step: int | None = None  # lockstep, --control-stdin: the step the agents are held before
         self._lock = threading.Lock()
         self._stopping = threading.Event()  # set by stop(): threads that started children may end
+        self.spawn = spawn  # "fork": children are forks of one fork server (bridge/fork_server.py); "exec": new interpreters
+        self._forks: ForkServer | None = None
 
     # -- starting --------------------------------------------------------------------------
     def _record_pids(self) -> None:
@@ -149,9 +144,16 @@ class Swarm:
     def _spawn(self, name: str, argv: list[str]) -> Child:
         n = sum(c.role == name for c in self.children)
         err = self.out / (f"{name}.stderr" if n == 0 else f"{name}-{n}.stderr")
-        proc = subprocess.Popen([self.python, "-m", "bridge.cli", *argv], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=open(err, "w"), text=True, bufsize=1,  # noqa: SIM115
-                                preexec_fn=_die_with_parent, cwd=os.getcwd(), env=self._child_env())
+        command = [self.python, "-m", "bridge.cli", *argv]
+        with open(err, "w") as stderr:
+            if self._forks is not None:
+                try:
+                    proc = self._forks.spawn(argv, " ".join(command), stderr)
+                except ForkServerError as exc:
+                    raise LaunchError(f"{name}: {exc}") from None
+            else:
+                proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=stderr, text=True,
+                                        bufsize=1, preexec_fn=die_with_parent, cwd=os.getcwd(), env=self._child_env())
         child = Child(name if n == 0 else f"{name}-{n}", proc, err, role=name)
         threading.Thread(target=_reader, args=(child,), daemon=True).start()
         with self._lock:
@@ -159,6 +161,21 @@ class Swarm:
             self._current[name] = child
         self._record_pids()
         return child
+
+    def _start_fork_server(self, meta: dict) -> None:
+        """spawn="fork": the server every child is forked from (bridge/fork_server.py). If it does
+        not start, the children are new interpreters, as with spawn="exec" (said on stderr)."""
+        if self.spawn != "fork" or self._forks is not None:
+            return
+        try:
+            self._forks = ForkServer(self.python, self.s, self.out / "fork_server.stderr", env=self._child_env(),
+                                     ready_timeout_s=self.ready_timeout_s)
+        except (ForkServerError, OSError) as exc:
+            print(f"formation run: the fork server did not start ({exc}); starting each process anew",
+                  file=sys.stderr, flush=True)
+            return
+        meta["fork_server_pid"] = self._forks.pid
+        write_json(self.out / "run.json", meta)
 
     def _child_env(self) -> dict | None:
         """The children's environment: this one, with the directories the scenario's controller
@@ -219,6 +236,7 @@ class Swarm:
                 "swarm_labels": list(s.labels), "signing": sorted(self.signing_keys),
                 "faults": [str(f) for f in s.faults]}
         write_json(self.out / "run.json", meta)
+        self._start_fork_server(meta)
         offboard_ports = {}
         pending = []
         fault_argv = option_argv({k: v for k, v in self.overrides.items() if k in ("net", "link_net", "partition",
@@ -310,8 +328,8 @@ class Swarm:
         """Real time: each fault at epoch + t with the real signals."""
         for f in sorted(self.s.faults, key=lambda f: f.t_s):
             self._carry_out(f)
-        # A restarted agent dies with the thread that started it (PR_SET_PDEATHSIG): this one
-        # lives until the swarm is stopped.
+        # A restarted agent started with spawn="exec" dies with the thread that started it
+        # (PR_SET_PDEATHSIG): this one lives until the swarm is stopped.
         self._stopping.wait()
 
     def _carry_out_and_stay(self, fault) -> None:
@@ -548,6 +566,8 @@ class Swarm:
                     stream.close()
                 except (OSError, ValueError):
                     pass
+        if self._forks is not None:
+            self._forks.close()
 
     def pids(self) -> list[int]:
         return [c.proc.pid for c in self.children]

@@ -39,8 +39,10 @@ def _wait_until_stepping(run_dir: Path, rows: int, timeout_s: float = 60.0) -> N
 
 
 def _assert_no_child_left(run_dir: Path) -> None:
-    pids = json.loads((run_dir / "run.json").read_text())["pids"]
+    meta = json.loads((run_dir / "run.json").read_text())
+    pids = meta["pids"]
     assert len(pids) == 7  # 3 autopilots, 4 agents (the virtual leader has no vehicle)
+    pids.append(meta["fork_server_pid"])  # the process they were forked from (bridge/fork_server.py)
     deadline = time.monotonic() + 5
     while any(alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -200,9 +202,10 @@ def test_a_killed_launcher_leaves_no_process_behind(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         _wait_until_stepping(out, rows=50)
-        pids = json.loads((out / "run.json").read_text())["pids"]
-        assert len(pids) == 7 and all(alive(p) for p in pids)
-        proc.kill()  # SIGKILL: the launcher cannot clean up; the children must go by themselves
+        meta = json.loads((out / "run.json").read_text())
+        pids = meta["pids"] + [meta["fork_server_pid"]]
+        assert len(pids) == 8 and all(alive(p) for p in pids)
+        proc.kill()  # SIGKILL: the launcher cannot clean up; the children and their fork server must go by themselves
         proc.wait(timeout=10)
         deadline = time.monotonic() + 15
         while any(alive(p) for p in pids) and time.monotonic() < deadline:
