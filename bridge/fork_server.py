@@ -13,8 +13,9 @@ line it would have had.
 Protocol: a Unix SEQPACKET socket pair between the launcher (``ForkServer``) and the server
 (``serve``); every packet is one JSON object.
 - server -> launcher, once: ``{"ready": true, "pid": N}`` after the imports and the kernels;
-- launcher -> server: ``{"argv": [...], "title": "..."}`` with three descriptors attached (the
-  child's stdin, stdout and stderr); server -> launcher: ``{"pid": N}`` or ``{"error": "..."}``;
+- launcher -> server: ``{"argv": [...], "title": "...", "seq": K}`` with three descriptors
+  attached (the child's stdin, stdout and stderr); server -> launcher: ``{"pid": N, "seq": K}``
+  or ``{"error": "...", "seq": K}``;
 - server -> launcher, when a child ends: ``{"exit": N, "code": C}``, C as Popen's returncode
   (negative: the signal that ended it).
 The server stops when the launcher's end closes. Each child has PR_SET_PDEATHSIG on the
@@ -48,6 +49,7 @@ PACKET_BYTES = 1 << 16  # a request: argv and title, a few kB at most
 # The server's own arguments end with this much room: a child's title is written over the
 # server's argv (and environment) area, and a child's command line is longer than the server's.
 TITLE_ROOM = 4096
+REPLY_TIMEOUT_S = 30.0  # a fork takes milliseconds; a server this slow to answer is hung
 
 
 def die_with_parent() -> None:
@@ -109,6 +111,7 @@ class ForkServer:
         self._cond = threading.Condition()
         self._lock = threading.Lock()  # one request at a time (restarts come from another thread)
         self._closed = False
+        self._seq = 0
         with open(stderr_path, "w") as err:
             self.proc = subprocess.Popen(
                 [python, "-m", "bridge.fork_server", "--socket-fd", str(theirs.fileno()), "--room", "." * TITLE_ROOM],
@@ -165,12 +168,13 @@ class ForkServer:
         out_r, out_w = os.pipe()
         try:
             with self._lock:
-                packet = json.dumps({"argv": list(argv), "title": title}).encode()
+                self._seq += 1
+                packet = json.dumps({"argv": list(argv), "title": title, "seq": self._seq}).encode()
                 try:
                     socket.send_fds(self._sock, [packet], [in_r, out_w, stderr.fileno()])
                 except OSError as exc:
                     raise ForkServerError(f"the fork server is gone ({exc}){self._tail()}") from None
-                reply = self._replies.get()
+                reply = self._reply(self._seq)
         finally:
             os.close(in_r)
             os.close(out_w)
@@ -182,6 +186,17 @@ class ForkServer:
         stdin = io.TextIOWrapper(io.open(in_w, "wb", -1), write_through=True, line_buffering=True)
         stdout = io.TextIOWrapper(io.open(out_r, "rb", -1))
         return ForkedProcess(self, int(reply["pid"]), stdin, stdout)
+
+    def _reply(self, seq: int) -> dict:
+        """The answer to request ``seq`` (an answer to an earlier one, come after its time, is dropped)."""
+        deadline = time.monotonic() + REPLY_TIMEOUT_S
+        while True:
+            try:
+                reply = self._replies.get(timeout=max(deadline - time.monotonic(), 0.0))
+            except queue.Empty:
+                return {"error": f"the fork server did not answer within {REPLY_TIMEOUT_S:g} s{self._tail()}"}
+            if reply.get("seq", seq) == seq:
+                return reply
 
     def exit_code(self, pid: int) -> int | None:
         with self._cond:
@@ -252,6 +267,7 @@ def _send(sock: socket.socket, msg: dict) -> None:
 def serve(sock: socket.socket) -> None:
     """Fork a child for each request until the launcher's end closes; report each child's end."""
     pidfds: dict[int, int] = {}  # pidfd -> pid
+    os.close(os.pidfd_open(os.getpid()))  # Linux 5.3 or later: else this fails before READY (the launcher execs instead)
     _send(sock, {"ready": True, "pid": os.getpid()})
     while True:
         ready, _, _ = select.select([sock, *pidfds], [], [])
@@ -268,6 +284,7 @@ def serve(sock: socket.socket) -> None:
                 data, fds = b"", []
             if not data:
                 return
+            request = {}
             try:
                 request = json.loads(data)
                 if len(fds) != 3:
@@ -276,17 +293,23 @@ def serve(sock: socket.socket) -> None:
             except (ValueError, KeyError, TypeError) as exc:
                 for f in fds:
                     os.close(f)
-                _send(sock, {"error": f"bad request: {exc}"})
+                seq = request.get("seq") if isinstance(request, dict) else None
+                _send(sock, {"error": f"bad request: {exc}", "seq": seq})
                 continue
             sys.stdout.flush()
             sys.stderr.flush()
-            pid = os.fork()
+            try:
+                pid = os.fork()
+            except OSError as exc:  # out of processes or memory: the launcher names the child it wanted
+                pid = None
+                _send(sock, {"error": f"fork failed: {exc}", "seq": request.get("seq")})
             if pid == 0:
                 _child(argv, title, fds, sock, list(pidfds))
             for f in fds:
                 os.close(f)
-            pidfds[os.pidfd_open(pid)] = pid
-            _send(sock, {"pid": pid})
+            if pid is not None:
+                pidfds[os.pidfd_open(pid)] = pid
+                _send(sock, {"pid": pid, "seq": request.get("seq")})
 
 
 def _child(argv: list[str], title: str, fds: list[int], sock: socket.socket, pidfds: list[int]) -> None:

@@ -6,7 +6,9 @@ start the agents (each connects to its autopilot and the Zenoh mesh, prints ``RE
 then send every agent ``GO <epoch>`` on stdin so they engage together. A child that fails
 (exits non-zero, or an autopilot that exits before the end) is named, with the tail of its
 log, in ``failures``; the rest of the swarm keeps flying unless the run asked to stop on the
-first failure. Every child gets PR_SET_PDEATHSIG, so none outlives a launcher that is killed;
+first failure. Children are forks of one fork server (bridge/fork_server.py; ``spawn="exec"``:
+new interpreters). Every child gets PR_SET_PDEATHSIG (on the fork server, which has it on the
+launcher), so none outlives a launcher that is killed;
 on Ctrl-C or the end, agents get SIGTERM first (they flush their series), then the autopilots
 (they flush their tlogs), then SIGKILL for anything left after a grace period.
 
