@@ -13,8 +13,8 @@ each, one lockstep run and one real-time run, every process real (Zenoh bus, MAV
 - CPU/veh-step: CPU of every child process (agents, autopilots, the leader) per outer step
   and per follower, in lockstep, over the middle of the run (start-up excluded) [us];
 - agent+AP: the same without the leader's agent: a follower's agent plus its autopilot [us];
-- PSS: the swarm's peak proportional resident set (shared pages counted once) [MB], and
-  the largest single process's RSS [MB];
+- PSS: the swarm's peak proportional resident set (shared pages counted once; the fork
+  server's included) [MB], and the largest single agent's or autopilot's RSS [MB];
 - settle: the lockstep run's formation settling time of the positions, worst follower and
   axis (1 cm) [s];
   "> D" if still outside the band at the end of the run.
@@ -51,7 +51,8 @@ def swarm_processes(out: Path) -> dict[str, int]:
     found = {}
     for pid in (p for p in os.listdir("/proc") if p.isdigit()):
         try:
-            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            # A forked child's title (bridge/fork_server.py) is its command line in one string.
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").split()
         except OSError:
             continue
         if b"bridge.cli" not in argv or str(out).encode() not in b" ".join(argv):
@@ -65,6 +66,14 @@ def swarm_processes(out: Path) -> dict[str, int]:
 def _children(out: Path) -> dict[int, bool]:
     """The run's agent and autopilot processes: pid -> whether it is the leader's agent (label 0)."""
     return {pid: role == "agent0" for role, pid in swarm_processes(out).items()}
+
+
+def _fork_server(out: Path) -> int | None:
+    """The PID of the run's fork server (bridge/fork_server.py), None with --spawn exec."""
+    try:
+        return json.loads((out / "run.json").read_text()).get("fork_server_pid")
+    except (OSError, ValueError):
+        return None
 
 
 def _cpu_s(pid: int) -> float | None:
@@ -85,11 +94,12 @@ def _memory_kb(pid: int) -> tuple[int, int]:
     return vals.get("Pss", 0), vals.get("Rss", 0)
 
 
-def run_swarm(scenario: str, mode: str, duration_s: float, outer_hz: float | None, out: Path) -> dict:
+def run_swarm(scenario: str, mode: str, duration_s: float, outer_hz: float | None, out: Path,
+              spawn: str = "fork") -> dict:
     """One `formation run`, watched from /proc: returns its --json summary and the samples
     (monotonic time, CPU s of all children so far), peak PSS and peak single-process RSS [kB]."""
     cmd = [sys.executable, "-m", "bridge.cli", "run", scenario, f"--{mode}", "--duration", str(duration_s),
-           "--port-base", "0", "--no-gcs", "--out", str(out), "--json"]
+           "--port-base", "0", "--no-gcs", "--out", str(out), "--json", "--spawn", spawn]
     if outer_hz is not None:
         cmd += ["--outer-rate", str(outer_hz)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -107,7 +117,8 @@ def run_swarm(scenario: str, mode: str, duration_s: float, outer_hz: float | Non
                         sum(c for pid, c in cpu_last.items() if pid not in leader)))
         if time.monotonic() - last_mem > 2.0 and pids:
             mem = [_memory_kb(pid) for pid in pids]
-            pss_peak = max(pss_peak, sum(m[0] for m in mem))
+            server = _fork_server(out)  # it holds the pages its children share: its PSS is the swarm's too
+            pss_peak = max(pss_peak, sum(m[0] for m in mem) + (_memory_kb(server)[0] if server else 0))
             rss_peak = max(rss_peak, max(m[1] for m in mem))
             last_mem = time.monotonic()
         time.sleep(0.25)
@@ -157,6 +168,8 @@ def main() -> None:
     ap.add_argument("--outer-rate", type=float, default=100.0, help="outer rate [Hz] of the generated swarms")
     ap.add_argument("--no-realtime", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, help="runs per size; figures are their medians")
+    ap.add_argument("--spawn", choices=("fork", "exec"), default="fork",
+                    help="formation run --spawn: children forked from one server, or each a new interpreter")
     args = ap.parse_args()
     from bridge.scenario_file import load_scenario
     tmp = Path(tempfile.mkdtemp(prefix="bench_swarm_"))
@@ -170,13 +183,13 @@ def main() -> None:
         locks, rts = [], []
         for r in range(max(args.repeat, 1)):
             lock_dir = tmp / f"{name}-lockstep-{r}"
-            locks.append(lockstep_figures(run_swarm(name, "lockstep", args.lockstep_duration, rate_hz, lock_dir),
+            locks.append(lockstep_figures(run_swarm(name, "lockstep", args.lockstep_duration, rate_hz, lock_dir, args.spawn),
                                           lock_dir, n))
             if args.no_realtime:
                 continue
             rt_dir = tmp / f"{name}-realtime-{r}"
             try:
-                run_swarm(name, "realtime", args.realtime_duration, rate_hz, rt_dir)
+                run_swarm(name, "realtime", args.realtime_duration, rate_hz, rt_dir, args.spawn)
                 rts.append(realtime_figures(rt_dir, nominal))
             except SystemExit as exc:  # an overloaded real-time swarm may not even get every agent stepping
                 print(f"  real time, {name}: the run failed: {str(exc).splitlines()[-1][:200]}", flush=True)
