@@ -58,10 +58,11 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=40.0, help="sim seconds of the run (long enough to outlast the window)")
     ap.add_argument("--window", type=float, default=5.0, help="wall seconds measured")
     ap.add_argument("--settle", type=float, default=3.0, help="wall seconds from the swarm up to the window")
+    ap.add_argument("--spawn", choices=("fork", "exec"), default="fork", help="formation run --spawn")
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="bench_anatomy_")) / "run"
     cmd = [sys.executable, "-m", "bridge.cli", "run", args.scenario, "--lockstep", "--duration", str(args.duration),
-           "--port-base", "0", "--no-gcs", "--out", str(out), "--json"]
+           "--port-base", "0", "--no-gcs", "--out", str(out), "--json", "--spawn", args.spawn]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     err_lines: list[str] = []
     up = threading.Event()

@@ -331,8 +331,11 @@ def _child(argv: list[str], title: str, fds: list[int], sock: socket.socket, pid
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         try:
             import setproctitle
+            with open("/proc/self/comm") as f:
+                comm = f.read().strip()  # the interpreter's name, as a new one's ("python": pgrep, top)
             setproctitle.setproctitle(title)
-        except ImportError:
+            setproctitle.setthreadtitle(comm)  # setproctitle renamed the thread after the title's start
+        except (ImportError, OSError):
             pass
         from bridge import cli
         sys.argv = [cli.__file__, *argv]
@@ -375,8 +378,11 @@ def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore", message=".*use of fork.*", category=DeprecationWarning)
     try:
         import setproctitle
+        with open("/proc/self/comm") as f:
+            comm = f.read().strip()
         setproctitle.setproctitle(f"{os.path.basename(sys.executable)} -m bridge.fork_server")
-    except ImportError:
+        setproctitle.setthreadtitle(comm)
+    except (ImportError, OSError):
         pass
     scenario = pickle.loads(sys.stdin.buffer.read())
     devnull = os.open(os.devnull, os.O_RDONLY)

@@ -53,6 +53,7 @@ def test_a_fork_runs_the_command_with_its_pipes_exit_code_and_title(server, tmp_
         assert "mode=lockstep" in _ready_line(ap)
         title = Path(f"/proc/{ap.pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
         assert "-m bridge.cli autopilot --scenario paper --vehicle 1" in title  # what ps shows
+        assert Path(f"/proc/{ap.pid}/comm").read_text().strip() == Path(sys.executable).name[:15]  # pgrep, top
         assert ap.poll() is None
         os.kill(ap.pid, signal.SIGTERM)  # the autopilot's own handler: a clean stop
         assert ap.wait(15) == 0
