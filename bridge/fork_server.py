@@ -43,6 +43,7 @@ import threading
 import time
 import traceback
 import warnings
+from pathlib import Path
 
 PR_SET_PDEATHSIG = 1
 PACKET_BYTES = 1 << 16  # a request: argv and title, a few kB at most
@@ -137,7 +138,7 @@ class ForkServer:
 
     def _tail(self) -> str:
         try:
-            text = "\n".join(open(self._stderr_path).read().splitlines()[-8:])
+            text = "\n".join(Path(self._stderr_path).read_text().splitlines()[-8:])
         except OSError:
             return ""
         return f":\n{text}" if text else ""
@@ -150,7 +151,11 @@ class ForkServer:
                 data = b""
             if not data:
                 break
-            msg = json.loads(data)
+            try:
+                msg = json.loads(data)
+            except ValueError:
+                print(f"formation run: a garbled packet from the fork server dropped: {data[:80]!r}", file=sys.stderr)
+                continue
             if "exit" in msg:
                 with self._cond:
                     self._codes[int(msg["exit"])] = int(msg["code"])
