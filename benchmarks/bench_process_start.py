@@ -51,12 +51,11 @@ def _free_tcp() -> int:
 
 
 def _launch(argv: list[str], server: ForkServer | None):
-    command = [sys.executable, "-m", "bridge.cli", *argv]
     if server is None:
-        return subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+        return subprocess.Popen([sys.executable, "-m", "bridge.cli", *argv], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                 text=True)
     with open(os.devnull, "w") as err:
-        return server.spawn(argv, " ".join(command), err)
+        return server.spawn(argv, err)
 
 
 def _start(argv: list[str], server: ForkServer | None) -> tuple[object, float, str]:

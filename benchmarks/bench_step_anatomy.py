@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 from bench_swarm import swarm_processes  # this script's directory is on sys.path
+from bridge.fork_server import SPAWN_MODES
 
 
 def thread_counters(processes: dict[str, int]) -> dict[tuple[str, str], tuple[int, int, int]]:
@@ -58,7 +59,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=40.0, help="sim seconds of the run (long enough to outlast the window)")
     ap.add_argument("--window", type=float, default=5.0, help="wall seconds measured")
     ap.add_argument("--settle", type=float, default=3.0, help="wall seconds from the swarm up to the window")
-    ap.add_argument("--spawn", choices=("fork", "exec"), default="fork", help="formation run --spawn")
+    ap.add_argument("--spawn", choices=SPAWN_MODES, default="fork", help="formation run --spawn")
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="bench_anatomy_")) / "run"
     cmd = [sys.executable, "-m", "bridge.cli", "run", args.scenario, "--lockstep", "--duration", str(args.duration),

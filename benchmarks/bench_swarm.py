@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.fork_server import SPAWN_MODES
+
 
 def timings(run_dir: Path) -> list[np.ndarray]:
     out = []
@@ -168,7 +170,7 @@ def main() -> None:
     ap.add_argument("--outer-rate", type=float, default=100.0, help="outer rate [Hz] of the generated swarms")
     ap.add_argument("--no-realtime", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, help="runs per size; figures are their medians")
-    ap.add_argument("--spawn", choices=("fork", "exec"), default="fork",
+    ap.add_argument("--spawn", choices=SPAWN_MODES, default="fork",
                     help="formation run --spawn: children forked from one server, or each a new interpreter")
     args = ap.parse_args()
     from bridge.scenario_file import load_scenario

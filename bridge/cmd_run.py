@@ -9,7 +9,6 @@ in-process reference simulator run on the same scenario (``max_deviation_from_re
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import signal
 import sys
@@ -22,14 +21,15 @@ import numpy as np
 from agents.controller import ControllerError
 from bridge.disturbance_args import add_disturbance_arguments, disturbance_overrides
 from bridge.json_file import write_json
-from bridge.launcher import SPAWN_MODES, LaunchError, Swarm
+from bridge.fork_server import SPAWN_MODES
+from bridge.launcher import LaunchError, Swarm
 from bridge.report import format_report, summarize
 from bridge.run_dir import fault_summary, load_record, scenario_of
 from bridge.options import (add_controller_arguments, add_fault_arguments, add_network_arguments, controller_options,
                             network_options)
 from bridge.scenario_file import ScenarioError, apply_overrides, load_scenario
-from sim.reference import ReferenceSimulator, load_kernels
-from sim.scenario import ControllerChoice, Scenario
+from sim.reference import ReferenceSimulator, load_swarm_kernels
+from sim.scenario import Scenario
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -263,11 +263,9 @@ def preflight(s: Scenario) -> None:
     controller that cannot be built, raises or returns something wrong in those steps refuses
     the run (RunRefused, naming the vehicle, the step and the traceback)."""
     try:
-        load_kernels(s)
+        load_swarm_kernels(s)
     except (ControllerError, ScenarioError) as exc:
         raise RunRefused(f"refused before start: {exc}") from None
-    if not s.controllers.paper:  # the autopilots load the kernels with the paper's cores (cmd_autopilot.py)
-        load_kernels(dataclasses.replace(s, controllers=ControllerChoice()))
 
 
 def finish_run(plan: RunPlan, status: str, code: int, wall_s: float, plot: bool = False,

@@ -45,6 +45,7 @@ import traceback
 import warnings
 from pathlib import Path
 
+SPAWN_MODES = ("fork", "exec")  # how the launcher starts its children (formation run --spawn)
 PR_SET_PDEATHSIG = 1
 PACKET_BYTES = 1 << 16  # a request: argv and title, a few kB at most
 # The server's own arguments end with this much room: a child's title is written over the
@@ -113,6 +114,7 @@ class ForkServer:
         self._lock = threading.Lock()  # one request at a time (restarts come from another thread)
         self._closed = False
         self._seq = 0
+        self._python = python
         with open(stderr_path, "w") as err:
             self.proc = subprocess.Popen(
                 [python, "-m", "bridge.fork_server", "--socket-fd", str(theirs.fileno()), "--room", "." * TITLE_ROOM],
@@ -167,8 +169,10 @@ class ForkServer:
             self._cond.notify_all()
         self._replies.put({"error": f"the fork server ended{self._tail()}"})
 
-    def spawn(self, argv: list[str], title: str, stderr) -> ForkedProcess:
-        """Fork a child that runs ``bridge.cli.main(argv)``; ``stderr``: its log file (open)."""
+    def spawn(self, argv: list[str], stderr) -> ForkedProcess:
+        """Fork a child that runs ``bridge.cli.main(argv)``, titled as ``python -m bridge.cli
+        ARGV`` would be; ``stderr``: its log file (open)."""
+        title = " ".join([self._python, "-m", "bridge.cli", *argv])
         in_r, in_w = os.pipe()
         out_r, out_w = os.pipe()
         try:
@@ -246,17 +250,12 @@ def _alive(pid: int) -> bool:
 def preload(scenario) -> None:
     """What every child would import and load: the agent's and the autopilot's commands and the
     kernels of ``scenario`` (the paper's cores too: the autopilots load theirs)."""
-    import dataclasses
-
     import bridge.cli  # noqa: F401
     import bridge.cmd_agent  # noqa: F401
     import bridge.cmd_autopilot  # noqa: F401
-    from sim.reference import load_kernels
-    from sim.scenario import ControllerChoice
+    from sim.reference import load_swarm_kernels
     try:
-        load_kernels(scenario)
-        if not scenario.controllers.paper:
-            load_kernels(dataclasses.replace(scenario, controllers=ControllerChoice()))
+        load_swarm_kernels(scenario)
     except Exception as exc:  # noqa: BLE001 - each child then loads (and reports) its own
         print(f"formation fork server: kernels not preloaded ({type(exc).__name__}: {exc}); "
               "each child loads its own", file=sys.stderr, flush=True)

@@ -37,15 +37,12 @@ from pathlib import Path
 from bridge.agent_process import CONTROLLER_EXIT_CODE
 from bridge.controller_loader import child_python_path
 from bridge.disturbance_args import disturbance_flags
-from bridge.fork_server import ForkedProcess, ForkServer, ForkServerError, die_with_parent
+from bridge.fork_server import SPAWN_MODES, ForkedProcess, ForkServer, ForkServerError, die_with_parent
 from bridge.json_file import write_json
 from bridge.options import option_argv
 from bridge.ports import PortInUse, PortPlan, PortPlanError, check_port_plan, check_udp_ports_free, free_udp_ports, gcs_port
 from bridge.zenoh_bus import peer_mesh_configs
 from sim.scenario import Scenario
-
-SPAWN_MODES = ("fork", "exec")
-
 
 class LaunchError(RuntimeError):
     """The swarm could not start or a child failed; the message names it and why."""
@@ -150,7 +147,7 @@ class Swarm:
         with open(err, "w") as stderr:
             if self._forks is not None:
                 try:
-                    proc = self._forks.spawn(argv, " ".join(command), stderr)
+                    proc = self._forks.spawn(argv, stderr)
                 except ForkServerError as exc:
                     raise LaunchError(f"{name}: {exc}") from None
             else:

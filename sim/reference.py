@@ -32,7 +32,7 @@ from agents.trust import NeighbourTrust, formation_error_m
 from sim.controllers import build_controllers
 from sim.network import StepInbox
 from sim.plant import build_inner_loop, build_sensor
-from sim.scenario import Scenario, ScenarioError
+from sim.scenario import ControllerChoice, Scenario, ScenarioError
 
 
 @dataclass
@@ -237,3 +237,12 @@ def load_kernels(scenario: Scenario) -> None:
     starts: the first call of a kernel in a process costs 0.1-0.5 s (several seconds on a
     machine that never compiled it), which a real-time loop must not pay mid-run."""
     ReferenceSimulator(dataclasses.replace(scenario, faults=())).run(2.0 / scenario.outer_rate_hz)
+
+
+def load_swarm_kernels(scenario: Scenario) -> None:
+    """``load_kernels`` for every process of a swarm: the agents' cores, and, when a user's
+    controller is chosen, the paper's cores too (the autopilots load the kernels with them,
+    bridge/cmd_autopilot.py)."""
+    load_kernels(scenario)
+    if not scenario.controllers.paper:
+        load_kernels(dataclasses.replace(scenario, controllers=ControllerChoice()))

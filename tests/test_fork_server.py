@@ -29,7 +29,7 @@ def server(tmp_path_factory):
 
 def _spawn(fs: ForkServer, tmp_path: Path, argv: list[str]):
     with open(tmp_path / "child.stderr", "w") as err:
-        return fs.spawn(argv, " ".join([sys.executable, "-m", "bridge.cli", *argv]), err)
+        return fs.spawn(argv, err)
 
 
 def _ready_line(proc) -> str:
