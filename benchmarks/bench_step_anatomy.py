@@ -1,13 +1,15 @@
 """Where a lockstep step's CPU goes, thread by thread: CPU and context switches per outer step.
 
     python benchmarks/bench_step_anatomy.py [--scenario paper] [--duration 40] [--window 5]
+                                            [--realtime [--outer-rate HZ]]
 
-Runs `formation run SCENARIO --lockstep` (every process real) and, from --settle wall seconds
+Runs `formation run SCENARIO --lockstep` (or `--realtime`; every process real) and, from --settle wall seconds
 after the launcher reports the swarm up, for --window seconds, reads /proc/PID/task/*/{stat,status} of every agent and
 autopilot: per thread (the Python main thread, Zenoh's runtime threads rx-*, tx-*, net-*, acc-*,
 app-*) the CPU [us] and the voluntary / involuntary context switches per outer step of the
 swarm, and each process's total. Steps: the window times the run's stepping rate
-(`stepping_x_real_time` of its summary, over the whole run; the window is in its middle).
+(`stepping_x_real_time` of its summary, over the whole run; the window is in its middle; in real
+time the window times the outer rate).
 Threads that switch less than once in 20 steps (timers, the GC, idle pools) are left out of the
 per-thread lines but counted in the totals.
 
@@ -56,14 +58,22 @@ def thread_counters(processes: dict[str, int]) -> dict[tuple[str, str], tuple[in
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", default="paper")
-    ap.add_argument("--duration", type=float, default=40.0, help="sim seconds of the run (long enough to outlast the window)")
+    ap.add_argument("--duration", type=float, help="sim seconds of the run, long enough to outlast the window "
+                                                   "(default 40 lockstep, 12 real time)")
     ap.add_argument("--window", type=float, default=5.0, help="wall seconds measured")
     ap.add_argument("--settle", type=float, default=3.0, help="wall seconds from the swarm up to the window")
     ap.add_argument("--spawn", choices=SPAWN_MODES, default="fork", help="formation run --spawn")
+    ap.add_argument("--realtime", action="store_true", help="a real-time run instead of lockstep")
+    ap.add_argument("--outer-rate", type=float, help="formation run --outer-rate [Hz] (default: the scenario's)")
     args = ap.parse_args()
+    mode = "realtime" if args.realtime else "lockstep"
+    if args.duration is None:
+        args.duration = 12.0 if args.realtime else 40.0
     out = Path(tempfile.mkdtemp(prefix="bench_anatomy_")) / "run"
-    cmd = [sys.executable, "-m", "bridge.cli", "run", args.scenario, "--lockstep", "--duration", str(args.duration),
+    cmd = [sys.executable, "-m", "bridge.cli", "run", args.scenario, f"--{mode}", "--duration", str(args.duration),
            "--port-base", "0", "--no-gcs", "--out", str(out), "--json", "--spawn", args.spawn]
+    if args.outer_rate is not None:
+        cmd += ["--outer-rate", str(args.outer_rate)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     err_lines: list[str] = []
     up = threading.Event()
@@ -94,9 +104,10 @@ def main() -> None:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{stderr[-3000:]}")
     summary = json.loads(stdout)
     outer_hz = summary["outer_rate_hz"]
-    steps = args.window * summary["stepping_x_real_time"] * outer_hz
+    speed = 1.0 if args.realtime else summary["stepping_x_real_time"]
+    steps = args.window * speed * outer_hz
     tick_us = 1e6 / os.sysconf("SC_CLK_TCK")
-    print(f"{args.scenario}, lockstep at {summary['stepping_x_real_time']:.2f}x real time ({outer_hz:g} Hz): "
+    print(f"{args.scenario}, {mode} at {speed:.2f}x real time ({outer_hz:g} Hz): "
           f"{steps:.0f} steps in the {args.window:g} s window; per outer step:")
     print(f"{'process':11} {'thread':16} {'voluntary':>9} {'involuntary':>11} {'CPU us':>7}")
     totals: dict[str, list[float]] = {}

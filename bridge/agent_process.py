@@ -520,12 +520,12 @@ class Agent:
         while True:
             if self.link is None:
                 while (wait := next_t - now()) > 0:
-                    time.sleep(min(wait, 0.002))
+                    time.sleep(wait)  # one wake-up a step
                 t = now()
             else:
                 give_up = now() + 2.0 * self.dt
-                while self.link.telemetry.time_boot_ms == last_stamp and now() < give_up:
-                    self.link.poll(0.002)
+                while self.link.telemetry.time_boot_ms == last_stamp and (left := give_up - now()) > 0:
+                    self.link.poll(left)  # returns with the first message that comes (the push, or another)
                 self.link.drain()  # a backlog (after a stall): use the newest state
                 if time.monotonic() - last_loop_wall > 0.2:  # this process was stalled (hung, or starved):
                     self.link.request_state_nowait()  # the mode may have changed meanwhile: ask for a heartbeat

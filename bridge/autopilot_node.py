@@ -346,9 +346,10 @@ class AutopilotNode:
                                core.inner.produced_thrust_n, core.inner.wind_enu_mps)
 
     # --- loops -------------------------------------------------------------------------------
-    def poll(self, timeout_s: float) -> None:
+    def poll(self, timeout_s: float, wake_on_input: bool = True) -> None:
         """Wait up to timeout_s for input, then handle every datagram waiting (through the link's
-        emulated network, if it has one)."""
+        emulated network, if it has one). ``wake_on_input=False``: wait the whole timeout_s
+        (or until the emulated network delivers), then handle what came meanwhile."""
         for link in self.links:
             imp = self.impairments.get(link.name)
             if imp is not None:
@@ -358,10 +359,14 @@ class AutopilotNode:
                 if due_in is not None:
                     timeout_s = min(timeout_s, due_in)
         socks = [l.sock for l in self.links]
-        try:
-            ready, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
-        except InterruptedError:
-            return
+        if wake_on_input:
+            try:
+                ready, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
+            except InterruptedError:
+                return
+        else:
+            time.sleep(max(0.0, timeout_s))
+            ready = socks  # non-blocking reads: an empty socket raises BlockingIOError at once
         for sock in ready:
             link = next(l for l in self.links if l.sock is sock)
             imp = self.impairments.get(link.name)
@@ -427,11 +432,15 @@ class AutopilotNode:
                  ", ".join(f"{l.name} 127.0.0.1:{l.local_port}->{l.remote}" for l in self.links))
         self.send_heartbeat()
         while not should_stop():
-            if self.lockstep:
+            if self.lockstep:  # each setpoint is answered at once (DESIGN.md "Time")
                 wait = self.send_due_telemetry(self._clock()) - self._clock()
+                self.poll(min(max(wait, 0.0), 0.05))
             else:
+                # Real time: input waits for the next outer boundary or telemetry instant. A
+                # setpoint acts at the next outer tick however early it is read, so waking on
+                # its arrival only cost a wake-up a period; a command is answered within a period.
                 wait = self.run_once_realtime()
-            self.poll(min(max(wait, 0.0), 0.05))
+                self.poll(min(max(wait, 0.0), 0.05), wake_on_input=False)
             if self.exit_at_step is not None and self.outer_step >= self.exit_at_step:
                 self.log(f"scheduled kill at step {self.outer_step}: the process ends abruptly")
                 return "killed"
