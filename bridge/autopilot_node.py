@@ -25,7 +25,11 @@ link: socket, signing, tlog), bridge/mavlink_telemetry.py (what it sends),
 bridge/mavlink_services.py (what a ground station asks of it).
 
 Time. Every timestamp on the wire (time_boot_ms, time_usec, TIMESYNC tc1) is sim time;
-the tlog's record stamps are wall-clock (what mavlogdump expects).
+the tlog's record stamps are wall-clock (what mavlogdump expects). In real time the node reads
+its input at its next outer boundary or telemetry instant, one wake-up a period: a command, a
+PING or a TIMESYNC is answered within an outer period (4 ms at 250 Hz), and a setpoint acts at
+the next outer tick, as it would had it been read on arrival. In lockstep every datagram is
+handled as it comes (the setpoint is the step).
 - Real-time mode: sim time follows the monotonic clock from start; the inner loop runs at
   the scenario's inner rate in batches of one outer period.
 - Lockstep mode, the handshake the agent (issue 4) implements the other side of:
