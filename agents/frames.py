@@ -118,15 +118,14 @@ def rotation_enu_flu_from_ned_frd(r_ned_frd: np.ndarray) -> np.ndarray:
     return ENU_TO_NED @ np.asarray(r_ned_frd, dtype=float) @ FLU_TO_FRD
 
 
-def _quaternion_zyx(yaw: float, pitch: float, roll: float) -> np.ndarray:
-    """Quaternion (w >= 0) of Rz(yaw) Ry(pitch) Rx(roll), in closed form."""
+def _quaternion_zyx(yaw: float, pitch: float, roll: float) -> tuple[float, float, float, float]:
+    """Quaternion (w >= 0) of Rz(yaw) Ry(pitch) Rx(roll), in closed form, as four floats."""
     cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
     cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
     w, x, y, z = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
                   cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-    # the sign flipped on the floats (the same negation as the array's), one array made
-    return np.array((-w, -x, -y, -z) if w < 0.0 else (w, x, y, z))
+    return (-w, -x, -y, -z) if w < 0.0 else (w, x, y, z)  # the same negation as an array's
 
 
 def quaternion_ned_frd_from_euler(att_rad) -> np.ndarray:
@@ -136,6 +135,12 @@ def quaternion_ned_frd_from_euler(att_rad) -> np.ndarray:
     triple of (theta, psi, phi) is (yaw pi/2 - psi, pitch -theta, roll phi), see the module
     docstring; equal to quaternion_from_rotation(rotation_ned_frd_from_enu_flu(...)).
     """
+    return np.array(quaternion_ned_frd_from_euler_wxyz(att_rad))
+
+
+def quaternion_ned_frd_from_euler_wxyz(att_rad) -> tuple[float, float, float, float]:
+    """``quaternion_ned_frd_from_euler`` as a tuple of floats (the setpoint and telemetry
+    packers take floats: no array made and taken apart again)."""
     th, ps, ph = _floats3(att_rad)
     return _quaternion_zyx(math.pi / 2.0 - ps, -th, ph)
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.frames import euler_from_quaternion_ned_frd, ned_from_enu_xyz, quaternion_ned_frd_from_euler
+from agents.frames import euler_from_quaternion_ned_frd_xyz, ned_from_enu_xyz, quaternion_ned_frd_from_euler_wxyz
 from bridge.mavlink_frames import command_long_payload, next_frame, parse_datagram, set_attitude_target_payload
 from bridge.mavlink_link import LOCKSTEP_TICK, STATE_IDS, TELEMETRY_IDS
 from bridge.mavlink_signing import SignatureCheck, signing_timestamp_now
@@ -285,8 +285,8 @@ class OffboardLink:
                 return
             p = ned_from_enu_xyz(pos.x, pos.y, pos.z)  # ENU from NED: the same swap, on floats
             v = ned_from_enu_xyz(pos.vx, pos.vy, pos.vz)
-            att = euler_from_quaternion_ned_frd((msg.q1, msg.q2, msg.q3, msg.q4))
-            self.telemetry = Telemetry(msg.time_boot_ms, p, v, tuple(att.tolist()))
+            att = euler_from_quaternion_ned_frd_xyz((msg.q1, msg.q2, msg.q3, msg.q4))
+            self.telemetry = Telemetry(msg.time_boot_ms, p, v, att)
         elif t == "STATUSTEXT":
             self.statustext.append(msg.text)
 
@@ -355,7 +355,7 @@ class OffboardLink:
         """Attitude (paper triple) and normalized thrust 0..1; body rates ignored."""
         if not (math.isfinite(thrust_norm) and 0.0 <= thrust_norm <= 1.0):
             raise ValueError(f"normalized thrust must be in [0, 1], got {thrust_norm}")
-        q = [float(c) for c in quaternion_ned_frd_from_euler(att_rad)]
+        q = quaternion_ned_frd_from_euler_wxyz(att_rad)
         if self._key is None:  # the lockstep step's packet: packed without pymavlink's objects
             self._send_fast(mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
                             set_attitude_target_payload(int(time_boot_ms), self.sysid, 1, TYPEMASK_IGNORE_BODY_RATES,

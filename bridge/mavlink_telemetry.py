@@ -18,7 +18,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from agents.frames import (euler_ned_from_paper, frd_from_flu_xyz, geodetic_from_enu, ned_from_enu_xyz,
-                           quaternion_ned_frd_from_euler, rates_frd_from_flu, vector_ned_from_enu)
+                           quaternion_ned_frd_from_euler_wxyz, rates_frd_from_flu, vector_ned_from_enu)
 from bridge.mavlink_link import TELEMETRY_IDS
 from sim.autopilot import Autopilot, Mode
 from sim.scenario import GeodeticOrigin
@@ -163,8 +163,8 @@ class TelemetryBuilder:
         core = self.core
         if s is None:
             s = core.measured_state
-        q = quaternion_ned_frd_from_euler(s.att_rad)
-        return (core.time_boot_ms, *q.tolist(), *frd_from_flu_xyz(*map(float, core.body_rates_flu_radps())))
+        q = quaternion_ned_frd_from_euler_wxyz(s.att_rad)
+        return (core.time_boot_ms, *q, *frd_from_flu_xyz(*map(float, core.body_rates_flu_radps())))
 
     def attitude_quaternion(self, link):
         return link.mav.attitude_quaternion_encode(*self.attitude_quaternion_fields(), [0.0, 0.0, 0.0, 0.0])
