@@ -113,9 +113,9 @@ class SwarmRun:
 
     # -- life cycle --------------------------------------------------------------------------
     def start(self) -> "SwarmRun":
-        preflight(self.scenario)
         self._started_s = time.monotonic()
         try:
+            preflight(self.scenario)
             self.swarm.start()
             self.swarm.go(epoch=self.args.epoch)
         except BaseException:
@@ -161,6 +161,7 @@ class SwarmRun:
         wall = time.monotonic() - self._started_s if self._started_s is not None else 0.0
         if self.swarm.children:
             self._record, self._summary, _ = finish_run(self.plan, self._status, self._code, wall)
+        self.plan.lock.release()  # (finish_run released it, if it ran)
         return self
 
     def __enter__(self) -> "SwarmRun":

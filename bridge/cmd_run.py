@@ -25,6 +25,7 @@ from bridge.fork_server import SPAWN_MODES
 from bridge.launcher import LaunchError, Swarm
 from bridge.report import format_report, summarize
 from bridge.run_dir import fault_summary, load_record, scenario_of
+from bridge.run_lock import RunDirInUse, RunDirLock
 from bridge.options import (add_controller_arguments, add_fault_arguments, add_network_arguments, controller_options,
                             network_options)
 from bridge.scenario_file import ScenarioError, apply_overrides, load_scenario
@@ -212,6 +213,7 @@ class RunPlan:
     out: Path
     swarm: Swarm
     vehicles: list[int] | None
+    lock: RunDirLock  # this launcher's hold on ``out`` (bridge/run_lock.py), released by finish_run
 
 
 def plan_run(args: argparse.Namespace) -> RunPlan:
@@ -244,16 +246,26 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
             raise ValueError("--vehicles runs part of the swarm here: the rest must be reached through --zenoh-router")
         if args.key_dir and not args.signing:
             raise ValueError("--key-dir goes with --signing")
+    except ValueError as exc:
+        raise RunRefused(str(exc)) from None
+    try:  # before anything is written there
+        lock = RunDirLock(out)
+    except RunDirInUse as exc:
+        raise RunRefused(str(exc)) from None
+    except OSError as exc:
+        raise RunRefused(f"run directory {out}: {exc}") from None
+    try:
         keys = signing_keys(s, vehicles, Path(args.key_dir) if args.key_dir else out / "keys") if args.signing else {}
         agent_args = client_arguments(args) + list(getattr(args, "extra_agent_args", []))
     except (OSError, ValueError) as exc:
+        lock.discard()
         raise RunRefused(str(exc)) from None
     swarm = Swarm(ref, s, lockstep=args.lockstep, out_dir=out, overrides=overrides, port_base=args.port_base,
                   gcs=None if args.no_gcs else args.gcs, zenoh_router=args.zenoh_router, vehicles=vehicles,
                   signing_keys={k: str(p) for k, p in keys.items()}, agent_args=agent_args,
                   stop_on_failure=args.stop_on_failure, link_timeout_s=args.link_timeout,
                   spawn=args.spawn)
-    return RunPlan(s, overrides, out, swarm, vehicles)
+    return RunPlan(s, overrides, out, swarm, vehicles, lock)
 
 
 def preflight(s: Scenario) -> None:
@@ -270,8 +282,16 @@ def preflight(s: Scenario) -> None:
 
 def finish_run(plan: RunPlan, status: str, code: int, wall_s: float, plot: bool = False,
                err=sys.stderr) -> tuple[object, dict | None, int]:
-    """After the swarm stopped: run.json's exit status, the report (summary.json). Returns
-    (record, summary, code); summary None for a host that ran part of the swarm or no report."""
+    """After the swarm stopped: run.json's exit status, the report (summary.json); then the run
+    directory is released. Returns (record, summary, code); summary None for a host that ran
+    part of the swarm or no report."""
+    try:
+        return _finish_run(plan, status, code, wall_s, plot, err)
+    finally:
+        plan.lock.release()
+
+
+def _finish_run(plan: RunPlan, status: str, code: int, wall_s: float, plot: bool, err) -> tuple[object, dict | None, int]:
     swarm, out, s = plan.swarm, plan.out, plan.scenario
     meta_path = out / "run.json"
     if meta_path.exists():
@@ -305,6 +325,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         preflight(s)
     except RunRefused as exc:
+        plan.lock.discard()
         print(f"formation run: {exc}", file=sys.stderr)
         return 2
     interrupted = {"flag": False}

@@ -296,3 +296,25 @@ def test_a_lockstep_swarm_with_the_pipelined_exchange_reproduces_the_reference(t
     assert summary["max_deviation_from_reference_m"] < 1e-3
     assert all(max(v) < 0.6 for v in summary["observer_settling_s"].values())
     _assert_no_child_left(out)
+
+
+def test_a_second_launcher_on_the_run_directory_of_a_running_swarm_is_refused_and_the_run_goes_on(tmp_path):
+    out = tmp_path / "run"
+    first = subprocess.Popen(FORMATION + ["run", "paper", "--lockstep", "--duration", "3", "--port-base", "0", "--no-gcs",
+                                          "--out", str(out), "--json"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_until_stepping(out, rows=50)
+        second = subprocess.run(FORMATION + ["run", "paper", "--lockstep", "--duration", "1", "--port-base", "0",
+                                             "--no-gcs", "--out", str(out)], capture_output=True, text=True, timeout=60)
+        assert second.returncode == 2
+        assert f"in use by another formation run (launcher PID {first.pid})" in second.stderr, second.stderr[-2000:]
+        stdout, stderr = first.communicate(timeout=180)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert first.returncode == 0, stderr[-3000:]
+    summary = json.loads(stdout)
+    assert summary["sim_s"] > 2.9 and summary["max_deviation_from_reference_m"] < 1e-3  # its files were left alone
+    _assert_no_child_left(out)
