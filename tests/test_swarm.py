@@ -244,15 +244,29 @@ def test_a_real_time_run_of_the_paper_scenario_forms_the_formation(tmp_path):
     for label, vals in summary["formation_settling_s"].items():
         assert all(t is not None and t < 9.5 for t in vals[:3]), (label, vals)
     assert max(summary["final_position_error_m"].values()) < 0.01
-    # The observer converges as in the reference: every estimate is inside the 0.01 m band by
-    # 0.6 s and at the end. Its settling time (the last exit from the band) is not asserted: in
-    # real time it is at the mercy of the machine (once in CI every process stalled 60 ms at
-    # t = 4.37 s, which pushed one estimate 1.2 cm out for 0.2 s; the formation still formed).
+    # The observer converges as in the reference: every estimate is inside the 0.01 m band 0.6 s
+    # into the run (the reference: 0.56 s) and at the end. Its settling time (the last exit from the
+    # band) is not asserted: in real time it is at the mercy of the machine (once in CI every
+    # process stalled 60 ms at t = 4.37 s, which pushed one estimate 1.2 cm out for 0.2 s).
+    # "0.6 s into the run" is 0.6 s of stepping on time: when the host stalls every process (CI:
+    # 45 of each agent's first 250 steps late, gaps up to 27 ms, the host's other load), the
+    # estimates come that much later. So the band is asserted from 0.6 s plus the wall time the
+    # slowest agent lost to late steps before t = 0.6 s, for 0.1 s (quiet: 7-31 ms). Over 20
+    # real-time runs of 12-19 (0-28% of the first steps late) 19 are inside the band by then; the
+    # one that is not lost 145 ms before 0.6 s and 117 ms more after it.
     from bridge.run_dir import load_record
     record = load_record(out)
     err = np.abs(record.observer_error_m).max(axis=2)  # (K, N): worst axis
     t = record.t_s
-    assert np.all(err[(t >= 0.6) & (t <= 0.7)] < 0.01), "an estimate is not inside 0.01 m by 0.6-0.7 s"
+    dt = 1.0 / summary["outer_rate_hz"]
+    lost_s = 0.0
+    for timing in sorted(out.glob("agent*_timing.csv")):
+        rows = np.atleast_1d(np.genfromtxt(timing, delimiter=",", names=True))
+        gaps = np.diff(rows["wall_s"])[rows["t_s"][1:] <= 0.6]
+        lost_s = max(lost_s, float(np.sum(np.maximum(gaps - dt, 0.0))))
+    by_s = 0.6 + lost_s
+    assert np.all(err[(t >= by_s) & (t <= by_s + 0.1)] < 0.01), \
+        f"an estimate is not inside 0.01 m by {by_s:.3f} s (0.6 s, and {lost_s * 1e3:.0f} ms lost to late steps)"
     assert np.all(err[-50:] < 0.01)
     assert max(summary["max_thrust_n"].values()) <= 24.5 + 1e-6
     _assert_no_child_left(out)
