@@ -36,6 +36,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "tests"))
 from netns_lab import NetnsLab  # noqa: E402
 
+from bridge.run_dir import step_timings  # noqa: E402
+
 PY = [sys.executable, "-m", "bridge.cli"]
 
 
@@ -108,12 +110,8 @@ def router_cost(repeats: int, duration: float) -> None:
 
 
 def _neighbour_age_max(run_dirs: list[Path]) -> float:
-    ages = []
-    for d in run_dirs:
-        for f in d.glob("agent*_timing.csv"):
-            t = np.atleast_1d(np.genfromtxt(f, delimiter=",", names=True))
-            if t.size and "neighbour_age_s" in t.dtype.names:
-                ages.append(float(np.max(t["neighbour_age_s"])))
+    ages = [float(np.max(t["neighbour_age_s"])) for t in step_timings(*run_dirs)
+            if t.size and "neighbour_age_s" in t.dtype.names]
     return max(ages) if ages else float("nan")
 
 

@@ -37,15 +37,11 @@ from pathlib import Path
 import numpy as np
 
 from bridge.fork_server import SPAWN_MODES
+from bridge.run_dir import step_timings
 
 
 def timings(run_dir: Path) -> list[np.ndarray]:
-    out = []
-    for f in sorted(run_dir.glob("agent*_timing.csv")):
-        data = np.atleast_1d(np.genfromtxt(f, delimiter=",", names=True))
-        if data.size > 2:
-            out.append(data)
-    return out
+    return [t for t in step_timings(run_dir) if t.size > 2]
 
 
 def swarm_processes(out: Path) -> dict[str, int]:

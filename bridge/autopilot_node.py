@@ -439,10 +439,7 @@ class AutopilotNode:
             if self.lockstep:  # each setpoint is answered at once (DESIGN.md "Time")
                 wait = self.send_due_telemetry(self._clock()) - self._clock()
                 self.poll(min(max(wait, 0.0), 0.05))
-            else:
-                # Real time: input waits for the next outer boundary or telemetry instant. A
-                # setpoint acts at the next outer tick however early it is read, so waking on
-                # its arrival only cost a wake-up a period; a command is answered within a period.
+            else:  # input is read at the next outer boundary or telemetry instant (module docstring, "Time")
                 wait = self.run_once_realtime()
                 self.poll(min(max(wait, 0.0), 0.05), wake_on_input=False)
             if self.exit_at_step is not None and self.outer_step >= self.exit_at_step:

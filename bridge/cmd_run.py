@@ -24,7 +24,7 @@ from bridge.json_file import write_json
 from bridge.fork_server import SPAWN_MODES
 from bridge.launcher import LaunchError, Swarm
 from bridge.report import format_report, summarize
-from bridge.run_dir import fault_summary, load_record, scenario_of
+from bridge.run_dir import fault_summary, load_record, scenario_of, step_timings
 from bridge.run_lock import RunDirInUse, RunDirLock
 from bridge.options import (add_controller_arguments, add_fault_arguments, add_network_arguments, controller_options,
                             network_options)
@@ -151,8 +151,7 @@ def stepping_rate(*run_dirs: Path) -> float | None:
     """Sim seconds per wall second while the swarm stepped (start-up and report excluded): the
     slowest agent's, from its step clock (agent<k>_timing.csv)."""
     rates = []
-    for f in sorted(f for d in run_dirs for f in d.glob("agent*_timing.csv")):
-        t = np.atleast_1d(np.genfromtxt(f, delimiter=",", names=True))
+    for t in step_timings(*run_dirs):
         if t.size > 10 and t["wall_s"][-1] > t["wall_s"][1]:
             rates.append((t["t_s"][-1] - t["t_s"][1]) / (t["wall_s"][-1] - t["wall_s"][1]))
     return min(rates) if rates else None

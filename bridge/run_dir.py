@@ -112,6 +112,13 @@ def fault_summary(run_dirs: list[Path], s: Scenario, meta: dict) -> dict:
     }
 
 
+def step_timings(*run_dirs: str | Path) -> list[np.ndarray]:
+    """Every agent's step clock (agent<k>_timing.csv: step, t_s, wall_s, neighbour_age_s), one
+    structured array per file, in file-name order."""
+    return [np.atleast_1d(np.genfromtxt(f, delimiter=",", names=True))
+            for f in sorted(f for d in run_dirs for f in Path(d).glob("agent*_timing.csv"))]
+
+
 def series_paths(run_dirs: list[Path], scenario: Scenario) -> dict[int, Path]:
     """Where each label's series is among several run directories of one run (module docstring)."""
     where: dict[int, Path] = {}

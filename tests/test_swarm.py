@@ -254,14 +254,13 @@ def test_a_real_time_run_of_the_paper_scenario_forms_the_formation(tmp_path):
     # slowest agent lost to late steps before t = 0.6 s, for 0.1 s (quiet: 7-31 ms). Over 20
     # real-time runs of 12-19 (0-28% of the first steps late) 19 are inside the band by then; the
     # one that is not lost 145 ms before 0.6 s and 117 ms more after it.
-    from bridge.run_dir import load_record
+    from bridge.run_dir import load_record, step_timings
     record = load_record(out)
     err = np.abs(record.observer_error_m).max(axis=2)  # (K, N): worst axis
     t = record.t_s
     dt = 1.0 / summary["outer_rate_hz"]
     lost_s = 0.0
-    for timing in sorted(out.glob("agent*_timing.csv")):
-        rows = np.atleast_1d(np.genfromtxt(timing, delimiter=",", names=True))
+    for rows in step_timings(out):
         gaps = np.diff(rows["wall_s"])[rows["t_s"][1:] <= 0.6]
         lost_s = max(lost_s, float(np.sum(np.maximum(gaps - dt, 0.0))))
     by_s = 0.6 + lost_s
