@@ -1,0 +1,319 @@
+"""The floor of a step: the swarm's processes and messages with no work between them.
+
+    python benchmarks/bench_io_floor.py [--scenario paper] [--steps 4000] [--warmup 500]
+                                        [--codecs] [--bus zenoh|udp] [--paced [HZ]]
+
+Forks the processes of a lockstep run of SCENARIO (the virtual leader, one agent and one
+autopilot per follower) and steps them through the lockstep exchange of `formation run
+--lockstep` with nothing else: each agent waits for its graph neighbours' estimates of the
+step before (a Zenoh ring channel per neighbour, read by the stepping thread, on the swarm's
+keys, in a peer mesh on 127.0.0.1 as `bridge/zenoh_bus.py` opens it), puts its own (an
+estimate-sized payload, express, reliable, blocking), sends its autopilot a
+SET_ATTITUDE_TARGET-sized datagram and waits for the state reply (one datagram of
+LOCAL_POSITION_NED and ATTITUDE_QUATERNION's size); the autopilot answers each datagram; the
+leader publishes LEADER_AHEAD_STEPS ahead of the followers it feeds. No control law, no plant,
+no parsing, no logs, no trust, no liveliness, no waker thread.
+
+With ``--codecs`` the same loop also packs and parses the real frames and payloads
+(`bridge/mavlink_frames.py`, `bridge/estimate_wire.py`): the floor of the swarm's I/O as our
+code does it. With ``--bus udp`` the estimates go as plain UDP datagrams, one to each
+subscriber, instead of over Zenoh: what the bus costs of the floor. With ``--paced [HZ]``
+the leader and the agents start step k at k periods by the wall clock (HZ, default the
+scenario's outer rate), as in a real-time run, and each process sleeps between its steps.
+
+Prints the stepping rate (x real time at the scenario's outer rate) and the CPU of each
+process per step (getrusage: every thread of it) over --steps steps after --warmup. Set
+beside `bench_step_anatomy.py`'s figures of the real swarm it says how much of a step is the
+shape of the system (processes, sockets, Zenoh) and how much is the work in it: issue 10's
+target of 0.4 ms of CPU per vehicle-step (agent plus autopilot) is against this floor.
+"""
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import multiprocessing as mp
+import os
+import resource
+import socket
+import statistics
+import struct
+import sys
+import time
+
+from bridge.agent_process import LEADER_AHEAD_STEPS, bus_neighbours
+from bridge.estimate_wire import PAYLOAD_SIZE, publish_key
+from bridge.scenario_file import load_scenario
+from bridge.zenoh_bus import peer_mesh_configs
+
+STEP = struct.Struct("<q")  # the step index, first in every MAVLink-sized datagram of this benchmark
+LABELLED = struct.Struct("<Bq")  # label and step, first in every estimate-sized payload
+SETPOINT_BYTES = 12 + 39  # a MAVLink 2 SET_ATTITUDE_TARGET frame (payload trimmed as sent)
+STATE_BYTES = (12 + 28) + (12 + 32)  # LOCAL_POSITION_NED + ATTITUDE_QUATERNION frames, one datagram
+ESTIMATE_BYTES = PAYLOAD_SIZE  # an estimate without a plan (bridge/estimate_wire.py; `paper`'s exchange sends none)
+
+
+def cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def padded(step: int, size: int) -> bytes:
+    return STEP.pack(step) + bytes(size - STEP.size)
+
+
+class Codecs:
+    """The real frames and payloads (``--codecs``): what the swarm packs and parses per message."""
+
+    def __init__(self, label: int) -> None:
+        from agents.messages import EstimateMessage
+        from bridge import mavlink_frames as mf
+        from bridge.estimate_wire import decode_estimate, encode_estimate
+        self.mf, self.decode, self.encode = mf, decode_estimate, encode_estimate
+        self.label = label
+        self.seq = 0
+        flat = tuple(0.0 for _ in range(21))
+        self.message = lambda k: EstimateMessage.from_flat(label, k, k * 0.004, flat)
+
+    def estimate(self, k: int) -> bytes:
+        return self.encode(self.message(k))
+
+    def step_of(self, payload: bytes) -> int:
+        return self.decode(payload).step
+
+    def setpoint(self, k: int) -> bytes:
+        self.seq = (self.seq + 1) & 0xFF
+        payload = self.mf.set_attitude_target_payload(4 * k, 1, 1, 0b00000111, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
+                                                      0.6)
+        return self.mf.frame(82, payload, self.seq, 255, 190)
+
+    def state(self, k: int) -> bytes:
+        self.seq = (self.seq + 1) & 0xFF
+        a = self.mf.frame(32, self.mf.local_position_ned_payload(4 * k, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0), self.seq, 1, 1)
+        b = self.mf.frame(31, self.mf.attitude_quaternion_payload(4 * k, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                          self.seq, 1, 1)
+        return a + b
+
+    def parse(self, datagram: bytes) -> list:
+        return self.mf.parse_datagram(datagram)
+
+
+class ZenohBus:
+    """The estimate bus as the swarm's (bridge/zenoh_bus.py): a ring channel per neighbour."""
+
+    def __init__(self, label: int, neighbours: list[int], swarm: str, config) -> None:
+        import zenoh
+        self.session = zenoh.open(config.to_zenoh_config())
+        self.pub = self.session.declare_publisher(
+            publish_key(swarm, label), congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE, express=True)
+        self.subs = {j: self.session.declare_subscriber(publish_key(swarm, j), zenoh.handlers.RingChannel(256))
+                     for j in neighbours}
+
+    def put(self, payload: bytes) -> None:
+        self.pub.put(payload)
+
+    def drain(self) -> list[bytes]:
+        out = []
+        for sub in self.subs.values():
+            while (s := sub.try_recv()) is not None:
+                out.append(s.payload.to_bytes())
+        return out
+
+    def wait(self, j: int) -> bytes:
+        return self.subs[j].recv().payload.to_bytes()
+
+    def close(self) -> None:
+        self.session.close()
+
+
+class UdpBus:
+    """``--bus udp``: each estimate sent as one datagram to each process that reads it."""
+
+    def __init__(self, sock: socket.socket, readers: list[tuple]) -> None:
+        self.sock, self.readers = sock, readers
+        sock.setblocking(False)
+
+    def put(self, payload: bytes) -> None:
+        for addr in self.readers:
+            self.sock.sendto(payload, addr)
+
+    def drain(self) -> list[bytes]:
+        out = []
+        while True:
+            try:
+                out.append(self.sock.recv(2048))
+            except BlockingIOError:
+                return out
+
+    def wait(self, j: int) -> bytes:
+        self.sock.setblocking(True)
+        try:
+            return self.sock.recv(2048)
+        finally:
+            self.sock.setblocking(False)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def run_bus_process(label: int, neighbours: list[int], make_bus, steps: int, warmup: int, ahead: int,
+                    udp: socket.socket | None, peer: tuple | None, codecs: bool, period_s: float | None, ready,
+                    results) -> None:
+    """One agent (udp, peer: its socket and its autopilot's address) or the leader (None);
+    period_s: step k starts at k periods after the start (``--paced``), else at once."""
+    codec = Codecs(label) if codecs else None
+    bus = make_bus()
+    newest = {j: -1 for j in neighbours}
+
+    def estimate(k: int) -> bytes:
+        return codec.estimate(k) if codec else LABELLED.pack(label, k) + bytes(ESTIMATE_BYTES - LABELLED.size)
+
+    def take(payload: bytes) -> None:
+        if codec:
+            msg = codec.decode(payload)
+            j, k = msg.label, msg.step
+        else:
+            j, k = LABELLED.unpack_from(payload)
+        if newest.get(j, k) < k:
+            newest[j] = k
+
+    # Start-up: publish step 0 until every neighbour's step 0 is in, then wait for all at the barrier
+    # (after it every link and subscription of the mesh is up both ways).
+    while min(newest.values(), default=0) < 0:
+        bus.put(estimate(0))
+        for payload in bus.drain():
+            take(payload)
+        time.sleep(0.02)
+    ready.wait()
+    for _ in range(10):
+        bus.put(estimate(0))
+        time.sleep(0.02)
+    ready.wait()
+    start_s = time.monotonic() + 0.05
+    t0 = c0 = None
+    for k in range(1, steps + warmup + 1):
+        if k == warmup + 1:
+            t0, c0 = time.perf_counter(), cpu_s()
+        if period_s is not None and (wait_s := start_s + k * period_s - time.monotonic()) > 0:
+            time.sleep(wait_s)
+        need = k - 1 - (ahead if udp is None else 0)  # the leader runs `ahead` steps in front
+        for payload in bus.drain():
+            take(payload)
+        for j in neighbours:
+            while newest[j] < need:
+                take(bus.wait(j))
+        bus.put(estimate(k))
+        if udp is not None:
+            udp.sendto(codec.setpoint(k) if codec else padded(k, SETPOINT_BYTES), peer)
+            reply = udp.recv(2048)
+            if codec:
+                codec.parse(reply)
+    wall, cpu = time.perf_counter() - t0, cpu_s() - c0
+    results.put((label, "leader" if udp is None else "agent", wall, cpu))
+    # Stay until every neighbour is through (it may still need this process's last steps).
+    ready.wait()
+    bus.close()
+
+
+def run_autopilot(label: int, udp: socket.socket, steps: int, warmup: int, codecs: bool, results) -> None:
+    codec = Codecs(label) if codecs else None
+    t0 = c0 = None
+    for k in range(1, steps + warmup + 1):
+        if k == warmup + 1:
+            t0, c0 = time.perf_counter(), cpu_s()
+        data, addr = udp.recvfrom(2048)
+        if codec:
+            codec.parse(data)
+            udp.sendto(codec.state(k), addr)
+        else:
+            udp.sendto(padded(k, STATE_BYTES), addr)
+    results.put((label, "autopilot", time.perf_counter() - t0, cpu_s() - c0))
+
+
+def measure(scenario_name: str, steps: int, warmup: int, codecs: bool, bus: str = "zenoh",
+            paced_hz: float | None = None) -> dict:
+    scenario = load_scenario(scenario_name)
+    if paced_hz is not None:
+        paced_hz = paced_hz or scenario.outer_rate_hz
+    period_s = 1.0 / paced_hz if paced_hz else None
+    labels = list(scenario.labels)
+    swarm = f"floor{os.getpid()}"
+    configs = peer_mesh_configs(len(labels), swarm)
+    ctx = mp.get_context("fork")
+    ready = ctx.Barrier(len(labels))
+    results = ctx.Queue()
+    reads = {label: bus_neighbours(scenario, label, lockstep=True) for label in labels}
+    bus_socks = {}
+    if bus == "udp":
+        for label in labels:
+            bus_socks[label] = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            bus_socks[label].bind(("127.0.0.1", 0))
+    procs = []
+    for label, config in zip(labels, configs):
+        neighbours = reads[label]
+        if bus == "udp":
+            readers = [bus_socks[r].getsockname() for r in labels if label in reads[r]]
+            make_bus = functools.partial(UdpBus, bus_socks[label], readers)
+        else:
+            make_bus = functools.partial(ZenohBus, label, neighbours, swarm, config)
+        if label == 0:
+            procs.append(ctx.Process(target=run_bus_process, args=(0, neighbours, make_bus, steps, warmup,
+                                                                   LEADER_AHEAD_STEPS, None, None, codecs, period_s,
+                                                                   ready, results)))
+            continue
+        agent_udp, ap_udp = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+        agent_udp.bind(("127.0.0.1", 0))
+        ap_udp.bind(("127.0.0.1", 0))
+        procs.append(ctx.Process(target=run_autopilot, args=(label, ap_udp, steps, warmup, codecs, results)))
+        procs.append(ctx.Process(target=run_bus_process, args=(label, neighbours, make_bus, steps, warmup, 0,
+                                                               agent_udp, ap_udp.getsockname(), codecs, period_s,
+                                                               ready, results)))
+    for p in procs:
+        p.start()
+    got = [results.get(timeout=120) for _ in procs]
+    for p in procs:
+        p.join(timeout=30)
+        if p.is_alive():
+            p.kill()
+    wall = max(w for _, role, w, _ in got if role == "agent")
+    per_step_us = {f"{role}{label}": cpu / steps * 1e6 for label, role, _, cpu in got}
+    agents = [per_step_us[f"agent{lab}"] + per_step_us[f"autopilot{lab}"] for lab in labels if lab]
+    return {
+        "scenario": scenario_name, "codecs": codecs, "bus": bus, "paced_hz": paced_hz, "steps": steps,
+        "x_real_time": steps / (paced_hz or scenario.outer_rate_hz) / wall,
+        "cpu_per_step_us": {k: round(v, 1) for k, v in sorted(per_step_us.items())},
+        "cpu_per_vehicle_step_us": round(statistics.median(agents), 1),
+        "cpu_total_per_step_us": round(sum(per_step_us.values()), 1),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--steps", type=int, default=4000, help="steps measured")
+    ap.add_argument("--warmup", type=int, default=500, help="steps before the measurement")
+    ap.add_argument("--codecs", action="store_true", help="pack and parse the real frames and payloads")
+    ap.add_argument("--bus", choices=("zenoh", "udp"), default="zenoh",
+                    help="the estimates over Zenoh (the swarm's bus) or as plain UDP datagrams")
+    ap.add_argument("--paced", type=float, nargs="?", const=0.0, metavar="HZ",
+                    help="step by the wall clock, as in real time, at HZ (default: the scenario's outer rate); "
+                         "else free-running")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args()
+    r = measure(args.scenario, args.steps, args.warmup, args.codecs, args.bus, args.paced)
+    if args.json:
+        print(json.dumps(r))
+        return
+    what = ("real frames and payloads" if args.codecs else "bytes only") + f", estimates over {args.bus}" + (
+        f", paced by the wall clock at {r['paced_hz']:g} Hz" if r["paced_hz"] else "")
+    print(f"{r['scenario']}: the lockstep exchange alone ({what}), {r['steps']} steps: "
+          f"{r['x_real_time']:.2f}x real time")
+    print(f"CPU per step: total {r['cpu_total_per_step_us']:.0f} us; per vehicle (agent + autopilot, median) "
+          f"{r['cpu_per_vehicle_step_us']:.0f} us")
+    for k, v in r["cpu_per_step_us"].items():
+        print(f"  {k:12s} {v:7.1f} us")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
