@@ -9,8 +9,9 @@ its SET_ATTITUDE_TARGET (`bridge/mavlink_frames.py`), the outer step of follower
 position law, (34): `agents/follower.py`, compiled) and encode its own estimate. It is run
 back to back (gap 0: every cache warm, as in a benchmark loop) and after sleeping GAP ms each
 time (as every process of a real-time swarm does between its steps: 4 ms at 250 Hz, 10 ms at
-100 Hz). Prints the median wall time and thread CPU of one piece per gap, and a small
-arithmetic loop's beside it (little code, little data: how much of the rise is the clock of
+100 Hz). Prints the median wall time and thread CPU of one piece per gap (the kernel leaves the host's
+steal out of a thread's CPU time), the share of the machine's time its host took meanwhile,
+and a small arithmetic loop's beside it (little code, little data: how much of the rise is the clock of
 the core rather than the state the piece left in caches and predictors).
 
 Why it matters (README, "Measured"): the real-time swarm's CPU per step is 1.5-2x lockstep's
@@ -29,6 +30,7 @@ from bridge import mavlink_frames as mf
 from bridge.agent_process import build_core
 from bridge.estimate_wire import decode_estimate, encode_estimate
 from bridge.scenario_file import load_scenario
+from common import machine_cpu_ticks, machine_share_pct  # this script's directory is on sys.path
 
 
 def make_piece(scenario_name: str = "paper", label: int = 1):
@@ -92,22 +94,23 @@ def main() -> None:
     rows = []
     for gap_ms in gaps_ms:
         n = args.repeats * (10 if gap_ms == 0 else 1)
+        before = machine_cpu_ticks()
         pw, pc = timed(piece, gap_ms / 1e3, n)
         sw, _ = timed(spin, gap_ms / 1e3, n)
         rows.append({"gap_ms": gap_ms, "piece_wall_us": round(pw, 1), "piece_cpu_us": round(pc, 1),
-                     "loop_wall_us": round(sw, 1)})
+                     "loop_wall_us": round(sw, 1), **machine_share_pct(before, machine_cpu_ticks())})
     if args.json:
         print(json.dumps({"rows": rows}))
         return
     base = rows[0] if rows and rows[0]["gap_ms"] == 0 else None
     print("one follower step's message work (decode 3 estimates, parse the state, outer step, pack the setpoint,")
     print("encode the estimate), one process, medians:")
-    print(f"{'gap ms':>7} {'wall us':>8} {'CPU us':>8} {'x warm':>7} {'loop us':>8} {'x warm':>7}")
+    print(f"{'gap ms':>7} {'wall us':>8} {'CPU us':>8} {'x warm':>7} {'loop us':>8} {'x warm':>7} {'steal %':>8}")
     for r in rows:
         xs = (f"{r['piece_wall_us'] / base['piece_wall_us']:7.2f}", f"{r['loop_wall_us'] / base['loop_wall_us']:7.2f}") \
             if base else ("", "")
         print(f"{r['gap_ms']:7g} {r['piece_wall_us']:8.1f} {r['piece_cpu_us']:8.1f} {xs[0]} {r['loop_wall_us']:8.1f} "
-              f"{xs[1]}")
+              f"{xs[1]} {r['steal_pct']:8.1f}")
 
 
 if __name__ == "__main__":

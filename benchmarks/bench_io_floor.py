@@ -22,7 +22,9 @@ the leader and the agents start step k at k periods by the wall clock (HZ, defau
 scenario's outer rate), as in a real-time run, and each process sleeps between its steps.
 
 Prints the stepping rate (x real time at the scenario's outer rate) and the CPU of each
-process per step (getrusage: every thread of it) over --steps steps after --warmup. Set
+process per step (getrusage: every thread of it) over --steps steps after --warmup, and how
+idle the machine was and how much of its CPU time its host took (/proc/stat "steal": on a
+shared virtual machine the figures move with it). Set
 beside `bench_step_anatomy.py`'s figures of the real swarm it says how much of a step is the
 shape of the system (processes, sockets, Zenoh) and how much is the work in it: issue 10's
 target of 0.4 ms of CPU per vehicle-step (agent plus autopilot) is against this floor.
@@ -42,6 +44,7 @@ import sys
 import time
 
 from bridge.agent_process import LEADER_AHEAD_STEPS, bus_neighbours
+from common import machine_cpu_ticks, machine_share_pct  # this script's directory is on sys.path
 from bridge.estimate_wire import PAYLOAD_SIZE, publish_key
 from bridge.scenario_file import load_scenario
 from bridge.zenoh_bus import peer_mesh_configs
@@ -269,9 +272,11 @@ def measure(scenario_name: str, steps: int, warmup: int, codecs: bool, bus: str 
         procs.append(ctx.Process(target=run_bus_process, args=(label, neighbours, make_bus, steps, warmup, 0,
                                                                agent_udp, ap_udp.getsockname(), codecs, period_s,
                                                                ready, results)))
+    before = machine_cpu_ticks()
     for p in procs:
         p.start()
     got = [results.get(timeout=120) for _ in procs]
+    machine = machine_share_pct(before, machine_cpu_ticks())
     for p in procs:
         p.join(timeout=30)
         if p.is_alive():
@@ -285,6 +290,7 @@ def measure(scenario_name: str, steps: int, warmup: int, codecs: bool, bus: str 
         "cpu_per_step_us": {k: round(v, 1) for k, v in sorted(per_step_us.items())},
         "cpu_per_vehicle_step_us": round(statistics.median(agents), 1),
         "cpu_total_per_step_us": round(sum(per_step_us.values()), 1),
+        **machine,  # over the whole run, start-up included
     }
 
 
@@ -311,6 +317,7 @@ def main() -> None:
           f"{r['x_real_time']:.2f}x real time")
     print(f"CPU per step: total {r['cpu_total_per_step_us']:.0f} us; per vehicle (agent + autopilot, median) "
           f"{r['cpu_per_vehicle_step_us']:.0f} us")
+    print(f"the machine meanwhile: {r['idle_pct']:.0f}% idle, {r['steal_pct']:.0f}% taken by its host (steal)")
     for k, v in r["cpu_per_step_us"].items():
         print(f"  {k:12s} {v:7.1f} us")
 
