@@ -29,8 +29,8 @@ import time
 from bridge import mavlink_frames as mf
 from bridge.agent_process import build_core
 from bridge.estimate_wire import decode_estimate, encode_estimate
+from bridge.host_load import cpu_ticks, shares_pct
 from bridge.scenario_file import load_scenario
-from common import machine_cpu_ticks, machine_share_pct  # this script's directory is on sys.path
 
 
 def make_piece(scenario_name: str = "paper", label: int = 1):
@@ -94,11 +94,11 @@ def main() -> None:
     rows = []
     for gap_ms in gaps_ms:
         n = args.repeats * (10 if gap_ms == 0 else 1)
-        before = machine_cpu_ticks()
+        before = cpu_ticks()
         pw, pc = timed(piece, gap_ms / 1e3, n)
         sw, _ = timed(spin, gap_ms / 1e3, n)
         rows.append({"gap_ms": gap_ms, "piece_wall_us": round(pw, 1), "piece_cpu_us": round(pc, 1),
-                     "loop_wall_us": round(sw, 1), **machine_share_pct(before, machine_cpu_ticks())})
+                     "loop_wall_us": round(sw, 1), **(shares_pct(before, cpu_ticks()) or {})})
     if args.json:
         print(json.dumps({"rows": rows}))
         return
@@ -110,7 +110,7 @@ def main() -> None:
         xs = (f"{r['piece_wall_us'] / base['piece_wall_us']:7.2f}", f"{r['loop_wall_us'] / base['loop_wall_us']:7.2f}") \
             if base else ("", "")
         print(f"{r['gap_ms']:7g} {r['piece_wall_us']:8.1f} {r['piece_cpu_us']:8.1f} {xs[0]} {r['loop_wall_us']:8.1f} "
-              f"{xs[1]} {r['steal_pct']:8.1f}")
+              f"{xs[1]} {r.get('steal_pct', float('nan')):8.1f}")
 
 
 if __name__ == "__main__":

@@ -44,8 +44,8 @@ import sys
 import time
 
 from bridge.agent_process import LEADER_AHEAD_STEPS, bus_neighbours
-from common import machine_cpu_ticks, machine_share_pct  # this script's directory is on sys.path
 from bridge.estimate_wire import PAYLOAD_SIZE, publish_key
+from bridge.host_load import cpu_ticks, shares_pct
 from bridge.scenario_file import load_scenario
 from bridge.zenoh_bus import peer_mesh_configs
 
@@ -272,11 +272,11 @@ def measure(scenario_name: str, steps: int, warmup: int, codecs: bool, bus: str 
         procs.append(ctx.Process(target=run_bus_process, args=(label, neighbours, make_bus, steps, warmup, 0,
                                                                agent_udp, ap_udp.getsockname(), codecs, period_s,
                                                                ready, results)))
-    before = machine_cpu_ticks()
+    before = cpu_ticks()
     for p in procs:
         p.start()
     got = [results.get(timeout=120) for _ in procs]
-    machine = machine_share_pct(before, machine_cpu_ticks())
+    machine = shares_pct(before, cpu_ticks())
     for p in procs:
         p.join(timeout=30)
         if p.is_alive():
@@ -290,7 +290,7 @@ def measure(scenario_name: str, steps: int, warmup: int, codecs: bool, bus: str 
         "cpu_per_step_us": {k: round(v, 1) for k, v in sorted(per_step_us.items())},
         "cpu_per_vehicle_step_us": round(statistics.median(agents), 1),
         "cpu_total_per_step_us": round(sum(per_step_us.values()), 1),
-        **machine,  # over the whole run, start-up included
+        **(machine or {}),  # the machine over the whole run, start-up included (bridge/host_load.py)
     }
 
 
@@ -317,7 +317,8 @@ def main() -> None:
           f"{r['x_real_time']:.2f}x real time")
     print(f"CPU per step: total {r['cpu_total_per_step_us']:.0f} us; per vehicle (agent + autopilot, median) "
           f"{r['cpu_per_vehicle_step_us']:.0f} us")
-    print(f"the machine meanwhile: {r['idle_pct']:.0f}% idle, {r['steal_pct']:.0f}% taken by its host (steal)")
+    if "steal_pct" in r:
+        print(f"the machine meanwhile: {r['idle_pct']:.0f}% idle, {r['steal_pct']:.0f}% taken by its host (steal)")
     for k, v in r["cpu_per_step_us"].items():
         print(f"  {k:12s} {v:7.1f} us")
 

@@ -1,6 +1,5 @@
-"""Shared by the benchmarks: scenario generators, the product's own (sim/generator.py, what
-`formation scenario new` writes) and its file writer (bridge/scenario_file.py); and the
-machine's CPU counters (how idle it was, how much its host took)."""
+"""Scenario generators shared by the benchmarks: the product's own (sim/generator.py, what
+`formation scenario new` writes) and its file writer (bridge/scenario_file.py)."""
 from __future__ import annotations
 
 import numpy as np
@@ -23,21 +22,3 @@ def scenario_toml(s: Scenario) -> str:
     from a file)."""
     return _scenario_toml(s)
 
-
-def machine_cpu_ticks() -> list[int]:
-    """The machine's CPU time so far by state (user nice system idle iowait irq softirq steal),
-    in clock ticks, from /proc/stat (zeros where it cannot be read)."""
-    try:
-        with open("/proc/stat") as f:
-            return [int(x) for x in f.readline().split()[1:9]]
-    except (OSError, ValueError):
-        return [0] * 8
-
-
-def machine_share_pct(before: list[int], after: list[int]) -> dict[str, float]:
-    """Between two ``machine_cpu_ticks``: the share of the machine's CPU time its cores were idle
-    and the share its host took from them ("steal": on a shared virtual machine every figure
-    moves with it) [%]."""
-    spent = [b - a for a, b in zip(before, after)]
-    total = max(sum(spent), 1)
-    return {"idle_pct": round(100 * spent[3] / total, 1), "steal_pct": round(100 * spent[7] / total, 1)}

@@ -22,6 +22,7 @@ from agents.controller import ControllerError
 from bridge.disturbance_args import add_disturbance_arguments, disturbance_overrides
 from bridge.json_file import write_json
 from bridge.fork_server import SPAWN_MODES
+from bridge.host_load import cpu_ticks, shares_pct
 from bridge.launcher import LaunchError, Swarm
 from bridge.report import format_report, summarize
 from bridge.run_dir import fault_summary, load_record, scenario_of, step_timings
@@ -147,6 +148,9 @@ def reference_deviations_m(record) -> tuple[float | None, float | None]:
     return truth, float(np.abs(ref_meas[:n] - run_meas[:n]).max())
 
 
+STEAL_WARN_PCT = 10.0  # a host taking this share of the machine's CPU is named in the report
+
+
 def stepping_rate(*run_dirs: Path) -> float | None:
     """Sim seconds per wall second while the swarm stepped (start-up and report excluded): the
     slowest agent's, from its step clock (agent<k>_timing.csv)."""
@@ -173,6 +177,7 @@ def build_summary(run_dir: Path, wall_s: float | None = None, more_dirs: tuple[P
                                                for d in more_dirs]
     summary["exit"] = next((e for e in exits if e != "completed"), "completed")
     summary["stepping_x_real_time"] = stepping_rate(run_dir, *more_dirs)
+    summary["machine"] = meta.get("machine")  # this host's, from GO to the report (bridge/host_load.py)
     summary.update(fault_summary([run_dir, *more_dirs], s, meta))
     return record, summary
 
@@ -196,6 +201,12 @@ def print_summary(summary: dict, as_json: bool) -> None:
         print(f"  neighbour drops + re-admissions {changes or 'none'}; estimates lost {summary['messages_lost']}; "
               f"first offboard-loss failsafe (sim s) {summary['failsafe_s']}")
     print(f"  processes left after the run: {summary.get('processes_left')}")
+    m = summary.get("machine")
+    if m:
+        print(f"  the machine from GO to the report: {m['cores']} cores, {m['busy_pct']:.0f}% busy, {m['idle_pct']:.0f}% idle, "
+              f"{m['steal_pct']:.0f}% taken by its host (steal)"
+              + ("; a shared virtual machine's host took much of its CPU: this run's timing says as much about "
+                 "the machine as about the swarm" if m["steal_pct"] >= STEAL_WARN_PCT else ""))
 
 
 class RunRefused(ValueError):
@@ -296,7 +307,8 @@ def _finish_run(plan: RunPlan, status: str, code: int, wall_s: float, plot: bool
     if meta_path.exists():
         meta = json.loads(meta_path.read_text())
         meta.update({"exit": status, "wall_s": wall_s, "pids": swarm.pids(), "failures": swarm.failures,
-                     "processes_left": swarm.processes_left()})
+                     "processes_left": swarm.processes_left(),
+                     "machine": shares_pct(swarm.cpu_ticks_at_go, cpu_ticks())})
         write_json(meta_path, meta)
     if plan.vehicles is not None and set(plan.vehicles) != set(s.labels):
         print(f"this host ran vehicles {','.join(map(str, plan.vehicles))} of {len(s.labels)}: "

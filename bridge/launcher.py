@@ -38,6 +38,7 @@ from bridge.agent_process import CONTROLLER_EXIT_CODE
 from bridge.controller_loader import child_python_path
 from bridge.disturbance_args import disturbance_flags
 from bridge.fork_server import SPAWN_MODES, ForkedProcess, ForkServer, ForkServerError, die_with_parent
+from bridge.host_load import cpu_ticks
 from bridge.json_file import write_json
 from bridge.options import option_argv
 from bridge.ports import PortInUse, PortPlan, PortPlanError, check_port_plan, check_udp_ports_free, free_udp_ports, gcs_port
@@ -123,6 +124,7 @@ class Swarm:
         self.failures: list[dict] = []  # {"process", "code", "why"}: children that failed
         self.faults_done: list[dict] = []  # what faults.json records
         self.epoch: float | None = None
+        self.cpu_ticks_at_go: tuple[int, ...] | None = None  # the machine's CPU counters at GO (bridge/host_load.py)
         self._agent_argv: dict[int, list[str]] = {}
         self._current: dict[str, Child] = {}  # "agent2", "autopilot3" -> its process now
         self._expected_exit: set[str] = set()  # children (by name: agent2, agent2-1, ...) a scheduled kill ends
@@ -294,6 +296,7 @@ class Swarm:
         of a swarm that spans several), or ``delay_s`` from now."""
         epoch = time.time() + delay_s if epoch is None else epoch
         self.epoch = epoch
+        self.cpu_ticks_at_go = cpu_ticks()
         for child in self.agents():
             child.proc.stdin.write(f"GO {epoch!r}\n")
             child.proc.stdin.flush()

@@ -82,6 +82,9 @@ def test_lockstep_run_writes_a_complete_run_directory_and_leaves_no_process(lock
         types.add(m.get_type())
     assert {"HEARTBEAT", "SET_ATTITUDE_TARGET", "LOCAL_POSITION_NED"} <= types
     _assert_no_child_left(out)
+    machine = summary["machine"]  # how busy the machine was, and what its host took (bridge/host_load.py)
+    assert machine["cores"] == os.cpu_count() and machine["busy_pct"] > 0
+    assert abs(machine["busy_pct"] + machine["idle_pct"] + machine["steal_pct"] - 100.0) < 0.5
     again = subprocess.run(FORMATION + ["report", str(out), "--json", "--plot"], capture_output=True, text=True,
                            timeout=120)
     assert again.returncode == 0, again.stderr
