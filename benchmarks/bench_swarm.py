@@ -17,7 +17,10 @@ each, one lockstep run and one real-time run, every process real (Zenoh bus, MAV
   server's included) [MB], and the largest single agent's or autopilot's RSS [MB];
 - settle: the lockstep run's formation settling time of the positions, worst follower and
   axis (1 cm) [s];
-  "> D" if still outside the band at the end of the run.
+  "> D" if still outside the band at the end of the run;
+- steal % L/RT: the share of the machine's CPU its host took during the lockstep and the
+  real-time run (summary ``machine``, bridge/host_load.py): on a shared virtual machine
+  every figure beside it moves with it.
 On this machine's 2 cores, real time with every process is CPU-bound beyond a few followers;
 the figures say how far. They vary between runs of the same code (lockstep swarm16 gave 0.78x
 and 1.36x back to back): with --repeat N each size runs N times and every figure is the median,
@@ -143,17 +146,23 @@ def lockstep_figures(run: dict, out: Path, followers: int) -> dict:
     settle = run["summary"]["formation_settling_s"]
     worst = max(max(v[:3]) if all(x is not None for x in v[:3]) else float("inf") for v in settle.values())  # positions
     return {"rate": rate, "cpu_us": cpu_us, "vehicle_us": vehicle_us, "settle_s": worst, "pss_mb": run["pss_kb"] / 1024,
-            "rss_mb": run["rss_kb"] / 1024}
+            "rss_mb": run["rss_kb"] / 1024, "steal_pct": steal_pct(run)}
 
 
-def realtime_figures(out: Path, nominal_s: float) -> dict:
+def steal_pct(run: dict) -> float:
+    """The share of the machine's CPU its host took during the run (summary ``machine``) [%]."""
+    machine = run["summary"].get("machine")
+    return float(machine["steal_pct"]) if machine else float("nan")
+
+
+def realtime_figures(run: dict, out: Path, nominal_s: float) -> dict:
     periods, ages = [], []
     for t in timings(out):
         periods.append(np.diff(t["wall_s"]))
         ages.append(t["neighbour_age_s"][1:])
     p, a = np.concatenate(periods), np.concatenate(ages)
     a = a[a > 0]
-    return {"late": float(np.mean(p > 1.5 * nominal_s)),
+    return {"late": float(np.mean(p > 1.5 * nominal_s)), "steal_pct": steal_pct(run),
             "age_p50_ms": 1e3 * np.percentile(a, 50) if a.size else float("nan"),
             "age_p99_ms": 1e3 * np.percentile(a, 99) if a.size else float("nan")}
 
@@ -173,7 +182,8 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_swarm_"))
     print(f"{os.cpu_count()} cores; run directories under {tmp}")
     print(f"{'followers':>9} {'scenario':9} {'Hz':>4} {'lockstep xRT':>12} {'late':>7} {'age p50/p99 ms':>15} "
-          f"{'CPU/veh-step us':>15} {'agent+AP us':>11} {'PSS MB':>7} {'max RSS MB':>10} {'settle s':>8}", flush=True)
+          f"{'CPU/veh-step us':>15} {'agent+AP us':>11} {'PSS MB':>7} {'max RSS MB':>10} {'settle s':>8} "
+          f"{'steal % L/RT':>12}", flush=True)
     for n in (int(x) for x in args.sizes.split(",")):
         name = "paper" if n == 3 else f"swarm{n}"
         rate_hz = None if n == 3 else args.outer_rate
@@ -187,16 +197,17 @@ def main() -> None:
                 continue
             rt_dir = tmp / f"{name}-realtime-{r}"
             try:
-                run_swarm(name, "realtime", args.realtime_duration, rate_hz, rt_dir, args.spawn)
-                rts.append(realtime_figures(rt_dir, nominal))
+                rts.append(realtime_figures(run_swarm(name, "realtime", args.realtime_duration, rate_hz, rt_dir, args.spawn),
+                                            rt_dir, nominal))
             except SystemExit as exc:  # an overloaded real-time swarm may not even get every agent stepping
                 print(f"  real time, {name}: the run failed: {str(exc).splitlines()[-1][:200]}", flush=True)
         lock = _median(locks)
-        rt = _median(rts) if rts else {"late": float("nan"), "age_p50_ms": float("nan"), "age_p99_ms": float("nan")}
+        rt = _median(rts) if rts else {"late": float("nan"), "age_p50_ms": float("nan"), "age_p99_ms": float("nan"),
+                                       "steal_pct": float("nan")}
         settle = f"{lock['settle_s']:8.2f}" if np.isfinite(lock["settle_s"]) else f"{'> ' + format(args.lockstep_duration, 'g'):>8}"
         print(f"{n:9d} {name:9} {1 / nominal:4.0f} {lock['rate']:12.2f} {100 * rt['late']:6.1f}% "
               f"{rt['age_p50_ms']:7.1f}/{rt['age_p99_ms']:<7.1f} {lock['cpu_us']:15.0f} {lock['vehicle_us']:11.0f} {lock['pss_mb']:7.0f} "
-              f"{lock['rss_mb']:10.0f} {settle}", flush=True)
+              f"{lock['rss_mb']:10.0f} {settle} {lock['steal_pct']:5.1f}/{rt['steal_pct']:<5.1f}", flush=True)
         if len(locks) > 1:
             rates, lates = [x["rate"] for x in locks], [100 * x["late"] for x in rts]
             print(f"{'':9} medians of {len(locks)} runs: lockstep xRT {min(rates):.2f}-{max(rates):.2f}"
