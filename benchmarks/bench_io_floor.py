@@ -43,8 +43,12 @@ import struct
 import sys
 import time
 
+import zenoh
+
+from agents.messages import EstimateMessage
+from bridge import mavlink_frames as mf
 from bridge.agent_process import LEADER_AHEAD_STEPS, bus_neighbours
-from bridge.estimate_wire import PAYLOAD_SIZE, publish_key
+from bridge.estimate_wire import PAYLOAD_SIZE, decode_estimate, encode_estimate, publish_key
 from bridge.host_load import cpu_ticks, shares_pct
 from bridge.scenario_file import load_scenario
 from bridge.zenoh_bus import peer_mesh_configs
@@ -69,43 +73,36 @@ class Codecs:
     """The real frames and payloads (``--codecs``): what the swarm packs and parses per message."""
 
     def __init__(self, label: int) -> None:
-        from agents.messages import EstimateMessage
-        from bridge import mavlink_frames as mf
-        from bridge.estimate_wire import decode_estimate, encode_estimate
-        self.mf, self.decode, self.encode = mf, decode_estimate, encode_estimate
         self.label = label
         self.seq = 0
-        flat = tuple(0.0 for _ in range(21))
-        self.message = lambda k: EstimateMessage.from_flat(label, k, k * 0.004, flat)
+        self.flat = tuple(0.0 for _ in range(21))
 
     def estimate(self, k: int) -> bytes:
-        return self.encode(self.message(k))
+        return encode_estimate(EstimateMessage.from_flat(self.label, k, k * 0.004, self.flat))
 
-    def step_of(self, payload: bytes) -> int:
-        return self.decode(payload).step
+    def label_and_step(self, payload: bytes) -> tuple[int, int]:
+        msg = decode_estimate(payload)
+        return msg.label, msg.step
 
     def setpoint(self, k: int) -> bytes:
         self.seq = (self.seq + 1) & 0xFF
-        payload = self.mf.set_attitude_target_payload(4 * k, 1, 1, 0b00000111, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
-                                                      0.6)
-        return self.mf.frame(82, payload, self.seq, 255, 190)
+        payload = mf.set_attitude_target_payload(4 * k, 1, 1, 0b00000111, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.6)
+        return mf.frame(82, payload, self.seq, 255, 190)
 
     def state(self, k: int) -> bytes:
         self.seq = (self.seq + 1) & 0xFF
-        a = self.mf.frame(32, self.mf.local_position_ned_payload(4 * k, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0), self.seq, 1, 1)
-        b = self.mf.frame(31, self.mf.attitude_quaternion_payload(4 * k, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-                          self.seq, 1, 1)
+        a = mf.frame(32, mf.local_position_ned_payload(4 * k, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0), self.seq, 1, 1)
+        b = mf.frame(31, mf.attitude_quaternion_payload(4 * k, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), self.seq, 1, 1)
         return a + b
 
     def parse(self, datagram: bytes) -> list:
-        return self.mf.parse_datagram(datagram)
+        return mf.parse_datagram(datagram)
 
 
 class ZenohBus:
     """The estimate bus as the swarm's (bridge/zenoh_bus.py): a ring channel per neighbour."""
 
     def __init__(self, label: int, neighbours: list[int], swarm: str, config) -> None:
-        import zenoh
         self.session = zenoh.open(config.to_zenoh_config())
         self.pub = self.session.declare_publisher(
             publish_key(swarm, label), congestion_control=zenoh.CongestionControl.BLOCK,
@@ -173,11 +170,7 @@ def run_bus_process(label: int, neighbours: list[int], make_bus, steps: int, war
         return codec.estimate(k) if codec else LABELLED.pack(label, k) + bytes(ESTIMATE_BYTES - LABELLED.size)
 
     def take(payload: bytes) -> None:
-        if codec:
-            msg = codec.decode(payload)
-            j, k = msg.label, msg.step
-        else:
-            j, k = LABELLED.unpack_from(payload)
+        j, k = codec.label_and_step(payload) if codec else LABELLED.unpack_from(payload)
         if newest.get(j, k) < k:
             newest[j] = k
 
