@@ -30,6 +30,7 @@ from bridge import mavlink_frames as mf
 from bridge.agent_process import build_core
 from bridge.estimate_wire import decode_estimate, encode_estimate
 from bridge.host_load import cpu_ticks, shares_pct
+from common import first_message  # this script's directory is on sys.path
 from bridge.scenario_file import load_scenario
 
 
@@ -38,9 +39,7 @@ def make_piece(scenario_name: str = "paper", label: int = 1):
     s = load_scenario(scenario_name)
     core = build_core(s, label)
     dt = 1.0 / s.outer_rate_hz
-    initial = {j: build_core(s, j).message(0, 0.0) if j == 0 else
-               build_core(s, j).initial_message(0.0, s.vehicle(j).initial.p_enu_m, s.vehicle(j).initial.v_enu_mps)
-               for j in core.neighbour_labels}
+    initial = {j: first_message(s, j) for j in core.neighbour_labels}
     payloads = [encode_estimate(m) for m in initial.values()]
     p, v = s.vehicle(label).initial.p_enu_m, s.vehicle(label).initial.v_enu_mps
     state = (mf.frame(32, mf.local_position_ned_payload(0, p[1], p[0], -p[2], v[1], v[0], -v[2]), 1, label, 1)

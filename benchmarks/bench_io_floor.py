@@ -8,7 +8,7 @@ autopilot per follower) and steps them through the lockstep exchange of `formati
 --lockstep` with nothing else: each agent waits for its graph neighbours' estimates of the
 step before (a Zenoh ring channel per neighbour, read by the stepping thread, on the swarm's
 keys, in a peer mesh on 127.0.0.1 as `bridge/zenoh_bus.py` opens it), puts its own (an
-estimate-sized payload, express, reliable, blocking), sends its autopilot a
+estimate's payload, of the size and plan of the agent's first, express, reliable, blocking), sends its autopilot a
 SET_ATTITUDE_TARGET-sized datagram and waits for the state reply (one datagram of
 LOCAL_POSITION_NED and ATTITUDE_QUATERNION's size); the autopilot answers each datagram; the
 leader publishes LEADER_AHEAD_STEPS ahead of the followers it feeds. No control law, no plant,
@@ -48,16 +48,16 @@ import zenoh
 from agents.messages import EstimateMessage
 from bridge import mavlink_frames as mf
 from bridge.agent_process import LEADER_AHEAD_STEPS, bus_neighbours
-from bridge.estimate_wire import PAYLOAD_SIZE, decode_estimate, encode_estimate, publish_key
+from bridge.estimate_wire import decode_estimate, encode_estimate, publish_key
 from bridge.host_load import cpu_ticks, shares_pct
 from bridge.scenario_file import load_scenario
 from bridge.zenoh_bus import peer_mesh_configs
+from common import first_message  # this script's directory is on sys.path
 
 STEP = struct.Struct("<q")  # the step index, first in every MAVLink-sized datagram of this benchmark
 LABELLED = struct.Struct("<Bq")  # label and step, first in every estimate-sized payload
 SETPOINT_BYTES = 12 + 39  # a MAVLink 2 SET_ATTITUDE_TARGET frame (payload trimmed as sent)
 STATE_BYTES = (12 + 28) + (12 + 32)  # LOCAL_POSITION_NED + ATTITUDE_QUATERNION frames, one datagram
-ESTIMATE_BYTES = PAYLOAD_SIZE  # an estimate without a plan (bridge/estimate_wire.py; `paper`'s exchange sends none)
 
 
 def cpu_s() -> float:
@@ -70,15 +70,17 @@ def padded(step: int, size: int) -> bytes:
 
 
 class Codecs:
-    """The real frames and payloads (``--codecs``): what the swarm packs and parses per message."""
+    """The real frames and payloads (``--codecs``): what the swarm packs and parses per message.
+    ``first``: the vehicle's first estimate (``common.first_message``), whose values and plan
+    every later one of this benchmark carries."""
 
-    def __init__(self, label: int) -> None:
-        self.label = label
+    def __init__(self, first: EstimateMessage) -> None:
+        self.first = first
         self.seq = 0
-        self.flat = tuple(0.0 for _ in range(21))
 
     def estimate(self, k: int) -> bytes:
-        return encode_estimate(EstimateMessage.from_flat(self.label, k, k * 0.004, self.flat))
+        m = self.first
+        return encode_estimate(EstimateMessage.from_flat(m.label, k, k * 0.004, m.flat, plan=m.plan))
 
     def label_and_step(self, payload: bytes) -> tuple[int, int]:
         msg = decode_estimate(payload)
@@ -157,17 +159,20 @@ class UdpBus:
         self.sock.close()
 
 
-def run_bus_process(label: int, neighbours: list[int], make_bus, steps: int, warmup: int, ahead: int,
+def run_bus_process(first: EstimateMessage, neighbours: list[int], make_bus, steps: int, warmup: int, ahead: int,
                     udp: socket.socket | None, peer: tuple | None, codecs: bool, period_s: float | None, ready,
                     results) -> None:
     """One agent (udp, peer: its socket and its autopilot's address) or the leader (None);
-    period_s: step k starts at k periods after the start (``--paced``), else at once."""
-    codec = Codecs(label) if codecs else None
+    first: its first estimate (the size of its payloads); period_s: step k starts at k periods
+    after the start (``--paced``), else at once."""
+    label = first.label
+    codec = Codecs(first) if codecs else None
+    size = len(encode_estimate(first))
     bus = make_bus()
     newest = {j: -1 for j in neighbours}
 
     def estimate(k: int) -> bytes:
-        return codec.estimate(k) if codec else LABELLED.pack(label, k) + bytes(ESTIMATE_BYTES - LABELLED.size)
+        return codec.estimate(k) if codec else LABELLED.pack(label, k) + bytes(size - LABELLED.size)
 
     def take(payload: bytes) -> None:
         j, k = codec.label_and_step(payload) if codec else LABELLED.unpack_from(payload)
@@ -212,8 +217,10 @@ def run_bus_process(label: int, neighbours: list[int], make_bus, steps: int, war
     bus.close()
 
 
-def run_autopilot(label: int, udp: socket.socket, steps: int, warmup: int, codecs: bool, results) -> None:
-    codec = Codecs(label) if codecs else None
+def run_autopilot(first: EstimateMessage, udp: socket.socket, steps: int, warmup: int, codecs: bool,
+                  results) -> None:
+    label = first.label
+    codec = Codecs(first) if codecs else None
     t0 = c0 = None
     for k in range(1, steps + warmup + 1):
         if k == warmup + 1:
@@ -247,22 +254,22 @@ def measure(scenario_name: str, steps: int, warmup: int, codecs: bool, bus: str 
             bus_socks[label].bind(("127.0.0.1", 0))
     procs = []
     for label, config in zip(labels, configs):
-        neighbours = reads[label]
+        neighbours, first = reads[label], first_message(scenario, label)
         if bus == "udp":
             readers = [bus_socks[r].getsockname() for r in labels if label in reads[r]]
             make_bus = functools.partial(UdpBus, bus_socks[label], readers)
         else:
             make_bus = functools.partial(ZenohBus, label, neighbours, swarm, config)
         if label == 0:
-            procs.append(ctx.Process(target=run_bus_process, args=(0, neighbours, make_bus, steps, warmup,
+            procs.append(ctx.Process(target=run_bus_process, args=(first, neighbours, make_bus, steps, warmup,
                                                                    LEADER_AHEAD_STEPS, None, None, codecs, period_s,
                                                                    ready, results)))
             continue
         agent_udp, ap_udp = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
         agent_udp.bind(("127.0.0.1", 0))
         ap_udp.bind(("127.0.0.1", 0))
-        procs.append(ctx.Process(target=run_autopilot, args=(label, ap_udp, steps, warmup, codecs, results)))
-        procs.append(ctx.Process(target=run_bus_process, args=(label, neighbours, make_bus, steps, warmup, 0,
+        procs.append(ctx.Process(target=run_autopilot, args=(first, ap_udp, steps, warmup, codecs, results)))
+        procs.append(ctx.Process(target=run_bus_process, args=(first, neighbours, make_bus, steps, warmup, 0,
                                                                agent_udp, ap_udp.getsockname(), codecs, period_s,
                                                                ready, results)))
     before = cpu_ticks()

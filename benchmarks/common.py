@@ -1,9 +1,12 @@
-"""Scenario generators shared by the benchmarks: the product's own (sim/generator.py, what
-`formation scenario new` writes) and its file writer (bridge/scenario_file.py)."""
+"""Shared by the benchmarks: scenario generators, the product's own (sim/generator.py, what
+`formation scenario new` writes) and its file writer (bridge/scenario_file.py); and a vehicle's
+first estimate message, as its agent would publish it."""
 from __future__ import annotations
 
 import numpy as np
 
+from agents.messages import EstimateMessage
+from bridge.agent_process import build_core
 from bridge.scenario_file import load_scenario
 from bridge.scenario_file import scenario_toml as _scenario_toml
 from sim.generator import SwarmRequest, generate
@@ -22,3 +25,13 @@ def scenario_toml(s: Scenario) -> str:
     from a file)."""
     return _scenario_toml(s)
 
+
+
+def first_message(s: Scenario, label: int) -> EstimateMessage:
+    """What agent ``label`` publishes first: the leader its step 0, a follower its initial
+    estimate from its start state (the size and plan of every message it sends after)."""
+    core = build_core(s, label)
+    if label == 0:
+        return core.message(0, 0.0)
+    start = s.vehicle(label).initial
+    return core.initial_message(0.0, start.p_enu_m, start.v_enu_mps)
