@@ -1,8 +1,9 @@
 """One swarm, three hosts (issue 11): network namespaces joined by veth links to a bridge, with
 private test addresses of their own (tests/netns_lab.py). The router (TLS, user/password, ACL
 from the scenario) runs in one; the leader and follower 1 in another, followers 2 and 3 in the
-third, each host started with `formation run --vehicles`, MAVLink signing on. The lockstep run
-must reproduce the reference simulator; every process and namespace goes, whatever happens.
+third, each host started with `formation run --vehicles`, MAVLink signing on, the second host
+seconds after the first host's swarm is up and waiting for it. The lockstep run must reproduce
+the reference simulator; every process and namespace goes, whatever happens.
 Skips, saying why, where namespaces cannot be made (not root)."""
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import json
 import os
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -19,6 +22,25 @@ from processes import alive
 
 REPO = Path(__file__).resolve().parent.parent
 PY = [sys.executable, "-m", "bridge.cli"]
+LATE_HOST_S = 3.0  # how long after the first host's swarm is up the second host's launcher starts
+
+
+def _read_until(stream, text: str, timeout_s: float) -> str:
+    """The lines of ``stream`` up to and including the first that holds ``text`` (read by a
+    thread that stops there, so the rest is left to ``communicate``)."""
+    lines: list[str] = []
+    found = threading.Event()
+
+    def read() -> None:
+        for line in iter(stream.readline, ""):
+            lines.append(line)
+            if text in line:
+                found.set()
+                return
+
+    threading.Thread(target=read, daemon=True).start()
+    assert found.wait(timeout_s), f"no {text!r} within {timeout_s} s: {''.join(lines)[-3000:]}"
+    return "".join(lines)
 
 
 @pytest.fixture
@@ -48,7 +70,7 @@ def test_a_lockstep_swarm_split_over_three_hosts_through_a_secured_router_reprod
     # the router is reached over the lab's own link: hostB's route to it is its veth
     route = lab.run("hostB", ["ip", "route", "get", router_ip])
     assert route.returncode == 0 and "dev eth0" in route.stdout, route
-    runs = {}
+    runs, early_err = {}, {}
     for host, vehicles in (("hostA", "0,1"), ("hostB", "2,3")):
         out = tmp_path / host
         runs[host] = (out, lab.start(host, PY + [
@@ -56,8 +78,12 @@ def test_a_lockstep_swarm_split_over_three_hosts_through_a_secured_router_reprod
             "--zenoh-router", endpoint, "--zenoh-tls-ca", str(tmp_path / "tls" / "ca.pem"),
             "--zenoh-auth", str(auth), "--signing", "--out", str(out)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO))
+        if host == "hostA":  # hosts never start together: B's launcher starts after A's swarm is up and waiting
+            early_err[host] = _read_until(runs[host][1].stderr, "swarm up", timeout_s=120)
+            time.sleep(LATE_HOST_S)
     for host, (out, proc) in runs.items():
         _, err = proc.communicate(timeout=180)
+        err = early_err.get(host, "") + err
         assert proc.returncode == 0, f"{host}: {err[-3000:]}"
         assert "formation report" in err  # it says how to merge the hosts' directories
     a, b = runs["hostA"][0], runs["hostB"][0]
