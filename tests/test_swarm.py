@@ -243,10 +243,11 @@ def test_a_real_time_run_of_the_paper_scenario_forms_the_formation(tmp_path):
     proc = _run(["--realtime", "--no-gcs", "--out", str(out), "--json"], timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads(proc.stdout)
+    machine = summary["machine"]  # said with every timing failure: the host's share is the usual cause
     assert summary["sim_s"] > 19.0
     for label, vals in summary["formation_settling_s"].items():
-        assert all(t is not None and t < 9.5 for t in vals[:3]), (label, vals)
-    assert max(summary["final_position_error_m"].values()) < 0.01
+        assert all(t is not None and t < 9.5 for t in vals[:3]), (label, vals, machine)
+    assert max(summary["final_position_error_m"].values()) < 0.01, machine
     # The observer converges as in the reference: every estimate is inside the 0.01 m band 0.6 s
     # into the run (the reference: 0.56 s) and at the end. Its settling time (the last exit from the
     # band) is not asserted: in real time it is at the mercy of the machine (once in CI every
@@ -268,8 +269,9 @@ def test_a_real_time_run_of_the_paper_scenario_forms_the_formation(tmp_path):
         lost_s = max(lost_s, float(np.sum(np.maximum(gaps - dt, 0.0))))
     by_s = 0.6 + lost_s
     assert np.all(err[(t >= by_s) & (t <= by_s + 0.1)] < 0.01), \
-        f"an estimate is not inside 0.01 m by {by_s:.3f} s (0.6 s, and {lost_s * 1e3:.0f} ms lost to late steps)"
-    assert np.all(err[-50:] < 0.01)
+        f"an estimate is not inside 0.01 m by {by_s:.3f} s (0.6 s, and {lost_s * 1e3:.0f} ms lost to late steps); " \
+        f"the machine meanwhile: {machine}"
+    assert np.all(err[-50:] < 0.01), machine
     assert max(summary["max_thrust_n"].values()) <= 24.5 + 1e-6
     _assert_no_child_left(out)
 
