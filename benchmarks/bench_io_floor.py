@@ -235,7 +235,10 @@ def run_autopilot(first: EstimateMessage, udp: socket.socket, steps: int, warmup
 
 
 def measure(scenario_name: str, steps: int, warmup: int, codecs: bool, bus: str = "zenoh",
-            paced_hz: float | None = None) -> dict:
+            paced_hz: float | None = None, outer_rate_hz: float | None = None) -> dict:
+    """One floor run (the module docstring; the arguments are its options): its figures as
+    ``--json`` prints them. outer_rate_hz: the rate x_real_time is reckoned at (default: the
+    scenario's), as `formation run --outer-rate`."""
     scenario = load_scenario(scenario_name)
     if paced_hz is not None:
         paced_hz = paced_hz or scenario.outer_rate_hz
@@ -286,7 +289,7 @@ def measure(scenario_name: str, steps: int, warmup: int, codecs: bool, bus: str 
     agents = [per_step_us[f"agent{lab}"] + per_step_us[f"autopilot{lab}"] for lab in labels if lab]
     return {
         "scenario": scenario_name, "codecs": codecs, "bus": bus, "paced_hz": paced_hz, "steps": steps,
-        "x_real_time": steps / (paced_hz or scenario.outer_rate_hz) / wall,
+        "x_real_time": steps / (paced_hz or outer_rate_hz or scenario.outer_rate_hz) / wall,
         "cpu_per_step_us": {k: round(v, 1) for k, v in sorted(per_step_us.items())},
         "cpu_per_vehicle_step_us": round(statistics.median(agents), 1),
         "cpu_total_per_step_us": round(sum(per_step_us.values()), 1),

@@ -3,6 +3,7 @@ vehicle-step, memory and settling, in one table (issue 10's targets; README "Sca
 
     python benchmarks/bench_swarm.py [--sizes 3,10,16,32,50] [--lockstep-duration 12]
                                      [--realtime-duration 8] [--outer-rate 100] [--repeat 1]
+                                     [--floor-steps 1000]
 
 Each size runs a built-in scenario: 3 followers `paper` (at its own 250 Hz), N followers
 `swarmN` (generated: circle, 2 nearest each side, pipelined exchange) at --outer-rate. For
@@ -20,7 +21,11 @@ each, one lockstep run and one real-time run, every process real (Zenoh bus, MAV
   "> D" if still outside the band at the end of the run;
 - steal % L/RT: the share of the machine's CPU its host took during the lockstep and the
   real-time run (summary ``machine``, bridge/host_load.py): on a shared virtual machine
-  every figure beside it moves with it.
+  every figure beside it moves with it;
+- floor, x floor: what the same swarm's processes and lockstep exchange cost with no work in
+  them (`bench_io_floor.py --codecs`, --floor-steps steps, run right after; agent+AP per
+  vehicle-step [us]), and the real swarm's agent+AP over it: the work our code adds, measured
+  in the same stretch of the machine's load.
 On this machine's 2 cores, real time with every process is CPU-bound beyond a few followers;
 the figures say how far. They vary between runs of the same code (lockstep swarm16 gave 0.78x
 and 1.36x back to back): with --repeat N each size runs N times and every figure is the median,
@@ -39,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench_io_floor import measure as measure_floor  # this script's directory is on sys.path
 from bridge.fork_server import SPAWN_MODES
 from bridge.run_dir import step_timings
 
@@ -177,13 +183,15 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="runs per size; figures are their medians")
     ap.add_argument("--spawn", choices=SPAWN_MODES, default="fork",
                     help="formation run --spawn: children forked from one server, or each a new interpreter")
+    ap.add_argument("--floor-steps", type=int, default=1000,
+                    help="steps of each size's floor run (bench_io_floor.py --codecs); 0: none")
     args = ap.parse_args()
     from bridge.scenario_file import load_scenario
     tmp = Path(tempfile.mkdtemp(prefix="bench_swarm_"))
     print(f"{os.cpu_count()} cores; run directories under {tmp}")
     print(f"{'followers':>9} {'scenario':9} {'Hz':>4} {'lockstep xRT':>12} {'late':>7} {'age p50/p99 ms':>15} "
           f"{'CPU/veh-step us':>15} {'agent+AP us':>11} {'PSS MB':>7} {'max RSS MB':>10} {'settle s':>8} "
-          f"{'steal % L/RT':>12}", flush=True)
+          f"{'steal % L/RT':>12} {'floor us':>8} {'x floor':>7}", flush=True)
     for n in (int(x) for x in args.sizes.split(",")):
         name = "paper" if n == 3 else f"swarm{n}"
         rate_hz = None if n == 3 else args.outer_rate
@@ -202,12 +210,15 @@ def main() -> None:
             except SystemExit as exc:  # an overloaded real-time swarm may not even get every agent stepping
                 print(f"  real time, {name}: the run failed: {str(exc).splitlines()[-1][:200]}", flush=True)
         lock = _median(locks)
+        floor_us = measure_floor(name, args.floor_steps, 200, codecs=True, outer_rate_hz=rate_hz)[
+            "cpu_per_vehicle_step_us"] if args.floor_steps > 0 else float("nan")
         rt = _median(rts) if rts else {"late": float("nan"), "age_p50_ms": float("nan"), "age_p99_ms": float("nan"),
                                        "steal_pct": float("nan")}
         settle = f"{lock['settle_s']:8.2f}" if np.isfinite(lock["settle_s"]) else f"{'> ' + format(args.lockstep_duration, 'g'):>8}"
         print(f"{n:9d} {name:9} {1 / nominal:4.0f} {lock['rate']:12.2f} {100 * rt['late']:6.1f}% "
               f"{rt['age_p50_ms']:7.1f}/{rt['age_p99_ms']:<7.1f} {lock['cpu_us']:15.0f} {lock['vehicle_us']:11.0f} {lock['pss_mb']:7.0f} "
-              f"{lock['rss_mb']:10.0f} {settle} {lock['steal_pct']:5.1f}/{rt['steal_pct']:<5.1f}", flush=True)
+              f"{lock['rss_mb']:10.0f} {settle} {lock['steal_pct']:5.1f}/{rt['steal_pct']:<5.1f} {floor_us:8.0f} "
+              f"{lock['vehicle_us'] / floor_us:7.2f}", flush=True)
         if len(locks) > 1:
             rates, lates = [x["rate"] for x in locks], [100 * x["late"] for x in rts]
             print(f"{'':9} medians of {len(locks)} runs: lockstep xRT {min(rates):.2f}-{max(rates):.2f}"
