@@ -178,6 +178,9 @@ def build_summary(run_dir: Path, wall_s: float | None = None, more_dirs: tuple[P
     summary["exit"] = next((e for e in exits if e != "completed"), "completed")
     summary["stepping_x_real_time"] = stepping_rate(run_dir, *more_dirs)
     summary["machine"] = meta.get("machine")  # this host's, from GO to the report (bridge/host_load.py)
+    if more_dirs:  # a swarm over several hosts: each host's, in the order of summary["run_dirs"]
+        summary["machines"] = [summary["machine"]] + [json.loads((d / "run.json").read_text()).get("machine")
+                                                      for d in more_dirs]
     summary.update(fault_summary([run_dir, *more_dirs], s, meta))
     return record, summary
 
@@ -201,10 +204,13 @@ def print_summary(summary: dict, as_json: bool) -> None:
         print(f"  neighbour drops + re-admissions {changes or 'none'}; estimates lost {summary['messages_lost']}; "
               f"first offboard-loss failsafe (sim s) {summary['failsafe_s']}")
     print(f"  processes left after the run: {summary.get('processes_left')}")
-    m = summary.get("machine")
-    if m:
-        print(f"  the machine from GO to the report: {m['cores']} cores, {m['busy_pct']:.0f}% busy, {m['idle_pct']:.0f}% idle, "
-              f"{m['steal_pct']:.0f}% taken by its host (steal)"
+    machines = summary.get("machines") or [summary.get("machine")]
+    for run_dir, m in zip(summary.get("run_dirs") or [summary.get("run_dir")], machines):
+        if not m:
+            continue
+        where = f" of {run_dir}" if len(machines) > 1 else ""
+        print(f"  the machine{where} from GO to the report: {m['cores']} cores, {m['busy_pct']:.0f}% busy, "
+              f"{m['idle_pct']:.0f}% idle, {m['steal_pct']:.0f}% taken by its host (steal)"
               + ("; a shared virtual machine's host took much of its CPU: this run's timing says as much about "
                  "the machine as about the swarm" if m["steal_pct"] >= STEAL_WARN_PCT else ""))
 

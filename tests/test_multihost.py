@@ -98,6 +98,7 @@ def test_a_lockstep_swarm_split_over_three_hosts_through_a_secured_router_reprod
     assert report.returncode == 0, report.stderr
     summary = json.loads(report.stdout)
     assert summary["exit"] == "completed" and summary["sim_s"] == pytest.approx(4.0)
+    assert [set(m) for m in summary["machines"]] == [{"cores", "busy_pct", "idle_pct", "steal_pct"}] * 2  # each host's
     assert summary["max_deviation_from_reference_m"] < 1e-3
     pids = [p for d in (a, b) for p in json.loads((d / "run.json").read_text())["pids"]]
     assert len(pids) == 7 and not [p for p in pids if alive(p)]
