@@ -51,10 +51,9 @@ def make_piece(scenario_name: str = "paper", label: int = 1):
         inbox = {m.label: m for m in map(decode_estimate, payloads)}
         mf.parse_datagram(state)
         out = core.outer_step(k, k * dt, p, v, (0.0, 0.0, 0.0), inbox)
-        q = mf.frame(82, mf.set_attitude_target_payload(int(k * dt * 1000), label, 1, 0b00000111,
-                                                        (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.5), k & 0xFF, 255, 190)
+        mf.frame(82, mf.set_attitude_target_payload(int(k * dt * 1000), label, 1, 0b00000111, (1.0, 0.0, 0.0, 0.0),
+                                                    0.0, 0.0, 0.0, 0.5), k & 0xFF, 255, 190)
         encode_estimate(out.message)
-        return q
 
     return piece
 

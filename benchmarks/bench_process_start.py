@@ -52,8 +52,8 @@ def _free_tcp() -> int:
 
 def _launch(argv: list[str], server: ForkServer | None):
     if server is None:
-        return subprocess.Popen([sys.executable, "-m", "bridge.cli", *argv], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                text=True)
+        return subprocess.Popen([sys.executable, "-m", "bridge.cli", *argv], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     with open(os.devnull, "w") as err:
         return server.spawn(argv, err)
 

@@ -173,14 +173,13 @@ def build_summary(run_dir: Path, wall_s: float | None = None, more_dirs: tuple[P
     truth_dev, measured_dev = reference_deviations_m(record)
     summary["max_deviation_from_reference_m"] = truth_dev
     summary["max_measured_deviation_from_reference_m"] = measured_dev
-    exits = [meta.get("exit", "completed")] + [json.loads((d / "run.json").read_text()).get("exit", "completed")
-                                               for d in more_dirs]
+    metas = [meta] + [json.loads((d / "run.json").read_text()) for d in more_dirs]  # each host's run.json
+    exits = [m.get("exit", "completed") for m in metas]
     summary["exit"] = next((e for e in exits if e != "completed"), "completed")
     summary["stepping_x_real_time"] = stepping_rate(run_dir, *more_dirs)
     summary["machine"] = meta.get("machine")  # this host's, from GO to the report (bridge/host_load.py)
     if more_dirs:  # a swarm over several hosts: each host's, in the order of summary["run_dirs"]
-        summary["machines"] = [summary["machine"]] + [json.loads((d / "run.json").read_text()).get("machine")
-                                                      for d in more_dirs]
+        summary["machines"] = [m.get("machine") for m in metas]
     summary.update(fault_summary([run_dir, *more_dirs], s, meta))
     return record, summary
 

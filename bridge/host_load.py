@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import os
 
-# /proc/stat's first line: cpu  user nice system idle iowait irq softirq steal guest guest_nice
-_USER, _NICE, _SYSTEM, _IDLE, _IOWAIT, _IRQ, _SOFTIRQ, _STEAL = range(8)
+# /proc/stat's first line: cpu  user nice system idle iowait irq softirq steal guest guest_nice;
+# the indices (after "cpu") of the states that are not busy
+_IDLE, _IOWAIT, _STEAL = 3, 4, 7
 
 
 def cpu_ticks() -> tuple[int, ...] | None:

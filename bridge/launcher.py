@@ -45,6 +45,7 @@ from bridge.ports import PortInUse, PortPlan, PortPlanError, check_port_plan, ch
 from bridge.zenoh_bus import peer_mesh_configs
 from sim.scenario import Scenario
 
+
 class LaunchError(RuntimeError):
     """The swarm could not start or a child failed; the message names it and why."""
 
