@@ -1,7 +1,7 @@
 """The controller interface: what a distributed formation controller is to this product.
 
 A controller is the outer loop of one follower: the code an agent process
-(bridge/agent_process.py) and the reference simulator (sim/reference.py) step once per outer
+(bridge/nodes/agent.py) and the reference simulator (sim/reference.py) step once per outer
 period, between the vehicle's autopilot and the neighbours on the bus. The paper's follower
 (agents/follower.py ``FollowerCore``) and its flown leader (agents/leader.py
 ``LeaderVehicleCore``) implement it; so does a user's class, given with ``formation run|simulate
@@ -48,7 +48,7 @@ p_est_rate, v_est, v_est_rate)``, four 3-vectors of its estimate of the leader, 
 What it publishes
 -----------------
 After each step the shell publishes one message for it on the bus, in the bus's versioned
-envelope (bridge/estimate_wire.py): label, step k, t_s, its leader estimate (without one: the
+envelope (bridge/bus/wire.py): label, step k, t_s, its leader estimate (without one: the
 leader where its own position puts it, p - d_i0, moving with v), the vehicle's position and
 velocity as read, the acceleration commanded (after the limits, from (17)), and its
 ``payload``: a tuple of floats it defines (at most ``PAYLOAD_MAX``, finite, within
@@ -85,8 +85,8 @@ from agents.nominal import NominalVehicle
 from agents.position import PositionGains
 from agents.thrust_attitude import ActuatorProfile, desired_thrust_attitude_xyz, limit_command_xyz, limit_constants
 
-PAYLOAD_MAX = 600  # floats: the envelope's limit (bridge/estimate_wire.py PLAN_MAX)
-PAYLOAD_VALUE_MAX = 1e7  # |value|: the envelope's limit (bridge/estimate_wire.py VALUE_MAX)
+PAYLOAD_MAX = 600  # floats: the envelope's limit (bridge/bus/wire.py PLAN_MAX)
+PAYLOAD_VALUE_MAX = 1e7  # |value|: the envelope's limit (bridge/bus/wire.py VALUE_MAX)
 
 
 @dataclass(frozen=True)

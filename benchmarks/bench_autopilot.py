@@ -35,8 +35,8 @@ def cpu_seconds(pid: int) -> float:
 
 
 def bench_core(scenario_name: str, sim_s: float = 5.0) -> float:
-    from bridge.cmd_autopilot import build_core
-    from bridge.scenario_file import load_scenario
+    from bridge.cli.autopilot import build_core
+    from bridge.scenario.reader import load_scenario
 
     core = build_core(load_scenario(scenario_name), 1)
     core.arm()

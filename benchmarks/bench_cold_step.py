@@ -4,8 +4,8 @@
 
 One process, nothing else of the swarm running. The piece is what a `paper` follower's agent
 does with its messages in one outer step, in Python, warm or not: decode its neighbours'
-estimate payloads (`bridge/estimate_wire.py`), parse its autopilot's state datagram and pack
-its SET_ATTITUDE_TARGET (`bridge/mavlink_frames.py`), the outer step of follower 1 (observer,
+estimate payloads (`bridge/bus/wire.py`), parse its autopilot's state datagram and pack
+its SET_ATTITUDE_TARGET (`bridge/mavlink/frames.py`), the outer step of follower 1 (observer,
 position law, (34): `agents/follower.py`, compiled) and encode its own estimate. It is run
 back to back (gap 0: every cache warm, as in a benchmark loop) and after sleeping GAP ms each
 time (as every process of a real-time swarm does between its steps: 4 ms at 250 Hz, 10 ms at
@@ -26,12 +26,12 @@ import statistics
 import sys
 import time
 
-from bridge import mavlink_frames as mf
-from bridge.agent_process import build_core
-from bridge.estimate_wire import decode_estimate, encode_estimate
-from bridge.host_load import cpu_ticks, shares_pct
+from bridge.mavlink import frames as mf
+from bridge.nodes.agent import build_core
+from bridge.bus.wire import decode_estimate, encode_estimate
+from bridge.runs.host_load import cpu_ticks, shares_pct
 from common import first_message  # this script's directory is on sys.path
-from bridge.scenario_file import load_scenario
+from bridge.scenario.reader import load_scenario
 
 
 def make_piece(scenario_name: str = "paper", label: int = 1):

@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from bridge.report import settling_time
-from bridge.scenario_file import load_scenario
+from bridge.runs.report import settling_time
+from bridge.scenario.reader import load_scenario
 from sim.generator import SwarmRequest, generate
 from sim.reference import ReferenceSimulator
 

@@ -7,7 +7,7 @@ Forks the processes of a lockstep run of SCENARIO (the virtual leader, one agent
 autopilot per follower) and steps them through the lockstep exchange of `formation run
 --lockstep` with nothing else: each agent waits for its graph neighbours' estimates of the
 step before (a Zenoh ring channel per neighbour, read by the stepping thread, on the swarm's
-keys, in a peer mesh on 127.0.0.1 as `bridge/zenoh_bus.py` opens it), puts its own (an
+keys, in a peer mesh on 127.0.0.1 as `bridge/bus/zenoh_bus.py` opens it), puts its own (an
 estimate's payload, of the size and plan of the agent's first, express, reliable, blocking), sends its autopilot a
 SET_ATTITUDE_TARGET-sized datagram and waits for the state reply (one datagram of
 LOCAL_POSITION_NED and ATTITUDE_QUATERNION's size); the autopilot answers each datagram; the
@@ -15,7 +15,7 @@ leader publishes LEADER_AHEAD_STEPS ahead of the followers it feeds. No control 
 no parsing, no logs, no trust, no liveliness, no waker thread.
 
 With ``--codecs`` the same loop also packs and parses the real frames and payloads
-(`bridge/mavlink_frames.py`, `bridge/estimate_wire.py`): the floor of the swarm's I/O as our
+(`bridge/mavlink/frames.py`, `bridge/bus/wire.py`): the floor of the swarm's I/O as our
 code does it. With ``--bus udp`` the estimates go as plain UDP datagrams, one to each
 subscriber, instead of over Zenoh: what the bus costs of the floor. With ``--paced [HZ]``
 the leader and the agents start step k at k periods by the wall clock (HZ, default the
@@ -46,12 +46,12 @@ import time
 import zenoh
 
 from agents.messages import EstimateMessage
-from bridge import mavlink_frames as mf
-from bridge.agent_process import LEADER_AHEAD_STEPS, bus_neighbours
-from bridge.estimate_wire import decode_estimate, encode_estimate, publish_key
-from bridge.host_load import cpu_ticks, shares_pct
-from bridge.scenario_file import load_scenario
-from bridge.zenoh_bus import peer_mesh_configs
+from bridge.mavlink import frames as mf
+from bridge.nodes.agent import LEADER_AHEAD_STEPS, bus_neighbours
+from bridge.bus.wire import decode_estimate, encode_estimate, publish_key
+from bridge.runs.host_load import cpu_ticks, shares_pct
+from bridge.scenario.reader import load_scenario
+from bridge.bus.zenoh_bus import peer_mesh_configs
 from common import first_message  # this script's directory is on sys.path
 
 STEP = struct.Struct("<q")  # the step index, first in every MAVLink-sized datagram of this benchmark
@@ -102,7 +102,7 @@ class Codecs:
 
 
 class ZenohBus:
-    """The estimate bus as the swarm's (bridge/zenoh_bus.py): a ring channel per neighbour."""
+    """The estimate bus as the swarm's (bridge/bus/zenoh_bus.py): a ring channel per neighbour."""
 
     def __init__(self, label: int, neighbours: list[int], swarm: str, config) -> None:
         self.session = zenoh.open(config.to_zenoh_config())
@@ -293,7 +293,7 @@ def measure(scenario_name: str, steps: int, warmup: int, codecs: bool, bus: str 
         "cpu_per_step_us": {k: round(v, 1) for k, v in sorted(per_step_us.items())},
         "cpu_per_vehicle_step_us": round(statistics.median(agents), 1),
         "cpu_total_per_step_us": round(sum(per_step_us.values()), 1),
-        **(machine or {}),  # the machine over the whole run, start-up included (bridge/host_load.py)
+        **(machine or {}),  # the machine over the whole run, start-up included (bridge/runs/host_load.py)
     }
 
 

@@ -36,7 +36,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "tests"))
 from netns_lab import NetnsLab  # noqa: E402
 
-from bridge.run_dir import step_timings  # noqa: E402
+from bridge.runs.run_dir import step_timings  # noqa: E402
 
 PY = [sys.executable, "-m", "bridge.cli"]
 
@@ -77,7 +77,7 @@ def router_cost(repeats: int, duration: float) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         tls, auth = _secrets(d, "127.0.0.1")
-        from bridge.ports import free_tcp_ports
+        from bridge.swarm.ports import free_tcp_ports
         plain_port, tls_port = free_tcp_ports(2)
         plain = _router([], f"tcp/127.0.0.1:{plain_port}", None, None, d / "plain.err")
         secured = _router([], f"tls/127.0.0.1:{tls_port}", tls, auth, d / "secured.err")

@@ -16,8 +16,8 @@ import argparse
 import numpy as np
 
 from agents.bounds import observer_bounds_s
-from bridge.report import settling_time
-from bridge.scenario_file import load_scenario
+from bridge.runs.report import settling_time
+from bridge.scenario.reader import load_scenario
 from sim.reference import ReferenceSimulator
 
 

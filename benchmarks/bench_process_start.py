@@ -12,7 +12,7 @@ compiled kernels, Zenoh session) is measured apart: an agent whose autopilot doe
 gives up after --autopilot-timeout 0.1 s, and exec-to-exit minus that is its set-up. Medians
 over --repeat runs; the compiled kernels are warmed first (one round whose figures are
 dropped), as `formation run` does. Each kind is measured twice: as a new interpreter
-(`formation run --spawn exec`) and as a fork of the fork server (bridge/fork_server.py, the
+(`formation run --spawn exec`) and as a fork of the fork server (bridge/swarm/fork_server.py, the
 default `--spawn fork`; the server's own start, once per run, is printed apart). A fork's PSS
 and USS are what it adds while the server holds the shared pages.
 """
@@ -29,8 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from bridge.fork_server import ForkServer
-from bridge.scenario_file import load_scenario
+from bridge.swarm.fork_server import ForkServer
+from bridge.scenario.reader import load_scenario
 
 
 def _memory_kb(pid: int) -> tuple[int, int, int]:

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import generated_scenario  # noqa: E402
 
 from agents.follower import outer_step_kernel  # noqa: E402
-from bridge.scenario_file import load_scenario  # noqa: E402
+from bridge.scenario.reader import load_scenario  # noqa: E402
 from sim.reference import ReferenceSimulator  # noqa: E402
 
 

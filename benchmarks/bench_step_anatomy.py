@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 
 from bench_swarm import swarm_processes  # this script's directory is on sys.path
-from bridge.fork_server import SPAWN_MODES
+from bridge.swarm.fork_server import SPAWN_MODES
 
 
 def thread_counters(processes: dict[str, int]) -> dict[tuple[str, str], tuple[int, int, int]]:

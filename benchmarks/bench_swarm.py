@@ -20,7 +20,7 @@ each, one lockstep run and one real-time run, every process real (Zenoh bus, MAV
   axis (1 cm) [s];
   "> D" if still outside the band at the end of the run;
 - steal % L/RT: the share of the machine's CPU its host took during the lockstep and the
-  real-time run (summary ``machine``, bridge/host_load.py): on a shared virtual machine
+  real-time run (summary ``machine``, bridge/runs/host_load.py): on a shared virtual machine
   every figure beside it moves with it;
 - floor, x floor: what the same swarm's processes and lockstep exchange cost with no work in
   them (`bench_io_floor.py --codecs`, --floor-steps steps, run right after; agent+AP per
@@ -45,8 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from bench_io_floor import measure as measure_floor  # this script's directory is on sys.path
-from bridge.fork_server import SPAWN_MODES
-from bridge.run_dir import step_timings
+from bridge.swarm.fork_server import SPAWN_MODES
+from bridge.runs.run_dir import step_timings
 
 
 def timings(run_dir: Path) -> list[np.ndarray]:
@@ -58,7 +58,7 @@ def swarm_processes(out: Path) -> dict[str, int]:
     found = {}
     for pid in (p for p in os.listdir("/proc") if p.isdigit()):
         try:
-            # A forked child's title (bridge/fork_server.py) is its command line in one string.
+            # A forked child's title (bridge/swarm/fork_server.py) is its command line in one string.
             argv = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").split()
         except OSError:
             continue
@@ -76,7 +76,7 @@ def _children(out: Path) -> dict[int, bool]:
 
 
 def _fork_server(out: Path) -> int | None:
-    """The PID of the run's fork server (bridge/fork_server.py), None with --spawn exec."""
+    """The PID of the run's fork server (bridge/swarm/fork_server.py), None with --spawn exec."""
     try:
         return json.loads((out / "run.json").read_text()).get("fork_server_pid")
     except (OSError, ValueError):
@@ -186,7 +186,7 @@ def main() -> None:
     ap.add_argument("--floor-steps", type=int, default=1000,
                     help="steps of each size's floor run (bench_io_floor.py --codecs); 0: none")
     args = ap.parse_args()
-    from bridge.scenario_file import load_scenario
+    from bridge.scenario.reader import load_scenario
     tmp = Path(tempfile.mkdtemp(prefix="bench_swarm_"))
     print(f"{os.cpu_count()} cores; run directories under {tmp}")
     print(f"{'followers':>9} {'scenario':9} {'Hz':>4} {'lockstep xRT':>12} {'late':>7} {'age p50/p99 ms':>15} "

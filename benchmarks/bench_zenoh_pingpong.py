@@ -45,14 +45,14 @@ def zenoh_side(role: str, mode: str, port_me: int, port_other: int, n: int) -> N
     cfg.insert_json5("scouting/delay", "0")
     lowlatency = mode.endswith("+lowlatency")
     mode = mode.removesuffix("+lowlatency")
-    if lowlatency:  # measured, not used by the swarm (bridge/zenoh_bus.py says why)
+    if lowlatency:  # measured, not used by the swarm (bridge/bus/zenoh_bus.py says why)
         cfg.insert_json5("transport/unicast/lowlatency", "true")
         cfg.insert_json5("transport/unicast/qos/enabled", "false")
     session = zenoh.open(cfg)
     pub = session.declare_publisher(f"pingpong/{role}")
     key = "pingpong/pong" if role == "ping" else "pingpong/ping"
     got = [0]
-    if mode == "thread":  # a FIFO channel drained by a receiver thread (bridge/zenoh_bus.py)
+    if mode == "thread":  # a FIFO channel drained by a receiver thread (bridge/bus/zenoh_bus.py)
         cond = threading.Condition()
         sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(64))
 

@@ -1,14 +1,14 @@
 """Shared by the benchmarks: scenario generators, the product's own (sim/generator.py, what
-`formation scenario new` writes) and its file writer (bridge/scenario_file.py); and a vehicle's
+`formation scenario new` writes) and its file writer (bridge/scenario/reader.py); and a vehicle's
 first estimate message, as its agent would publish it."""
 from __future__ import annotations
 
 import numpy as np
 
 from agents.messages import EstimateMessage
-from bridge.agent_process import build_core
-from bridge.scenario_file import load_scenario
-from bridge.scenario_file import scenario_toml as _scenario_toml
+from bridge.nodes.agent import build_core
+from bridge.scenario.reader import load_scenario
+from bridge.scenario.reader import scenario_toml as _scenario_toml
 from sim.generator import SwarmRequest, generate
 from sim.scenario import Scenario
 

@@ -3,12 +3,12 @@ simulator (deterministic: the figures do not depend on the machine).
 
     python benchmarks/robustness_table.py [--duration S] [--seed N] [--no-sweeps] [--no-scaling]
 
-1. The README table (bridge/conditions.py ROBUSTNESS_TABLE): per condition the formation's
+1. The README table (bridge/runs/conditions.py ROBUSTNESS_TABLE): per condition the formation's
    settling time into the settling band (the tolerance, or 3 sigma of the position noise), the
    attitude's into 0.01 rad, the steady RMS and max of |e_i| (the worst follower, after settling
    or over the last quarter of the run), the longest saturated time, and the verdict (settles /
    forms: every steady error below 10% of the smallest offset / does not form).
-2. The sweeps (bridge/conditions.py SWEEPS): where the formation stops forming.
+2. The sweeps (bridge/runs/conditions.py SWEEPS): where the formation stops forming.
 3. What the finite-time claim becomes: how the steady error scales with the disturbance.
    A constant disturbance d (mass: g (m/m_model - 1); wind: k w / m) leaves an offset that
    solves sum_j a_ij k1 sig^a1(e_i - e_j) = d, i.e. |e| ~ d^(1/a1), measured for a1 = 0.5,
@@ -25,9 +25,9 @@ import time
 import numpy as np
 
 from agents.position import PositionGains
-from bridge.conditions import ROBUSTNESS_TABLE, SWEEPS, Condition, forms_limit_m, verdict
-from bridge.report import summarize
-from bridge.scenario_file import load_scenario
+from bridge.runs.conditions import ROBUSTNESS_TABLE, SWEEPS, Condition, forms_limit_m, verdict
+from bridge.runs.report import summarize
+from bridge.scenario.reader import load_scenario
 from sim.reference import ReferenceSimulator
 
 

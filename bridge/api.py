@@ -34,9 +34,9 @@ from pathlib import Path
 import numpy as np
 
 from agents.messages import FIELDS_3, EstimateMessage
-from bridge.cmd_run import RunRefused, add_arguments, finish_run, plan_run, preflight
-from bridge.launcher import LaunchError
-from bridge.series import read_series
+from bridge.cli.run import RunRefused, add_arguments, finish_run, plan_run, preflight
+from bridge.swarm.launcher import LaunchError
+from bridge.runs.series import read_series
 from sim.faults import Fault, FaultError
 
 UNIT_SUFFIXES = ("_s", "_hz", "_m", "_mps", "_ms", "_deg", "_rad")
@@ -173,7 +173,7 @@ class SwarmRun:
     # -- reading -----------------------------------------------------------------------------
     def state(self, label: int) -> dict:
         """Agent ``label``'s latest state: its last step, its vehicle's telemetry, its latest
-        message, the neighbours it trusts (bridge/cmd_agent.py ``state_of``)."""
+        message, the neighbours it trusts (bridge/cli/agent.py ``state_of``)."""
         self._check_running()
         try:
             return self.swarm.query(label)
@@ -228,7 +228,7 @@ class SwarmRun:
 
     def series(self, label: int) -> dict[str, np.ndarray]:
         """Vehicle ``label``'s time series, one numpy array per column of its agent's log
-        (bridge/series.py CSV_COLUMNS: step, t_s, p_x.., v_x.., theta.., theta_d.., thrust_n,
+        (bridge/runs/series.py CSV_COLUMNS: step, t_s, p_x.., v_x.., theta.., theta_d.., thrust_n,
         saturated, p_est_x.., v_est_x.., e_est_x.., stamp_ms). Runs to the end first."""
         _ = self.summary
         path = self.run_dir / f"agent{label}.csv"

@@ -2,7 +2,7 @@
 
 Pure: no sockets, no clocks. Sim time is ``steps * dt_inner_s``; it moves only when the
 shell calls ``step(n_inner)``, once per wall-clock tick in real-time mode, or one outer
-period per accepted agent setpoint in lockstep mode (bridge/autopilot_node.py).
+period per accepted agent setpoint in lockstep mode (bridge/nodes/autopilot.py).
 
 Reads: attitude setpoints (wire frames: quaternion NED->FRD, normalized thrust, FRD body
 rates), mode and arm requests, parameter writes.
@@ -95,7 +95,7 @@ class Mode(enum.Enum):
 
 @dataclass(frozen=True)
 class AutopilotConfig:
-    """Everything the core needs; bridge/cmd_autopilot.py builds it from a scenario."""
+    """Everything the core needs; bridge/cli/autopilot.py builds it from a scenario."""
 
     params: VehicleParams  # the plant's truth
     initial: VehicleState

@@ -1,7 +1,7 @@
 """Each agent's controller, built from the scenario (the controller interface: agents/controller.py).
 
 ``build_controller(scenario, label)`` is the one place that decides what an agent steps, for the
-agent processes (bridge/agent_process.py) and the reference simulator alike: the virtual
+agent processes (bridge/nodes/agent.py) and the reference simulator alike: the virtual
 leader's trajectory (``VirtualLeader``, no vehicle, not a controller), the paper's flown leader
 (``PaperLeader``), and for each follower the class the scenario's ``controllers`` choose for it
 (``[controller]``, ``--controller``), else the paper's follower (``PaperFollower``). A class that

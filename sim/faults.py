@@ -2,7 +2,7 @@
 
 A fault is "t=6 kill agent 2", "t=6 kill autopilot 3", "t=6 stop agent 2 for 1.5 s" (hung, not
 dead: SIGSTOP then SIGCONT in real time) or "t=8 restart agent 2" (after a kill). The launcher
-carries them out (bridge/launcher.py): in real time with the real signals at the wall time of
+carries them out (bridge/swarm/launcher.py): in real time with the real signals at the wall time of
 t; in lockstep at a step boundary, so that the run is deterministic: a killed process ends
 abruptly once it reaches the step of t, a stopped agent stays silent (no estimates, no
 setpoints) for the steps of FOR_S while the swarm's clock goes on, and a restarted agent joins

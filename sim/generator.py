@@ -1,6 +1,6 @@
 """Generated swarms: a scenario for N followers from a formation shape, a topology family and
 the number of followers that hear the leader (pure: the base scenario and any offsets are
-passed in; bridge/scenario_file.py writes the result as TOML, `formation scenario new`).
+passed in; bridge/scenario/reader.py writes the result as TOML, `formation scenario new`).
 
 Shapes (offsets d_i0 from the leader, ENU, in the leader's horizontal plane; ``spacing_m`` is
 the distance between neighbouring slots):
@@ -47,7 +47,7 @@ from sim.vehicle import VehicleState
 
 SHAPES = ("circle", "grid", "line", "wedge")
 TOPOLOGY_FAMILIES = ("knn:K", "ring", "tree", "random", "complete")
-MAX_FOLLOWERS = 999  # labels 0..999: what the port plan serves (bridge/ports.py MAX_LABEL)
+MAX_FOLLOWERS = 999  # labels 0..999: what the port plan serves (bridge/swarm/ports.py MAX_LABEL)
 
 
 def default_leader_links(n_followers: int) -> int:

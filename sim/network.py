@@ -7,7 +7,7 @@ Gilbert-Elliott chain), delay it (a fixed delay plus uniform jitter), duplicate 
 back so that the next one overtakes it (reordering); a partition cuts every edge between a set
 of followers and the rest of the swarm from t1 to t2 (by the message's sim time).
 
-The model is pure. Who applies it: the receiving side of the estimate bus (bridge/zenoh_bus.py)
+The model is pure. Who applies it: the receiving side of the estimate bus (bridge/bus/zenoh_bus.py)
 in the processes, on whole steps in lockstep (``StepDelivery``) and on wall-clock delivery in
 real time (``Fate.delay_s``); and the reference simulator (sim/reference.py) on whole steps,
 exactly as lockstep does, so that a degraded lockstep run still reproduces it. (DESIGN.md puts

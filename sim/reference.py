@@ -242,7 +242,7 @@ def load_kernels(scenario: Scenario) -> None:
 def load_swarm_kernels(scenario: Scenario) -> None:
     """``load_kernels`` for every process of a swarm: the agents' cores, and, when a user's
     controller is chosen, the paper's cores too (the autopilots load the kernels with them,
-    bridge/cmd_autopilot.py)."""
+    bridge/cli/autopilot.py)."""
     load_kernels(scenario)
     if not scenario.controllers.paper:
         load_kernels(dataclasses.replace(scenario, controllers=ControllerChoice()))

@@ -1,4 +1,4 @@
-"""The scenario model: the dataclasses a run is made of (no files: bridge/scenario_file.py
+"""The scenario model: the dataclasses a run is made of (no files: bridge/scenario/reader.py
 reads TOML into these).
 
 A ``Scenario`` is everything a run needs: timing, the leader's trajectory and vehicle, the
@@ -98,7 +98,7 @@ class FollowerSpec(VehicleSpec):
 class ControllerEntry:
     """A controller class for followers (agents/controller.py): ``ref`` is how it was named
     (MODULE:CLASS, or FILE.py:CLASS with an absolute path), ``cls`` the class itself (resolved by
-    bridge/controller_loader.py: this floor imports nothing), ``params`` its [controller] params."""
+    bridge/scenario/controller_loader.py: this floor imports nothing), ``params`` its [controller] params."""
 
     ref: str
     cls: type = field(compare=False)

@@ -36,7 +36,7 @@ class AutopilotProc:
 
 
 def start_autopilot(log_dir: str, *extra: str, vehicle: int = 1, scenario: str = "paper") -> AutopilotProc:
-    cmd = [sys.executable, "-m", "bridge.cmd_autopilot", "--scenario", scenario, "--vehicle", str(vehicle),
+    cmd = [sys.executable, "-m", "bridge.cli.autopilot", "--scenario", scenario, "--vehicle", str(vehicle),
            "--port-base", "0", "--log-dir", log_dir, *extra]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=open(os.path.join(log_dir, "stderr.txt"), "w"),
                             text=True)

@@ -1,0 +1,94 @@
+"""`formation simulate SCENARIO`: the in-process reference simulator and the paper's tables."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from agents.controller import ControllerError
+from bridge.cli.disturbance_args import add_disturbance_arguments, disturbance_overrides
+from bridge.runs.report import format_report, summarize
+from bridge.cli.options import add_controller_arguments, add_network_arguments, controller_options, network_options
+from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario
+from sim.reference import ReferenceSimulator
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="built-in name (e.g. paper) or a TOML file")
+    p.add_argument("--profile", help="actuator profile: ideal or realistic (default: the scenario's)")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
+    p.add_argument("--leader", choices=("virtual", "vehicle"), help="the leader: the trajectory alone, or flown on a vehicle")
+    p.add_argument("--outer-rate", type=float, metavar="HZ", help="override time.outer_rate_hz")
+    p.add_argument("--inner-rate", type=float, metavar="HZ", help="override time.inner_rate_hz")
+    p.add_argument("--exchange", choices=("jacobi", "pipelined"),
+                   help="override observer.exchange: how followers exchange the observer's rates")
+    add_network_arguments(p)
+    add_controller_arguments(p)
+    p.add_argument("--plot", metavar="DIR", help="write PNGs of Figs. 3-6, thrust and tilt to DIR")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
+    p.add_argument("--no-bounds", action="store_true", help="skip the settling-time bounds")
+    add_disturbance_arguments(p)
+
+
+def simulate(scenario_name: str, profile: str | None = None, duration_s: float | None = None,
+             outer_rate_hz: float | None = None, inner_rate_hz: float | None = None, progress=None,
+             with_bounds: bool = True, leader_kind: str | None = None, exchange: str | None = None,
+             disturbances: dict | None = None, **options):
+    """Run the reference simulator; returns (record, summary dict). disturbances: keywords of
+    ``Scenario.with_overrides`` (wind_mps, turbulence, mass_ratio, thrust_lag_ms, pos_noise_m, seed,
+    ...); options: the other options of the command line, as bridge.scenario.reader.apply_overrides
+    takes them (net, partition, controller: MODULE:CLASS, controller_param: ["KEY=VALUE", ...]).
+    A controller that fails raises agents.controller.ControllerError."""
+    named = dict(profile=profile, duration_s=duration_s, leader_kind=leader_kind, outer_rate_hz=outer_rate_hz,
+                 inner_rate_hz=inner_rate_hz, exchange=exchange)
+    s = apply_overrides(load_scenario(scenario_name),
+                        {k: v for k, v in {**named, **options, **(disturbances or {})}.items() if v is not None})
+    wall0 = time.perf_counter()
+    record = ReferenceSimulator(s).run(progress=progress)
+    record.wall_s = time.perf_counter() - wall0
+    return record, summarize(record, record.wall_s, np.random.default_rng(0), with_bounds=with_bounds)
+
+
+def _progress_bar(stream):
+    state = {"last": -1}
+
+    def show(done: int, total: int) -> None:
+        pct = int(100 * done / total)
+        if pct != state["last"]:
+            state["last"] = pct
+            bar = "#" * (pct // 4)
+            stream.write(f"\r  simulating [{bar:<25}] {pct:3d}%")
+            if done == total:
+                stream.write("\n")
+            stream.flush()
+    return show
+
+
+def run(args: argparse.Namespace) -> int:
+    progress = _progress_bar(sys.stderr) if sys.stderr.isatty() and not args.json else None
+    try:
+        record, summary = simulate(args.scenario, args.profile, args.duration, args.outer_rate, args.inner_rate,
+                                   progress, not args.no_bounds, args.leader, args.exchange,
+                                   disturbance_overrides(args), **network_options(args), **controller_options(args))
+    except ScenarioError as exc:
+        print(f"formation simulate: {exc}", file=sys.stderr)
+        return 2
+    except ControllerError as exc:
+        if progress is not None:
+            sys.stderr.write("\n")
+        print(f"formation simulate: {exc}", file=sys.stderr)
+        return 1
+    if args.plot:
+        from bridge.runs.plots import write_plots
+        paths = write_plots(record, args.plot)
+        summary["plots"] = [str(p) for p in paths]
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_report(summary))
+        if args.plot:
+            print(f"\n  plots: {', '.join(summary['plots'])}")
+    return 0

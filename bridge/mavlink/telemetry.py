@@ -1,0 +1,256 @@
+"""What a simulated autopilot sends: each telemetry message built from the core's state, in
+the wire frames (NED/FRD, agents/frames.py), stamped with sim time, and the per-link schedule
+of the streamed ones (PX4's default rates; MAV_CMD_SET_MESSAGE_INTERVAL changes them). In
+lockstep the offboard link streams only what MAV_CMD_SET_MESSAGE_INTERVAL asked of it
+(``TelemetrySchedule.commanded``): its agent gets the state as the reply to each step, and a
+wall-clock paced copy of it only costs the agent a wake-up and a parse.
+
+Position, velocity and attitude are the core's ``measured_state`` (its estimator's output:
+the truth plus the sensor errors of the current sample, sim/sensors.py), as a real autopilot
+reports its estimate; body rates are the truth's. A message built twice at the same sim time
+says the same thing: the errors depend on the sample index, not on how often one asks.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from agents.frames import (euler_ned_from_paper, frd_from_flu_xyz, geodetic_from_enu, ned_from_enu_xyz,
+                           quaternion_ned_frd_from_euler_wxyz, rates_frd_from_flu, vector_ned_from_enu)
+from bridge.mavlink.link import TELEMETRY_IDS
+from sim.autopilot import Autopilot, Mode
+from sim.scenario import GeodeticOrigin
+
+PX4_VERSION = (1, 15, 0)  # the PX4 release whose MAVLink behaviour this mimics
+
+# The streamed messages' default rates (Hz) on the offboard and the GCS link (the ids:
+# bridge/mavlink/link.py's TELEMETRY_IDS).
+OFFBOARD_RATES_HZ = {"ATTITUDE": 20.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 50.0,
+                     "GLOBAL_POSITION_INT": 10.0, "GPS_RAW_INT": 5.0, "SYS_STATUS": 2.0,
+                     "EXTENDED_SYS_STATE": 2.0, "HOME_POSITION": 0.5, "SYSTEM_TIME": 1.0,
+                     "ATTITUDE_TARGET": 10.0}
+GCS_RATES_HZ = {"ATTITUDE": 10.0, "ATTITUDE_QUATERNION": 5.0, "LOCAL_POSITION_NED": 5.0,
+                "GLOBAL_POSITION_INT": 5.0, "GPS_RAW_INT": 2.0, "SYS_STATUS": 1.0,
+                "EXTENDED_SYS_STATE": 1.0, "HOME_POSITION": 0.5, "SYSTEM_TIME": 1.0,
+                "ATTITUDE_TARGET": 2.0}
+
+# SYS_STATUS bits of a healthy multicopter: present = enabled = healthy.
+_S = mavlink
+HEALTHY_SENSORS = (_S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                   | _S.MAV_SYS_STATUS_SENSOR_3D_MAG | _S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                   | _S.MAV_SYS_STATUS_SENSOR_GPS | _S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                   | _S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | _S.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+                   | _S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | _S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                   | _S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _S.MAV_SYS_STATUS_AHRS
+                   | _S.MAV_SYS_STATUS_PREARM_CHECK)
+
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # (empty) mission over the INT messages
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+
+
+class TelemetrySchedule:
+    """Which messages one link streams, how often, and when each is next due (wall time)."""
+
+    def __init__(self, rates_hz: dict[str, float]) -> None:
+        self.default_rates_hz = dict(rates_hz)
+        self.intervals_s = {TELEMETRY_IDS[k]: 1.0 / r for k, r in rates_hz.items() if r > 0}
+        self.next_due_s: dict[int, float] = {}
+        self.commanded: set[int] = set()  # ids given a rate by MAV_CMD_SET_MESSAGE_INTERVAL
+
+    def set_interval(self, msg_id: int, interval_us: float) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: < 0 stops the message, 0 restores its default rate.
+        False for a message that is not streamed."""
+        if msg_id not in TELEMETRY_IDS.values():
+            return False
+        self.commanded.discard(msg_id)
+        if interval_us > 0:
+            self.commanded.add(msg_id)
+        if interval_us < 0:
+            self.intervals_s.pop(msg_id, None)
+        elif interval_us == 0:
+            name = next(k for k, v in TELEMETRY_IDS.items() if v == msg_id)
+            rate = self.default_rates_hz.get(name, 0.0)
+            if rate > 0:
+                self.intervals_s[msg_id] = 1.0 / rate
+            else:
+                self.intervals_s.pop(msg_id, None)
+        else:
+            self.intervals_s[msg_id] = max(interval_us * 1e-6, 1e-3)
+        self.next_due_s.pop(msg_id, None)
+        return True
+
+    def served(self, msg_ids, now: float) -> None:
+        """The messages ``msg_ids`` went out at ``now`` outside the schedule (the real-time push
+        of each outer period's state to the offboard program): each streamed one is next due an
+        interval later, so that the stream does not send the same state again."""
+        for msg_id in msg_ids:
+            interval = self.intervals_s.get(msg_id)
+            if interval is not None:
+                self.next_due_s[msg_id] = now + interval
+
+    def take_due(self, now: float, commanded_only: bool = False) -> tuple[list[int], float]:
+        """The ids of the messages due at ``now`` (each rescheduled) and the earliest time
+        one is due next (inf if none is streamed); with commanded_only, of the messages a
+        MAV_CMD_SET_MESSAGE_INTERVAL asked for only (the lockstep offboard link)."""
+        due_ids, nxt = [], math.inf
+        for msg_id, interval in self.intervals_s.items():
+            if commanded_only and msg_id not in self.commanded:
+                continue
+            due = self.next_due_s.get(msg_id, now)
+            if now >= due:
+                due_ids.append(msg_id)
+                due = max(due + interval, now)
+                self.next_due_s[msg_id] = due
+            nxt = min(nxt, due)
+        return due_ids, nxt
+
+
+class TelemetryBuilder:
+    """Builds every message the autopilot sends about itself, from the core's state; each
+    method takes the link whose encoder (and signing) it uses."""
+
+    def __init__(self, core: Autopilot, origin: GeodeticOrigin) -> None:
+        self.core = core
+        self.origin = origin
+        self._home_enu = tuple(float(v) for v in core.state.p_enu_m)
+
+    def base_mode(self) -> int:
+        M, mode = mavlink, self.core.mode
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if mode is Mode.MANUAL:
+            base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        else:
+            base |= M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.core.armed:
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return base
+
+    def heartbeat(self, link):
+        status = mavlink.MAV_STATE_ACTIVE if self.core.armed else mavlink.MAV_STATE_STANDBY
+        if self.core.failsafe:
+            status = mavlink.MAV_STATE_CRITICAL
+        return link.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                         self.base_mode(), self.core.custom_mode, status, 3)
+
+    def _rates_frd(self):
+        return rates_frd_from_flu(self.core.body_rates_flu_radps())
+
+    def attitude(self, link):
+        s = self.core.measured_state
+        roll, pitch, yaw = euler_ned_from_paper(s.att_rad)
+        p, q, r = self._rates_frd()
+        return link.mav.attitude_encode(self.core.time_boot_ms, roll, pitch, yaw, p, q, r)
+
+    # The lockstep reply's two messages, as field tuples (pymavlink's *_encode order, without
+    # ATTITUDE_QUATERNION's repr_offset_q): built once per step, packed by the link (fast frames,
+    # or pymavlink on a signed link). The 3-vector frame changes are agents/frames.py's float
+    # forms: the numpy matrices cost more than the rest of the message.
+    def local_position_ned_fields(self, s=None) -> tuple:
+        """(time_boot_ms, x, y, z, vx, vy, vz) of the measured state ``s`` (default: the current)."""
+        core = self.core
+        if s is None:
+            s = core.measured_state
+        return (core.time_boot_ms, *ned_from_enu_xyz(*s.p_enu_m.tolist()), *ned_from_enu_xyz(*s.v_enu_mps.tolist()))
+
+    def attitude_quaternion_fields(self, s=None) -> tuple:
+        """(time_boot_ms, q1, q2, q3, q4, rollspeed, pitchspeed, yawspeed) of the measured
+        attitude ``s`` (default: the current) and the true body rates."""
+        core = self.core
+        if s is None:
+            s = core.measured_state
+        q = quaternion_ned_frd_from_euler_wxyz(s.att_rad)
+        return (core.time_boot_ms, *q, *frd_from_flu_xyz(*map(float, core.body_rates_flu_radps())))
+
+    def attitude_quaternion(self, link):
+        return link.mav.attitude_quaternion_encode(*self.attitude_quaternion_fields(), [0.0, 0.0, 0.0, 0.0])
+
+    def local_position_ned(self, link):
+        return link.mav.local_position_ned_encode(*self.local_position_ned_fields())
+
+    def _geodetic(self, p_enu):
+        o = self.origin
+        return geodetic_from_enu(p_enu, o.lat_deg, o.lon_deg, o.alt_m)
+
+    def global_position_int(self, link):
+        s = self.core.measured_state
+        lat, lon, alt = self._geodetic(s.p_enu_m)
+        vn, ve, vd = vector_ned_from_enu(s.v_enu_mps)
+        hdg = euler_ned_from_paper(s.att_rad)[2] % (2 * math.pi)
+        return link.mav.global_position_int_encode(
+            self.core.time_boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
+            int(round((s.p_enu_m[2] - self._home_enu[2]) * 1e3)), _i16(vn * 100), _i16(ve * 100),
+            _i16(vd * 100), int(math.degrees(hdg) * 100) % 36000)
+
+    def gps_raw_int(self, link):
+        s = self.core.measured_state
+        lat, lon, alt = self._geodetic(s.p_enu_m)
+        vn, ve, _ = vector_ned_from_enu(s.v_enu_mps)
+        cog = int(math.degrees(math.atan2(ve, vn)) % 360 * 100) if math.hypot(vn, ve) > 0.05 else 65535
+        return link.mav.gps_raw_int_encode(int(self.core.t_s * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX,
+                                           int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
+                                           100, 100, min(int(math.hypot(vn, ve) * 100), 65534), cog, 12)
+
+    def sys_status(self, link):
+        return link.mav.sys_status_encode(HEALTHY_SENSORS, HEALTHY_SENSORS, HEALTHY_SENSORS, 0,
+                                          16000, -1, 100, 0, 0, 0, 0, 0, 0)
+
+    def extended_sys_state(self, link):
+        core = self.core
+        if not core.armed:
+            landed = mavlink.MAV_LANDED_STATE_ON_GROUND
+        elif core.mode is Mode.LAND:
+            landed = mavlink.MAV_LANDED_STATE_LANDING
+        elif core.mode is Mode.TAKEOFF:
+            landed = mavlink.MAV_LANDED_STATE_TAKEOFF
+        else:
+            landed = mavlink.MAV_LANDED_STATE_IN_AIR
+        return link.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+
+    def home_position(self, link):
+        lat, lon, alt = self._geodetic(self._home_enu)
+        x, y, z = vector_ned_from_enu(self._home_enu)
+        return link.mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
+                                             x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                             int(self.core.t_s * 1e6))
+
+    def system_time(self, link):
+        return link.mav.system_time_encode(int(time.time() * 1e6), self.core.time_boot_ms)
+
+    def attitude_target(self, link):
+        core = self.core
+        sp = core.offboard_setpoint
+        q, thrust = sp if sp is not None else ((1.0, 0.0, 0.0, 0.0), 0.0)
+        return link.mav.attitude_target_encode(core.time_boot_ms, 7, list(q), 0.0, 0.0, 0.0, thrust)
+
+    def autopilot_version(self, link):
+        major, minor, patch = PX4_VERSION
+        sw = (major << 24) | (minor << 16) | (patch << 8) | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
+        uid = 0x46524D0000000000 | self.core.config.sys_id  # "FRM" + sysid: stable, unique per vehicle
+        return link.mav.autopilot_version_encode(CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                                 0, 0, uid, [0] * 18)
+
+    BY_ID = {
+        mavlink.MAVLINK_MSG_ID_ATTITUDE: attitude,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: attitude_quaternion,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: local_position_ned,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: global_position_int,
+        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: gps_raw_int,
+        mavlink.MAVLINK_MSG_ID_SYS_STATUS: sys_status,
+        mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state,
+        mavlink.MAVLINK_MSG_ID_HOME_POSITION: home_position,
+        mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: attitude_target,
+    }
+
+    def build(self, msg_id: int, link):
+        """The message of a streamed id (TELEMETRY_IDS), for this link."""
+        return self.BY_ID[msg_id](self, link)
+
+
+def _i16(v: float) -> int:
+    return max(-32768, min(32767, int(round(v))))

@@ -1,0 +1,259 @@
+"""The fast MAVLink 2 frames of the lockstep hot path (bridge/mavlink/frames.py) against
+pymavlink: the same bytes out, the same messages in, and everything it does not handle
+(signed, corrupted, other messages, truncated) left to pymavlink's parser as before."""
+from __future__ import annotations
+
+import random
+import socket
+import struct
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from bridge.mavlink import frames as F
+from bridge.mavlink.link import PEER_FIXED, Link, Tlog
+from bridge.mavlink.offboard import OffboardLink
+from bridge.mavlink.signing import signing_timestamp_now
+from bridge.mavlink.telemetry import OFFBOARD_RATES_HZ, TelemetrySchedule
+
+M = mavlink
+
+
+def _f32(rng: random.Random) -> float:
+    """A float32 value: often 0 (trailing-zero truncation), else of any magnitude and sign."""
+    r = rng.random()
+    if r < 0.3:
+        return 0.0
+    if r < 0.35:
+        return -0.0
+    return struct.unpack("<f", struct.pack("<f", rng.uniform(-1, 1) * 10 ** rng.randint(-6, 6)))[0]
+
+
+def _u(rng: random.Random, bits: int) -> int:
+    return 0 if rng.random() < 0.3 else rng.randrange(1 << bits)
+
+
+def _random_message(rng: random.Random):
+    """(msg_id, pymavlink message, our full payload) of one random hot message."""
+    kind = rng.randrange(4)
+    if kind == 0:
+        args = (_u(rng, 32), *(_f32(rng) for _ in range(6)))
+        return M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLink_local_position_ned_message(*args), \
+            F.local_position_ned_payload(*args)
+    if kind == 1:
+        args = (_u(rng, 32), *(_f32(rng) for _ in range(7)))
+        offset = [_f32(rng) for _ in range(4)] if rng.random() < 0.3 else [0.0] * 4
+        return M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLink_attitude_quaternion_message(*args, offset), \
+            F.attitude_quaternion_payload(*args, offset)
+    if kind == 2:
+        args = (_u(rng, 32), _u(rng, 8), _u(rng, 8), _u(rng, 8), [_f32(rng) for _ in range(4)],
+                *(_f32(rng) for _ in range(4)))
+        return M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, M.MAVLink_set_attitude_target_message(*args), \
+            F.set_attitude_target_payload(*args)
+    args = (_u(rng, 8), _u(rng, 8), _u(rng, 16), _u(rng, 8), *(_f32(rng) for _ in range(7)))
+    return M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLink_command_long_message(*args), F.command_long_payload(*args)
+
+
+def _pymavlink_parse(data: bytes) -> list:
+    p = M.MAVLink(None)
+    p.robust_parsing = True
+    return list(p.parse_buffer(data) or [])
+
+
+def _same_message(ours, theirs) -> None:
+    assert type(ours) is type(theirs)
+    assert ours == theirs  # type, crc, seq, ids, every field
+    assert ours.__dict__.keys() == theirs.__dict__.keys()
+    for key, value in theirs.__dict__.items():
+        if key == "_header":
+            assert ours._header.__dict__ == value.__dict__
+        else:
+            assert ours.__dict__[key] == value and type(ours.__dict__[key]) is type(value), key
+    assert ours.get_type() == theirs.get_type() and ours.get_msgId() == theirs.get_msgId()
+    assert (ours.get_srcSystem(), ours.get_srcComponent(), ours.get_seq()) == \
+        (theirs.get_srcSystem(), theirs.get_srcComponent(), theirs.get_seq())
+
+
+def test_fast_frames_are_pymavlinks_bytes_and_parse_to_pymavlinks_messages():
+    rng = random.Random(7)
+    for _ in range(2000):
+        msg_id, msg, payload = _random_message(rng)
+        seq, sys_id, comp_id = rng.randrange(256), rng.randrange(1, 256), rng.randrange(256)
+        enc = M.MAVLink(None, srcSystem=sys_id, srcComponent=comp_id)
+        enc.seq = seq
+        expected = bytes(msg.pack(enc))
+        ours = F.frame(msg_id, payload, seq, sys_id, comp_id)
+        assert ours == expected, msg
+        (parsed,) = F.parse_datagram(ours)
+        (theirs,) = _pymavlink_parse(expected)
+        _same_message(parsed, theirs)
+
+
+def test_a_heartbeat_and_a_command_ack_parse_as_pymavlink_parses_them():
+    enc = M.MAVLink(None, srcSystem=3, srcComponent=1)
+    for msg in (enc.heartbeat_encode(2, 12, 0x9d, 6 << 16, 4, 3), enc.heartbeat_encode(0, 0, 0, 0, 0, 0),
+                enc.command_ack_encode(31010, 0, 0, 0, 3, 191)):
+        data = bytes(msg.pack(enc))
+        enc.seq += 1
+        (ours,) = F.parse_datagram(data)
+        (theirs,) = _pymavlink_parse(data)
+        _same_message(ours, theirs)
+
+
+def test_a_datagram_of_two_packets_parses_to_both_on_both_ends():
+    enc = M.MAVLink(None, srcSystem=2, srcComponent=1)
+    pos = bytes(enc.local_position_ned_encode(12, 1.0, 2.0, -5.0, 0.5, 0.0, 0.0).pack(enc))
+    enc.seq += 1
+    att = bytes(enc.attitude_quaternion_encode(12, 1.0, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, [0.0] * 4).pack(enc))
+    data = pos + att
+    ours = F.parse_datagram(data)
+    assert [m.get_type() for m in ours] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"]
+    for a, b in zip(ours, _pymavlink_parse(data)):
+        _same_message(a, b)
+    link = _link()
+    try:
+        assert [m.get_type() for m in link.parse(data)] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"]
+    finally:
+        link.sock.close()
+    agent = OffboardLink(0, 1, autopilot=("127.0.0.1", 9)).open()
+    try:
+        for m in agent._parse(data):
+            agent._handle(m)
+        assert agent.telemetry.time_boot_ms == 12 and agent.telemetry.p_enu_m == (2.0, 1.0, 5.0)
+        assert agent.telemetry.v_enu_mps == (0.0, 0.5, 0.0)
+    finally:
+        agent.close()
+
+
+def _receiver() -> socket.socket:
+    """A UDP socket on a free loopback port, to receive what a link sends."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    return rx
+
+
+def _link(signing_key: bytes | None = None, tlog: Tlog | None = None, remote=None) -> Link:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    return Link("offboard", sock, remote or ("127.0.0.1", 9), 2, 0, tlog, signing_key, peer_rule=PEER_FIXED)
+
+
+def test_signed_corrupted_foreign_and_truncated_datagrams_go_to_pymavlink_as_before():
+    enc = M.MAVLink(None, srcSystem=2, srcComponent=191)
+    setpoint = bytes(enc.set_attitude_target_encode(0, 2, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5).pack(enc))
+    signer = M.MAVLink(None, srcSystem=2, srcComponent=191)
+    signer.signing.secret_key, signer.signing.sign_outgoing = bytes(32), True
+    signer.signing.timestamp = signing_timestamp_now()
+    signed = bytes(signer.set_attitude_target_encode(0, 2, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5).pack(signer))
+    bad_crc = setpoint[:-1] + bytes([setpoint[-1] ^ 0xFF])
+    flipped = setpoint[:14] + bytes([setpoint[14] ^ 0x01]) + setpoint[15:]
+    statustext = bytes(enc.statustext_encode(4, b"hello").pack(enc))
+    v1 = M.MAVLink(None, srcSystem=2, srcComponent=191)
+    cases = {"signed": signed, "bad crc": bad_crc, "flipped bit": flipped, "statustext": statustext,
+             "truncated": setpoint[:-3], "garbage": b"\x01\x02\x03", "good then bad": setpoint + bad_crc,
+             "v1": bytes(v1.set_attitude_target_encode(0, 2, 1, 7, [1.0, 0, 0, 0], 0, 0, 0, 0.5).pack(v1, force_mavlink1=True)),
+             "empty": b""}
+    link = _link(signing_key=bytes(32))
+    try:
+        for name, data in cases.items():
+            assert F.parse_datagram(data) is None, name
+            got, expected = link.parse(data), _pymavlink_parse(data)
+            if name == "truncated":
+                assert got == ["TRUNCATED"], got
+                continue
+            assert [str(m) for m in got] == [str(m) for m in expected], name
+        types = {name: [m.get_type() for m in link.parse(data)] for name, data in cases.items() if name != "truncated"}
+        assert types["signed"] == ["SET_ATTITUDE_TARGET"] and link.check_signature(link.parse(signed)[0]) is None
+        assert types["bad crc"] == types["flipped bit"] == ["BAD_DATA"]
+        assert types["good then bad"] == ["SET_ATTITUDE_TARGET", "BAD_DATA"]
+        assert types["statustext"] == ["STATUSTEXT"] and link.parse(statustext)[0].text == "hello"
+        assert link.check_signature(link.parse(setpoint)[0]) == "unsigned"  # fast-parsed, still refused
+    finally:
+        link.sock.close()
+
+
+def test_the_lockstep_reply_is_one_datagram_of_pymavlinks_packets_each_in_the_tlog(tmp_path):
+    rx = _receiver()
+    tlog = Tlog(str(tmp_path / "t.tlog"))
+    link = _link(tlog=tlog, remote=rx.getsockname())
+    ref = M.MAVLink(None, srcSystem=2, srcComponent=1)
+    try:
+        for seq0 in (0, 254, 255):  # the sequence wraps inside a reply
+            link.mav.seq = ref.seq = seq0
+            pos = (40, 1.0, 2.0, 0.0, 0.0, -0.25, 0.0)
+            att = (40, 0.5, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0)
+            link.send_payloads(((32, F.local_position_ned_payload(*pos)), (31, F.attitude_quaternion_payload(*att))))
+            data, _ = rx.recvfrom(65535)
+            expected = bytes(ref.local_position_ned_encode(*pos).pack(ref))
+            ref.seq = (ref.seq + 1) % 256
+            expected += bytes(ref.attitude_quaternion_encode(*att, [0.0] * 4).pack(ref))
+            ref.seq = (ref.seq + 1) % 256
+            assert data == expected
+            assert link.mav.seq == ref.seq == (seq0 + 2) % 256
+        tlog.close()
+        raw, packets = (tmp_path / "t.tlog").read_bytes(), []
+        while raw:
+            n = 12 + raw[9]
+            packets.append(raw[8:8 + n])
+            raw = raw[8 + n:]
+        assert len(packets) == 6 and [p[7] for p in packets] == [32, 31] * 3
+    finally:
+        link.sock.close()
+        rx.close()
+
+
+def test_a_signed_link_sends_the_reply_in_one_datagram_through_pymavlink():
+    rx = _receiver()
+    key = bytes(range(32))
+    link = _link(signing_key=key, remote=rx.getsockname())
+    try:
+        assert not link.fast_encode
+        link.send_many([link.mav.local_position_ned_encode(4, 1, 2, 3, 0, 0, 0),
+                        link.mav.attitude_quaternion_encode(4, 1, 0, 0, 0, 0, 0, 0, [0.0] * 4)])
+        data, _ = rx.recvfrom(65535)
+        msgs = _pymavlink_parse(data)
+        assert [m.get_type() for m in msgs] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"]
+        assert [m.get_seq() for m in msgs] == [0, 1]
+        assert F.parse_datagram(data) is None  # signed: never the fast path
+        checker = _link(signing_key=key)
+        try:
+            assert [checker.check_signature(m) for m in msgs] == [None, None]
+        finally:
+            checker.sock.close()
+    finally:
+        link.sock.close()
+        rx.close()
+
+
+def test_the_agents_fast_setpoint_and_tick_are_pymavlinks_bytes():
+    rx = _receiver()
+    agent = OffboardLink(0, 1, autopilot=rx.getsockname()).open()
+    ref = M.MAVLink(None, srcSystem=2, srcComponent=191)
+    try:
+        agent.mav.seq = ref.seq = 255
+        agent.send_attitude_target(8, (0.1, 0.2, -0.3), 0.61)
+        agent.send_tick(12)
+        data1, data2 = rx.recvfrom(65535)[0], rx.recvfrom(65535)[0]
+        from agents.frames import quaternion_ned_frd_from_euler
+        q = [float(c) for c in quaternion_ned_frd_from_euler((0.1, 0.2, -0.3))]
+        assert data1 == bytes(ref.set_attitude_target_encode(8, 2, 1, 7, q, 0.0, 0.0, 0.0, 0.61).pack(ref))
+        ref.seq = 0
+        assert data2 == bytes(ref.command_long_encode(2, 1, M.MAV_CMD_USER_1, 0, 12.0, 0, 0, 0, 0, 0, 0).pack(ref))
+        assert agent.mav.seq == 1
+    finally:
+        agent.close()
+        rx.close()
+
+
+@pytest.mark.parametrize("commanded", [False, True])
+def test_the_lockstep_offboard_link_streams_only_what_was_asked_for(commanded):
+    sched = TelemetrySchedule(OFFBOARD_RATES_HZ)
+    if commanded:
+        assert sched.set_interval(M.MAVLINK_MSG_ID_ATTITUDE, 10000)
+    due, nxt = sched.take_due(100.0, commanded_only=True)
+    assert due == ([M.MAVLINK_MSG_ID_ATTITUDE] if commanded else [])
+    assert (nxt == pytest.approx(100.01)) if commanded else nxt == float("inf")
+    assert sched.set_interval(M.MAVLINK_MSG_ID_ATTITUDE, -1)  # stopped again
+    assert sched.take_due(101.0, commanded_only=True)[0] == []
+    assert len(sched.take_due(102.0)[0]) == len(OFFBOARD_RATES_HZ) - 1  # the default streams (real time)
