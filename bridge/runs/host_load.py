@@ -3,8 +3,7 @@ time its cores were busy, idle, and taken by its host.
 
 A swarm's timing moves with what else the machine does: real-time late steps and neighbour
 ages, lockstep speed. On a shared virtual machine the usual cause is the host: "steal" is the
-time a virtual CPU wanted to run and the host ran something else (README, "Measured": a
-quarter of the CPU on a bad evening of the 2-core machine this was built on). ``formation
+time a virtual CPU wanted to run and the host ran something else. ``formation
 run`` records the shares from GO to its report (run.json, summary.json ``machine``), so a
 slow or late run says whether the machine or the swarm was the cause.
 """

@@ -46,7 +46,7 @@ def steady_window_start_s(t_s: np.ndarray, settled_s: float) -> float:
 
 
 def settling_time(t_s: np.ndarray, error: np.ndarray, tolerance: float) -> float:
-    """DESIGN.md item 7: the last time |error| exceeds the tolerance (0 if never; inf if it
+    """The settling band of docs/design/departures.md (item 7): the last time |error| exceeds the tolerance (0 if never; inf if it
     is still above at the end of the run)."""
     above = np.nonzero(~(np.abs(error) <= tolerance))[0]  # NaN (no estimate: a silent agent) counts as above
     if above.size == 0:
