@@ -78,7 +78,8 @@ from typing import Any, Mapping, Protocol
 import numpy as np
 
 from agents.finite_time import sig_scalar
-from agents.follower import OuterOutput, commanded_acceleration_xyz
+from agents.follower import OuterOutput
+from agents.follower_kernel import commanded_acceleration_xyz
 from agents.frames import rotation_from_euler
 from agents.messages import EstimateMessage
 from agents.nominal import NominalVehicle

@@ -2,16 +2,18 @@
 
 A kernel is compiled once per machine and version of the code, then loaded from numba's cache.
 numba checks a cached kernel only against the file that defines it, but a kernel carries the
-compiled code of every kernel it calls: the follower's outer step (agents/follower.py) holds
-the laws of observer.py, position.py, thrust_attitude.py and finite_time.py. After one of
+compiled code of every kernel it calls: the follower's outer step (agents/follower_kernel.py)
+holds the laws of observer.py, position.py, thrust_attitude.py and finite_time.py. After one of
 those changed, numba would load the old step, stale. So each kernel's cache lives in a
-directory named after a hash of every source of ``agents/`` (the laws a kernel may call) and
-of the package that defines it: any change to any of them compiles afresh.
+directory named after a hash of every source file of ``agents`` (the laws a kernel may call)
+and of the top-level package that defines it, subpackages included, each by its path inside
+the package: any change to any of them, or a file moved from one folder to another, compiles
+afresh.
 
 The base directory is $NUMBA_CACHE_DIR if set, else $XDG_CACHE_HOME (or ~/.cache), under
-formation-sitl/numba/. Each version's kernels take about 2 MB. numba reads the cache
-directory when a function is decorated, so ``kernel`` sets it for that one function and puts
-numba's setting back: nothing global changes, and importing this module does nothing.
+formation-sitl/numba/. numba reads the cache directory when a function is decorated, so
+``kernel`` sets it for that one function and puts numba's setting back: nothing global
+changes, and importing this module does nothing.
 """
 from __future__ import annotations
 
@@ -24,16 +26,28 @@ from pathlib import Path
 import numba
 
 _LAWS = Path(__file__).resolve().parent  # agents/: every kernel may call the laws defined here
+HASH_CHARS = 16  # hex digits of the sha256 that name a cache directory
+
+
+def package_root(source: Path) -> Path:
+    """The folder of the top-level package a source file belongs to: the highest folder above it
+    that holds an ``__init__.py`` with every folder between (the file's own folder if none)."""
+    root = Path(source).resolve().parent
+    while (root.parent / "__init__.py").is_file():
+        root = root.parent
+    return root
 
 
 @lru_cache(maxsize=None)
 def source_hash(*package_dirs: Path) -> str:
-    """A short hash of the names and contents of the Python sources of the directories."""
+    """A short hash of the paths and contents of the Python sources below the directories (every
+    subfolder), each path relative to its directory's parent: ``agents/observer.py``."""
     h = hashlib.sha256()
-    for f in sorted({f for d in package_dirs for f in Path(d).glob("*.py")}):
-        h.update(f.name.encode())
+    files = {(f.relative_to(Path(d).parent).as_posix(), f) for d in package_dirs for f in Path(d).rglob("*.py")}
+    for name, f in sorted(files):
+        h.update(name.encode())
         h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    return h.hexdigest()[:HASH_CHARS]
 
 
 def cache_root() -> Path:
@@ -44,7 +58,7 @@ def cache_root() -> Path:
 
 def cache_dir(fn) -> Path:
     """Where the compiled kernel of the function ``fn`` is kept."""
-    return cache_root() / source_hash(_LAWS, Path(inspect.getfile(fn)).resolve().parent)
+    return cache_root() / source_hash(_LAWS, package_root(Path(inspect.getfile(fn))))
 
 
 def kernel(fn):

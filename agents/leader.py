@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.finite_time import sig_scalar
-from agents.follower import OuterOutput, commanded_acceleration_xyz, floats3
+from agents.follower import OuterOutput, floats3
+from agents.follower_kernel import commanded_acceleration_xyz
 from agents.messages import EstimateMessage
 from agents.nominal import NominalVehicle
 from agents.position import PositionGains

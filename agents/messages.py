@@ -1,6 +1,6 @@
-"""What an agent publishes to its neighbours each outer step (one schema, DESIGN.md "Zenoh").
+"""What an agent publishes to its neighbours each outer step (one schema, docs/design/zenoh.md).
 
-A follower i publishes its observer estimate of the leader and its rate (DESIGN.md item 5)
+A follower i publishes its observer estimate of the leader and its rate (docs/design/departures.md)
 and its own position, velocity and commanded acceleration (from (17)); the leader publishes its own state in the same shape,
 as the estimate a follower would hold of it: p_est = x_0, p_est_rate = v_0, v_est = v_0,
 v_est_rate = a_0. All ENU, SI. The wire encoding lives in bridge/.
@@ -14,6 +14,13 @@ import numpy as np
 FIELDS_3 = ("p_est_m", "p_est_rate_mps", "v_est_mps", "v_est_rate_mps2", "p_m", "v_mps", "a_mps2")
 # Where each vector starts in ``flat`` (x, y, z follow): the compiled outer loop reads by these.
 M_P_EST, M_P_EST_RATE, M_V_EST, M_V_EST_RATE, M_P, M_V, M_A = (3 * k for k in range(len(FIELDS_3)))
+FLAT_SIZE = 3 * len(FIELDS_3)  # the floats of ``flat``
+ROW_SIZE = 1 + FLAT_SIZE  # ``row``: t_s, then ``flat``
+# Each vector of ``flat`` as a slice (``flat[P_SLICE]`` is p_m), for the arrays and tuples that
+# hold messages' values in this layout; PV_SLICE: p_m and v_mps together (6 floats).
+P_EST_SLICE, P_EST_RATE_SLICE, V_EST_SLICE, V_EST_RATE_SLICE, P_SLICE, V_SLICE, A_SLICE = (
+    slice(m, m + 3) for m in (M_P_EST, M_P_EST_RATE, M_V_EST, M_V_EST_RATE, M_P, M_V, M_A))
+PV_SLICE = slice(M_P, M_V + 3)
 
 
 def _vector(name: str, value) -> tuple[float, float, float]:
@@ -33,7 +40,7 @@ def _field(index: int, name: str) -> property:
 class EstimateMessage:
     """One publication: label, step, t_s and the vectors of FIELDS_3. Immutable.
 
-    The vectors are held as ``flat``, one tuple of 21 floats (the vectors of FIELDS_3 in
+    The vectors are held as ``flat``, one tuple of FLAT_SIZE (21) floats (the vectors of FIELDS_3 in
     that order, x, y, z each: what the compiled outer loop and the wire payload take);
     ``xyz`` gives them as one (x, y, z) tuple per name, and reading a field by name
     (``msg.p_m``) as a new (3,) float array. Every vector must have 3 components and every
@@ -45,7 +52,7 @@ class EstimateMessage:
     label: int
     step: int  # outer step index; the initial publication is step -1
     t_s: float  # sim time the values hold at
-    flat: tuple[float, ...]  # 21 floats: FIELDS_3 in order, 3 each
+    flat: tuple[float, ...]  # FLAT_SIZE floats: FIELDS_3 in order, 3 each
     plan: tuple[float, ...]  # the sender's payload (``payload``): the pipelined exchange's planned rates
     # (agents/observer.py) for the paper's follower, a user controller's own values, or ()
 
@@ -68,12 +75,12 @@ class EstimateMessage:
     @classmethod
     def from_flat(cls, label: int, step: int, t_s: float, flat: tuple[float, ...],
                   row: np.ndarray | None = None, plan: tuple[float, ...] = ()) -> EstimateMessage:
-        """The message from a tuple of 21 Python floats in the order of ``flat`` (the length is
+        """The message from a tuple of FLAT_SIZE Python floats in the order of ``flat`` (the length is
         checked, the types are not). Finiteness is checked as by the constructor. row: the
         same values as ``row`` holds them, if the caller has them so (not checked); plan: a
         tuple of floats, the pipelined exchange's planned rates."""
-        if len(flat) != 21:
-            raise ValueError(f"message needs 21 values (7 fields of 3), got {len(flat)}")
+        if len(flat) != FLAT_SIZE:
+            raise ValueError(f"message needs {FLAT_SIZE} values ({len(FIELDS_3)} fields of 3), got {len(flat)}")
         msg = cls.__new__(cls)
         msg._init(label, step, t_s, flat, plan)
         object.__setattr__(msg, "_row", row)
@@ -97,7 +104,7 @@ class EstimateMessage:
 
     @property
     def row(self) -> np.ndarray:
-        """(t_s, *flat) as a read-only float array of 22: what the compiled outer loop reads."""
+        """(t_s, *flat) as a read-only float array of ROW_SIZE: what the compiled outer loop reads."""
         row = self._row
         if row is None:
             row = np.array((self.t_s, *self.flat))
@@ -122,7 +129,7 @@ class EstimateMessage:
     def xyz(self) -> tuple[tuple[float, float, float], ...]:
         """The vectors as one (x, y, z) tuple of floats per name of FIELDS_3, in that order."""
         f = self.flat
-        return tuple(f[i:i + 3] for i in range(0, 21, 3))
+        return tuple(f[i:i + 3] for i in range(0, FLAT_SIZE, 3))
 
     def __setattr__(self, name, value):
         raise AttributeError(f"EstimateMessage is immutable (tried to set {name})")
@@ -161,9 +168,9 @@ class EstimateMessage:
         of the exchange then costs nothing on the estimates, only on their rates. Position
         and velocity are carried forward with the commanded acceleration: without it a
         neighbour's velocity is stale by a dt, and sig^a2 of (19) turns that small error
-        into a steady formation error (~1 cm at 100 Hz on the paper scenario).
+        into a steady formation error (docs/results/numerics.md).
         The arrays of ``predicted_xyz``; the compiled outer loop does the same arithmetic
-        (agents/follower.py, ``outer_step_kernel``).
+        (agents/follower_kernel.py, ``outer_step_kernel``).
         """
         return tuple(np.array(vec) for vec in self.predicted_xyz(t_s))
 

@@ -72,6 +72,10 @@ def consensus_rate_xyz(own, weights, neighbour_values, neighbour_rates, eta, alp
     return rate_from_sums_xyz(dx, dy, dz, rx, ry, rz, total, eta, alpha, dt_s)
 
 
+N_CONSENSUS_SUMS = 7  # consensus_sums_xyz's values: Delta_i (3), sum_j a_ij xhat_j' (3), sum_j a_ij
+SUMS_TOTAL = 6  # where sum_j a_ij stands among them
+
+
 @kernel
 def consensus_sums_xyz(own, weights, neighbour_values, neighbour_rates):
     """The sums (10)-(12) are made of: Delta_i = sum_j a_ij (xhat_i - xhat_j) (3), sum_j a_ij

@@ -1,6 +1,6 @@
 """The in-process reference simulator: every vehicle and every agent core in one loop.
 
-Step semantics (DESIGN.md "Time"), the same the lockstep swarm uses:
+Step semantics (docs/design/time.md), the same the lockstep swarm uses:
   outer step k at t_k = k / outer_rate_hz:
     1. each agent reads its own vehicle's position and velocity at t_k, and its
        neighbours' messages of step k-1 (the leader's too); step 0 sees the initial
@@ -28,6 +28,7 @@ import numpy as np
 
 from agents.controller import ControllerError
 from agents.leader import VirtualLeader
+from agents.messages import FLAT_SIZE, P_EST_SLICE, P_SLICE, PV_SLICE, V_EST_SLICE, V_SLICE
 from agents.trust import NeighbourTrust, formation_error_m
 from sim.controllers import build_controllers
 from sim.network import StepInbox
@@ -120,8 +121,8 @@ class ReferenceSimulator:
         # saturation and the published message (EstimateMessage.flat); the leader's message.
         rec_x = np.zeros((K, N, 12))
         rec_att_d = np.zeros((K, N, 3))
-        rec_msg = np.zeros((K, N, 21))
-        rec_leader = np.zeros((K, 21))
+        rec_msg = np.zeros((K, N, FLAT_SIZE))
+        rec_leader = np.zeros((K, FLAT_SIZE))
         noisy = any(m is not None for m in self.sensors.values())
         rec_meas = np.zeros((K, N, 9)) if noisy else None
         rec_leader_x = np.zeros((K, 6))  # a flown leader's true position and velocity
@@ -201,20 +202,19 @@ class ReferenceSimulator:
                     loop.advance(self.n_inner)
             if progress is not None:
                 progress(k + 1, K)
-        # The leader's message: p_m is flat[12:15] and v_mps flat[15:18] (FIELDS_3), what it
-        # read of itself; a follower's: p_est flat[0:3], v_est flat[6:9].
+        # The leader's message: p_m and v_mps, what it read of itself; a follower's: p_est, v_est.
         if not virtual:  # the formation error is about the leader's true state
-            rec_leader[:, 12:18] = rec_leader_x
+            rec_leader[:, PV_SLICE] = rec_leader_x
         if noisy:  # a follower without noise reads its truth
             for n, core in enumerate(self.followers):
                 if self.sensors[core.label] is None:
                     rec_meas[:, n] = rec_x[:, n, 0:9]
         meas = (None, None, None) if rec_meas is None else (rec_meas[:, :, 0:3].copy(), rec_meas[:, :, 3:6].copy(),
                                                             rec_meas[:, :, 6:9].copy())
-        record = RunRecord(s, t_axis, tuple(c.label for c in self.followers), rec_leader[:, 12:15].copy(),
-                           rec_leader[:, 15:18].copy(), rec_x[:, :, 0:3].copy(), rec_x[:, :, 3:6].copy(),
-                           rec_x[:, :, 6:9].copy(), rec_att_d, thrust, saturated, rec_msg[:, :, 0:3].copy(),
-                           rec_msg[:, :, 6:9].copy(), p_meas_m=meas[0], v_meas_mps=meas[1], att_meas_rad=meas[2])
+        record = RunRecord(s, t_axis, tuple(c.label for c in self.followers), rec_leader[:, P_SLICE].copy(),
+                           rec_leader[:, V_SLICE].copy(), rec_x[:, :, 0:3].copy(), rec_x[:, :, 3:6].copy(),
+                           rec_x[:, :, 6:9].copy(), rec_att_d, thrust, saturated, rec_msg[:, :, P_EST_SLICE].copy(),
+                           rec_msg[:, :, V_EST_SLICE].copy(), p_meas_m=meas[0], v_meas_mps=meas[1], att_meas_rad=meas[2])
         if emulated:
             record.extra["messages_lost"] = {str(l): sum(si.lost.values()) for l, si in step_inboxes.items()}
             record.extra["neighbour_changes"] = {str(l): tr.change_count for l, tr in trusts.items()}

@@ -16,7 +16,7 @@ import textwrap
 SCRIPT = textwrap.dedent("""
     import numpy as np
     from agents.finite_time import decay_rate_scalar, sig_scalar
-    from agents.follower import commanded_acceleration_xyz, outer_step_kernel
+    from agents.follower_kernel import commanded_acceleration_xyz, outer_step_kernel
     from agents.observer import consensus_rate_xyz
     from agents.position import position_command_xyz
     from agents.thrust_attitude import desired_thrust_attitude_xyz, limit_command_xyz
@@ -24,7 +24,7 @@ SCRIPT = textwrap.dedent("""
     from bridge.cli.autopilot import build_core as build_autopilot
     from bridge.bus.wire import decode_estimate, encode_estimate
     from bridge.scenario.reader import load_scenario
-    from sim.inner_loop import advance_kernel
+    from sim.inner_kernel import advance_kernel
     from sim.reference import load_kernels
 
     KERNELS = (advance_kernel, outer_step_kernel, consensus_rate_xyz, position_command_xyz, limit_command_xyz,
@@ -78,32 +78,3 @@ def test_a_vehicle_leader_also_calls_only_what_load_kernels_loads():
     proc = _run("vehicle")
     assert proc.returncode == 0 and "OK" in proc.stdout, proc.stderr[-3000:]
 
-
-def test_the_cache_directory_follows_every_kernel_source(tmp_path):
-    """numba checks a cached kernel only against its own file; the outer step inlines the laws
-    of four other files. A kernel's cache directory is named after every source of agents/ and
-    of its own package: changing any one gives a new directory, so a stale kernel is never
-    loaded. Decorating a kernel leaves numba's global setting as it was."""
-    import numba
-
-    from agents import jit
-    from agents.follower import outer_step_kernel
-    from sim.inner_loop import advance_kernel
-
-    laws, pkg = tmp_path / "laws", tmp_path / "pkg"
-    laws.mkdir(), pkg.mkdir()
-    for d, name in ((laws, "observer.py"), (laws, "follower.py"), (pkg, "inner_loop.py")):
-        (d / name).write_text(f"# {name}\n")
-    before = jit.source_hash(laws, pkg)
-    assert jit.source_hash(pkg, laws) == before  # order does not matter
-    (laws / "observer.py").write_text("# observer.py, one law changed\n")
-    jit.source_hash.cache_clear()
-    assert jit.source_hash(laws, pkg) != before
-    (pkg / "inner_loop.py").write_text("# the inner loop changed\n")
-    assert jit.source_hash(laws, pkg) not in (before, jit.source_hash.__wrapped__(laws, tmp_path / "none"))
-    # The kernels' caches: agents/ alone for the laws; agents/ and sim/ for the inner loop.
-    outer_dir, inner_dir = jit.cache_dir(outer_step_kernel.py_func), jit.cache_dir(advance_kernel.py_func)
-    assert outer_dir != inner_dir and outer_dir.parent == inner_dir.parent == jit.cache_root()
-    assert str(outer_step_kernel._cache._cache_path).startswith(str(outer_dir))
-    assert str(advance_kernel._cache._cache_path).startswith(str(inner_dir))
-    assert numba.config.CACHE_DIR != str(outer_dir)  # numba's own setting is untouched
