@@ -40,11 +40,16 @@ class ScenarioError(ValueError):
     """A scenario file is wrong; the message names the field."""
 
 
+LEADER_KINDS = ("virtual", "vehicle")  # the trajectory alone, or flown on a vehicle
+
+
 @dataclass(frozen=True)
 class GeodeticOrigin:
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
+    """Where ENU (0, 0, 0) is on the WGS-84 ellipsoid; by default PX4 SITL's home (Zurich)."""
+
+    lat_deg: float = 47.397742
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0
 
 
 @dataclass(frozen=True)
@@ -250,7 +255,7 @@ class Scenario:
         if inner_rate_hz is not None:
             changes["inner_rate_hz"] = float(inner_rate_hz)
         if leader_kind is not None:
-            if leader_kind not in ("virtual", "vehicle"):
+            if leader_kind not in LEADER_KINDS:
                 raise ScenarioError(f"leader must be virtual or vehicle, got {leader_kind!r}")
             changes["leader_kind"] = leader_kind
         if predict_neighbours is not None:

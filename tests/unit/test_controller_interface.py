@@ -25,10 +25,12 @@ from bridge.api import run_arguments
 from bridge.cli import main as formation
 from bridge.scenario.controller_loader import ControllerLoadError, load_class, parse_param
 from bridge.bus.wire import PAYLOAD_SIZE, PLAN_MAX, VALUE_MAX, decode_estimate, encode_estimate
-from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario, parse_scenario, scenario_toml
+from bridge.scenario.overrides import apply_overrides
+from bridge.scenario.reader import load_scenario, parse_scenario
+from bridge.scenario.writer import scenario_toml
 from sim.controllers import PaperFollower, PaperLeader, build_controller, controller_context
 from sim.reference import ReferenceSimulator
-from sim.scenario import ControllerChoice, ControllerEntry
+from sim.scenario import ControllerChoice, ControllerEntry, ScenarioError
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = f"{ROOT / 'examples' / 'linear_consensus.py'}:LinearConsensus"

@@ -27,7 +27,10 @@ from agents.graph import (
 from agents.observer import choose_exchange, one_sweep_loop_radius
 from agents.position import PositionGains
 from bridge.cli import main as formation
-from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario, parse_scenario, scenario_toml
+from bridge.scenario.overrides import apply_overrides
+from bridge.scenario.reader import load_scenario, parse_scenario
+from bridge.scenario.writer import scenario_toml
+from sim.scenario import ScenarioError
 from sim.network import ChannelSpec
 from sim.generator import SHAPES, SwarmRequest, default_leader_links, generate, graph_figures, shape_offsets
 

@@ -10,7 +10,8 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from bridge.scenario.reader import ScenarioError, load_scenario
+from bridge.scenario.reader import load_scenario
+from sim.scenario import ScenarioError
 
 PAPER_TEXT = resources.files("bridge.scenario").joinpath("builtin", "paper.toml").read_text()
 

@@ -7,7 +7,9 @@ import pytest
 from agents.leader import leader_message
 from agents.messages import EstimateMessage
 from agents.trust import NeighbourTrust, formation_error_m
-from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario, parse_scenario
+from bridge.scenario.overrides import apply_overrides
+from bridge.scenario.reader import load_scenario, parse_scenario
+from sim.scenario import ScenarioError
 from sim.faults import NEVER, Fault, FaultError, absent_steps
 
 OFFSETS = {0: np.zeros(3), 1: np.array([1.0, 0.0, 0.0]), 2: np.array([0.0, 2.0, 0.0])}
