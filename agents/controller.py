@@ -25,11 +25,11 @@ Each outer step k (at t_s = k dt_s)
   [rad] in the paper's order (1). What its autopilot reports (with sensor noise, not the truth).
   Read only: copy before keeping.
 - ``inbox``: {label: EstimateMessage} (agents/messages.py), the latest message of each neighbour
-  it trusts now, all of step k - 1 in lockstep (DESIGN.md "Time"). A neighbour whose newest
+  it trusts now, all of step k - 1 in lockstep (docs/design/time.md). A neighbour whose newest
   message is too old, or whose process is gone, is missing (its a_ij is 0 this step: the
   switching topology, agents/trust.py); ``msg.predicted_xyz(t_s)`` brings one to t_s. When no
   neighbour is trusted the shell holds the vehicle where it is and does not call ``outer_step``
-  (DESIGN.md "Faults").
+  (docs/design/faults-network.md).
 
 It returns one of:
 
@@ -260,7 +260,7 @@ class HostedController:
         for arr in (p, v, att):
             arr.flags.writeable = False
         inbox = {j: inbox[j] for j in self.neighbour_labels if j in inbox}  # (the reference passes everyone's)
-        if not inbox:  # DESIGN.md "Faults": no neighbour trusted, hold where the vehicle is
+        if not inbox:  # docs/design/faults-network.md: no neighbour trusted, hold where the vehicle is
             return self._hold(k, t_s, p, v, att)
         self.holding, self._hold_p = False, None
         result = self._call(k, t_s, "outer_step", self.controller.outer_step, k, t_s, p, v, att, inbox)

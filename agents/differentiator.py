@@ -11,12 +11,9 @@ gives both the rate and the acceleration of its input r(t):
 
 Exponents b3 = b, b2 = b / (2 - b), b1 = b / (3 - 2 b) (Bhat and Bernstein's
 homogeneous chain), with b = 0.9, and a = (1, 3, 3) so that its linear part has the
-triple pole s = -R. b was chosen on the closed loop of the paper scenario: with b <= 0.9
-the attitude errors stay below 1e-3 rad once the formation has formed; with b >= 0.95
-(and with the linear b = 1) the cascade settles into a +-0.02..0.04 rad limit cycle.
-The price, measured open loop on sin(t) at 1 kHz: the acceleration estimate spikes by up to
-0.75 for about 60 ms where the input's third derivative changes sign (0.29 at b = 0.95,
-0.02 at b = 1); elsewhere it is within 2 %, and the rate estimate within 2 % throughout.
+triple pole s = -R. b was chosen on the closed loop of the paper scenario, the largest b
+that settles without a limit cycle; its price is a spike of the acceleration estimate where
+the input's third derivative changes sign (the figures: docs/results/numerics.md).
 Why not exact derivatives: the inner loop gets only the setpoint (an attitude
 quaternion over MAVLink), exactly as PX4 does, so it must differentiate.
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.follower_kernel import (
-    C_A1, C_A2, C_A_MAX, C_ALPHA, C_AZ_MIN, C_DRAG, C_DT, C_ETA, C_G, C_K1, C_K2, C_LEADER, C_LIMITED, C_MASS,
+    CHANNELS, C_A1, C_A2, C_A_MAX, C_ALPHA, C_AZ_MIN, C_DRAG, C_DT, C_ETA, C_G, C_K1, C_K2, C_LEADER, C_LIMITED, C_MASS,
     C_PIPELINED, C_PREDICT, C_SIZE, C_TAN_TILT, C_YAW_D, NB_A, NB_LAW, O_ATT_D, O_MSG, O_SATURATED, O_THRUST, O_U,
     OUT_SIZE, PIPE_SIZE, S_HOLDING, S_P_EST, S_P_RATE, S_STARTED, S_T, S_V_EST, S_V_RATE, STATE_SIZE,
     commanded_acceleration_xyz, outer_step_kernel,
@@ -105,8 +105,8 @@ class FollowerCore:
         n, m = len(self.neighbour_labels), exchange.steps if pipelined else 1
         self._rows = np.zeros((n, ROW_SIZE))  # the inbox, as outer_step_kernel reads it
         # The pipelined exchange's inbox (the neighbours' plans) and memory (outer_step_kernel)
-        self._plans = np.zeros((n, 2, m, 3))
-        self._memory = np.zeros((2, 3, m + 1, 3))
+        self._plans = np.zeros((n, CHANNELS, m, 3))
+        self._memory = np.zeros((CHANNELS, 3, m + 1, 3))
         self._pipe = np.zeros(PIPE_SIZE)
         self._plan_size = exchange.plan_size
         self._trusted = (True,) * n  # which neighbours the last step had in its sums
@@ -169,7 +169,7 @@ class FollowerCore:
                 if len(msg.plan) != self._plan_size:
                     raise ValueError(f"follower {self.label}: neighbour {j}'s message carries a plan of "
                                      f"{len(msg.plan)} values, the pipelined exchange needs {self._plan_size}")
-                plan = np.reshape(msg.plan, (2, -1, 3))
+                plan = np.reshape(msg.plan, (CHANNELS, -1, 3))
                 # A plan starts at the step after the message's; one older than the last step
                 # (real time: a late or lost message) is shifted to line up, its last entry held.
                 late = min(max(int(round((t_s - msg.t_s) / self.dt_s)) - 1, 0), plan.shape[1] - 1)

@@ -73,6 +73,8 @@ P_BALL_P, P_BALL_V = 0, 3  # the heavy balls of the position and velocity channe
 P_A0 = 6  # the leader's a0 of the last step (3)
 P_STEPS = 9  # steps taken
 PIPE_SIZE = 10
+# The pipelined memory's and plans' first axis: the observer's position and velocity channels
+CHANNELS = 2
 
 
 @kernel
@@ -86,7 +88,7 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
     neighbour's EstimateMessage.row (its t_s, then its flat values); t_s the step's time;
     p_m, v_mps (3,) the vehicle's; yaw_rad the frame of (34) (the vehicle's yaw).
     Pipelined exchange (c[C_PIPELINED]): plans (n, 2, M, 3) the neighbours' published plans (the
-    leader's row unused); memory (2, 3, M + 1, 3) per channel the plans of the last two steps
+    leader's row unused); memory (CHANNELS, 3, M + 1, 3) per channel the plans of the last two steps
     and the last sources, pipe (PIPE_SIZE,): the heavy balls (2 x 3), the leader's last a0 (3), the
     steps taken; ``pipelined_rates``. Unused (any shape) with the Jacobi exchange.
     """
@@ -184,7 +186,7 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
     ux, uy, uz, saturated = limit_command_xyz(u[0], u[1], u[2], a_max, a_z_min, tan_tilt, limited)
     thrust_n, theta_d, psi_d, phi_d = desired_thrust_attitude_xyz(ux, uy, uz, yaw_d, mass, yaw_rad)  # (34)
     accel = commanded_acceleration_xyz(ux, uy, uz, v_mps[0], v_mps[1], v_mps[2], drag[0], drag[1], drag[2], g)
-    out = np.empty(OUT_SIZE + 6 * m_plan)
+    out = np.empty(OUT_SIZE + CHANNELS * 3 * m_plan)
     for m in range(m_plan):  # entries 1..M of each plan: what the neighbours read next step
         for a in range(3):
             out[OUT_SIZE + 3 * m + a] = plan_p[m + 1, a]
@@ -218,7 +220,7 @@ def _advance_estimates(state, tau, dt_s, eta, alpha, pipelined, memory):
     step's sums (Jacobi), or the pipelined plan is followed over the steps tau spans. On time
     (tau = dt_s up to rounding: lockstep, the reference simulator) it is the stored rate."""
     late = dt_s > 0.0 and abs(tau - dt_s) > ON_TIME_REL_TOL * dt_s and state[S_HOLDING] == 0.0
-    for ch in range(2):
+    for ch in range(CHANNELS):
         est, rate, sums = (S_P_EST, S_P_RATE, S_P_SUMS) if ch == 0 else (S_V_EST, S_V_RATE, S_V_SUMS)
         if not late or (not pipelined and state[sums + SUMS_TOTAL] == 0.0):  # on time, or no step yet to remake
             for a in range(3):

@@ -272,7 +272,7 @@ def euler_rates_from_body_rates_flu(att_rad, w_flu) -> np.ndarray:
     return np.array([dth, dps, dph])
 
 
-EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius; flat-earth conversion (DESIGN.md)
+EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius; flat-earth conversion (docs/design/frames-ids-ports.md)
 
 
 def geodetic_from_enu(p_enu_m, lat0_deg: float, lon0_deg: float, alt0_m: float) -> tuple[float, float, float]:

@@ -114,7 +114,7 @@ class EstimateMessage:
 
     def row_values(self):
         """``row``'s values for assignment into an array: the row if it was made, else the tuple
-        (t_s, *flat). Filling the compiled loop's inbox from the tuple costs a third of making the
+        (t_s, *flat). Filling the compiled loop's inbox from the tuple is cheaper than making the
         read-only row first (a received message's row is read once, by that assignment)."""
         row = self._row
         return (self.t_s, *self.flat) if row is None else row

@@ -5,10 +5,10 @@ Position part, for each axis (eta_k, alpha_k per axis):
     xhat_i' = (1 / sum_j a_ij) [ sum_j a_ij xhat_j' - eta sig^alpha( sum_j a_ij (xhat_i - xhat_j) ) ]
 
 The velocity estimate vhat_i uses the same law on velocities, with the leader's
-acceleration in place of its velocity (DESIGN.md item 4). For the leader as a neighbour
+acceleration in place of its velocity (docs/design/departures.md). For the leader as a neighbour
 (j = 0): xhat_0 = x_0, xhat_0' = v_0, vhat_0 = v_0, vhat_0' = a_0.
 
-It needs each neighbour's estimate and its rate (DESIGN.md item 5): the caller passes
+It needs each neighbour's estimate and its rate (docs/design/departures.md): the caller passes
 them in, already brought to the current time. No state of its own; the law is written once,
 compiled (``consensus_rate_xyz``, the hot path), and ``consensus_rate`` is its numpy form.
 """
@@ -176,9 +176,8 @@ def one_sweep_loop_radius(graph) -> float:
     by dt (H r)_i. On (Delta, r(k-1)) that is the linear map
         [[I - H D^-1, H D^-1 A], [-D^-1, D^-1 A]]   (dt cancels; D = diag(H), A the followers' a_ij)
     Above 1 the loop is unstable near zero and survives only where the decay saturates: a limit
-    cycle (1.37 on the paper's graph: rate errors of 4.6e-3 m/s at 250 Hz) or, where it is
-    unstable at larger errors as well, divergence (a ring of 16 with 3 leader links: 2.29).
-    benchmarks/observer_exchange/README.md has the analysis (linloop.py, M = 0, h = 1)."""
+    cycle or, where it is unstable at larger errors as well, divergence (the figures on the
+    paper's graph and on a ring, and where the analysis lives: docs/results/numerics.md)."""
     h = graph.h
     d_inv = 1.0 / np.diag(h)
     a = graph.adjacency[1:, 1:]

@@ -3,7 +3,7 @@
     u_i = sum_j a_ij [ k1 sig^a1(xhat_i - xhat_j - x_i + x_j + d_ij)
                        + k2 sig^a2(vhat_i - vhat_j - v_i + v_j) ] + vhat_i' + (k/m) v_i + g e_z
 
-with d_ij = d_i0 - d_j0 and a2 = 2 a1 / (1 + a1). The + g e_z is DESIGN.md item 1: (21)
+with d_ij = d_i0 - d_j0 and a2 = 2 a1 / (1 + a1). The + g e_z departs from the paper (docs/design/departures.md): (21)
 prints -g, but (17) has -g in the plant, so compensation needs +g. With the leader as a
 neighbour, xhat_0 = x_0 and vhat_0 = v_0, and its term is the error (22) itself.
 Closed with (17) this gives the error system (23).
@@ -48,7 +48,7 @@ class PositionGains:
 
     def law_weights(self, weights: np.ndarray, leader_index: int) -> np.ndarray:
         """The weights w_ij of follower i's sums in (19)-(21), from its a_ij (n,) and the index
-        of the leader among them (-1: not a neighbour). The gain rule (DESIGN.md departures):
+        of the leader among them (-1: not a neighbour). The gain rule (docs/design/departures.md):
 
             w_i0 = a_i0,   w_ij = c_i a_ij (j a follower),   c_i = min(1, (D - a_i0) / sum_j a_ij),
 
@@ -123,4 +123,4 @@ def position_command_xyz(k1, k2, a1, a2, weights, p_est_m, v_est_mps, v_est_rate
         fz += w * (k1 * sig_scalar((pez - pe[2]) - (pz - p[2]) + d[2], a1)
                    + k2 * sig_scalar((vez - ve[2]) - (vz - v[2]), a2))
     return (fx + v_est_rate_mps2[0] + drag_per_s[0] * vx, fy + v_est_rate_mps2[1] + drag_per_s[1] * vy,
-            fz + v_est_rate_mps2[2] + drag_per_s[2] * vz + gravity_mps2)  # DESIGN.md item 1: +g, not the printed -g
+            fz + v_est_rate_mps2[2] + drag_per_s[2] * vz + gravity_mps2)  # docs/design/departures.md: +g, not the printed -g

@@ -1,6 +1,6 @@
 """Desired thrust and attitude (34) from the position command u, and the actuator profiles.
 
-(34) with a free yaw psi_d, in the thrust-vector form (DESIGN.md item 2): the thrust axis
+(34) with a free yaw psi_d, in the thrust-vector form (docs/design/departures.md): the thrust axis
 must be parallel to u, since (18) says u = (T/m) R_B->I e_z. With w = Rz(-psi_d) u:
 
     T_d     = m |u|
@@ -12,7 +12,7 @@ atan2 makes it defined for every u: when u_z <= 0 the ideal profile asks for a p
 than gravity); at u = 0 the thrust is zero and the attitude level. The realistic profile
 never gets there: its floor on vertical thrust keeps u_z > 0.
 
-Profiles (DESIGN.md item 8): ``ideal`` has no limits and reproduces the paper; ``realistic``
+Profiles (docs/design/departures.md): ``ideal`` has no limits and reproduces the paper; ``realistic``
 bounds thrust to [0, T_max] (T_max = 2.5 m g by default), tilt to 35 degrees, and keeps the
 vertical thrust at least a fraction of the weight, prioritising the vertical component
 (as PX4's thrust-vector limiting does): first clamp u_z, then shrink the horizontal part.

@@ -1,4 +1,4 @@
-"""Which neighbours an agent steers by now (DESIGN.md "Faults"): the switching topology of the
+"""Which neighbours an agent steers by now (docs/design/faults-network.md): the switching topology of the
 paper's future work.
 
 A neighbour is trusted while its newest message is at most ``timeout_s`` old (sim time) and it

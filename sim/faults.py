@@ -1,4 +1,4 @@
-"""Scheduled faults (DESIGN.md "Faults"): what a run does to its own processes, and when.
+"""Scheduled faults (docs/design/faults-network.md): what a run does to its own processes, and when.
 
 A fault is "t=6 kill agent 2", "t=6 kill autopilot 3", "t=6 stop agent 2 for 1.5 s" (hung, not
 dead: SIGSTOP then SIGCONT in real time) or "t=8 restart agent 2" (after a kill). The launcher

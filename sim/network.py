@@ -1,4 +1,4 @@
-"""The emulated network between agents (DESIGN.md "Faults and the network model"): what happens
+"""The emulated network between agents (docs/design/faults-network.md): what happens
 to each message on each directed edge, as a deterministic function of a seed, the edge and the
 message's step.
 
@@ -10,9 +10,9 @@ of followers and the rest of the swarm from t1 to t2 (by the message's sim time)
 The model is pure. Who applies it: the receiving side of the estimate bus (bridge/bus/zenoh_bus.py)
 in the processes, on whole steps in lockstep (``StepDelivery``) and on wall-clock delivery in
 real time (``Fate.delay_s``); and the reference simulator (sim/reference.py) on whole steps,
-exactly as lockstep does, so that a degraded lockstep run still reproduces it. (DESIGN.md puts
-the network model in bridge/; the model itself lives here, one floor down, because the
-reference simulator must run the very same code.)
+exactly as lockstep does, so that a degraded lockstep run still reproduces it. The model lives
+here, one floor below bridge/ (docs/design/layers.md), because the reference simulator must run
+the very same code.
 """
 from __future__ import annotations
 
@@ -186,7 +186,7 @@ class NetworkModel:
 
 class StepDelivery:
     """Lockstep and reference-simulator delivery on one edge: a message of step s is normally
-    there for the receiver's step s + 1 (DESIGN.md "Time"); its delay, counted in whole outer
+    there for the receiver's step s + 1 (docs/design/time.md); its delay, counted in whole outer
     steps (rounded up), and being held back add to that. ``arrivals(k)`` is what reaches step k.
 
     Which steps were sent is the caller's (a silent or dead sender sends nothing); the fates do

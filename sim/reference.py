@@ -67,7 +67,7 @@ class RunRecord:
 
     @property
     def observer_error_m(self) -> np.ndarray:
-        """x_0 - xhat_i (Table 5, DESIGN.md item 6), (K, N, 3)."""
+        """x_0 - xhat_i (Table 5, docs/design/departures.md), (K, N, 3)."""
         return self.leader_p_m[:, None, :] - self.p_est_m
 
     @property
@@ -231,12 +231,15 @@ def step_error(core, k: int, t_s: float, exc: Exception) -> ControllerError:
                            traceback.format_exc())
 
 
+WARM_UP_STEPS = 2  # outer steps ``load_kernels`` runs: every kernel of a step is called by the second
+
+
 def load_kernels(scenario: Scenario) -> None:
     """Compile, or load from numba's cache, every compiled kernel the scenario's cores run
-    (a few outer steps of the reference simulator). A process calls it before its clock
-    starts: the first call of a kernel in a process costs 0.1-0.5 s (several seconds on a
-    machine that never compiled it), which a real-time loop must not pay mid-run."""
-    ReferenceSimulator(dataclasses.replace(scenario, faults=())).run(2.0 / scenario.outer_rate_hz)
+    (WARM_UP_STEPS outer steps of the reference simulator). A process calls it before its clock
+    starts: the first call of a kernel in a process loads or compiles it, a pause a real-time loop
+    must not take mid-run (its size: docs/results/numerics.md)."""
+    ReferenceSimulator(dataclasses.replace(scenario, faults=())).run(WARM_UP_STEPS / scenario.outer_rate_hz)
 
 
 def load_swarm_kernels(scenario: Scenario) -> None:

@@ -57,6 +57,7 @@ LEADER_KIND = "virtual"  # [leader] kind
 HELIX = "helix"  # [leader.trajectory] kind: the one trajectory there is
 DEGREE_CAP = 3.0  # [position_control] degree_cap: Section IV's largest sum_j a_ij (agents/position.py);
 # "off": the law as printed
+ZENOH_KEY_FORBIDDEN = "/*?$# "  # what a swarm_id (one chunk of a Zenoh key) must not hold
 _STILL = Disturbance()  # [disturbance]: still air, seed 0
 _SCENARIO_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Scenario) if f.default is not dataclasses.MISSING}
 _AT_REST = [0.0, 0.0, 0.0]  # a follower's initial velocity, attitude and attitude rate unless given
@@ -95,7 +96,7 @@ def parse_scenario(data: dict, base_dir: Path | None = None) -> Scenario:
     duration_s = root.number("duration_s", positive=True)
     swarm_id = root.string("swarm_id", name)
     ground_z_m = root.number("ground_z_m") if root.has("ground_z_m") else None
-    if not swarm_id or any(c in swarm_id for c in "/*?$# "):
+    if not swarm_id or any(c in swarm_id for c in ZENOH_KEY_FORBIDDEN):
         raise ScenarioError(f"swarm_id must be a non-empty Zenoh key chunk (no / * ? $ # or spaces), got {swarm_id!r}")
 
     time_t = root.table("time")

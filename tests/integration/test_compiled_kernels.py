@@ -2,8 +2,8 @@
 
 numba compiles one specialisation per combination of argument types (a read-only view and a
 fresh array are two). A process that loads one before its clock starts and then calls the
-kernel with other types compiles (or loads) again mid-run: in real time that stalled every
-agent for 0.5 s at its first step. These tests drive the cores with the argument types the
+kernel with other types compiles (or loads) again mid-run: in real time that stalls every
+agent at its first step. These tests drive the cores with the argument types the
 agent and autopilot processes pass, after ``load_kernels``, and check that no kernel gained a
 specialisation. Run in a fresh interpreter, so that nothing else has warmed the kernels.
 """
