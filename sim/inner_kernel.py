@@ -35,6 +35,57 @@ C_LAG_DECAY, C_LAG_MEAN = 32, 33  # e^(-h/tau), (tau/h)(1 - e^(-h/tau))
 C_QUAD = 34  # 1.0: the quadratic drag is on
 C_CQ = 35  # c_q / m [1/m]
 N_CONSTANTS = 36
+TWO_PI = 2.0 * math.pi  # the period the attitude error (39) is wrapped over
+
+
+@kernel
+def sig_pow(x, b):
+    """sig^b(x) = |x|^b sign(x), spelled out as in FiniteTimeDifferentiator (bit for bit the
+    copysign form; math.copysign keeps the sign of a zero)."""
+    return x ** b if x > 0.0 else -((-x) ** b) if x < 0.0 else math.copysign(abs(x) ** b, x)
+
+
+@kernel
+def differentiator_jerk(z1, z2, z3, target, R, R2, nR3, d1, d2, d3, b1, b2, b3):
+    """z3' of one channel of the differentiator (Remark 5): -R^3 (a1 sig^b1(z1 - r) + a2
+    sig^b2(z2 / R) + a3 sig^b3(z3 / R^2)), with nR3 = -R^3 and d = a."""
+    return nR3 * (d1 * sig_pow(z1 - target, b1) + d2 * sig_pow(z2 / R, b2) + d3 * sig_pow(z3 / R2, b3))
+
+
+@kernel
+def attitude_moment(target, angle, rate_ref, rate, z3, inertia, k3, k4, a3, a4, damping):
+    """One channel of the attitude law (36)-(38), M = J tau (35): the error (39) wrapped to
+    [-pi, pi), the rate error against rate_ref (the differentiator's rate or the feed-forward)."""
+    e = (target - angle + math.pi) % TWO_PI - math.pi
+    de = rate_ref - rate
+    return inertia * (k3 * sig_pow(e, a3) + k4 * sig_pow(de, a4) + z3 + damping * rate)
+
+
+@kernel
+def plant_derivatives(th, ps, ph, vx, vy, vz, wth, wps, wph, a_t, b_th, b_ps, b_ph, wx, wy, wz, kx, ky, kz, g,
+                      pth, pps, pph, use_quad, cq):
+    """The right-hand side of (4)-(5) at one RK4 stage, with T / m (a_t) and M / J (b_) held:
+    (v', att_rate') as six floats. (4): thrust along the third row of (1), gravity, the drag on
+    the air-relative velocity v - w (linear, and quadratic if use_quad); (5): the damped rates."""
+    st = math.sin(th)
+    ct = math.cos(th)
+    sp = math.sin(ps)
+    cp = math.cos(ps)
+    sf = math.sin(ph)
+    cf = math.cos(ph)
+    cfst = cf * st
+    vax = vx - wx
+    vay = vy - wy
+    vaz = vz - wz
+    ax = a_t * (cfst * cp + sf * sp) - kx * vax
+    ay = a_t * (cfst * sp - sf * cp) - ky * vay
+    az = a_t * cf * ct - g - kz * vaz
+    if use_quad:
+        q = cq * math.sqrt(vax * vax + vay * vay + vaz * vaz)
+        ax -= q * vax
+        ay -= q * vay
+        az -= q * vaz
+    return ax, ay, az, b_th - pth * wth, b_ps - pps * wps, b_ph - pph * wph
 
 
 @kernel
@@ -73,50 +124,18 @@ def advance_kernel(c, s, n_steps):
     lag_decay, lag_mean = c[C_LAG_DECAY], c[C_LAG_MEAN]
     use_quad = c[C_QUAD] != 0.0
     cq = c[C_CQ]
-    cs, sin, cos = math.copysign, math.sin, math.cos
-    pi = math.pi
-    tau = 2.0 * math.pi
     hh = 0.5 * h
     h6 = h / 6.0
     for _ in range(n_steps):
-        # --- Differentiator (Remark 5), one Euler step; the law below uses z2, z3 from
-        # before it. sig^b(x) = |x|^b sign(x), spelled out as in FiniteTimeDifferentiator.
-        e = z1t - tt
-        s2 = z2t / R
-        s3 = z3t / R2
-        dz3t = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
-                      + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
-                      + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
-        e = z1p - tp
-        s2 = z2p / R
-        s3 = z3p / R2
-        dz3p = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
-                      + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
-                      + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
-        e = z1f - tf
-        s2 = z2f / R
-        s3 = z3f / R2
-        dz3f = nR3 * (d1 * (e ** b1 if e > 0.0 else -((-e) ** b1) if e < 0.0 else cs(abs(e) ** b1, e))
-                      + d2 * (s2 ** b2 if s2 > 0.0 else -((-s2) ** b2) if s2 < 0.0 else cs(abs(s2) ** b2, s2))
-                      + d3 * (s3 ** b3 if s3 > 0.0 else -((-s3) ** b3) if s3 < 0.0 else cs(abs(s3) ** b3, s3)))
+        # --- Differentiator (Remark 5), one Euler step; the law below uses z2, z3 from before it.
+        dz3t = differentiator_jerk(z1t, z2t, z3t, tt, R, R2, nR3, d1, d2, d3, b1, b2, b3)
+        dz3p = differentiator_jerk(z1p, z2p, z3p, tp, R, R2, nR3, d1, d2, d3, b1, b2, b3)
+        dz3f = differentiator_jerk(z1f, z2f, z3f, tf, R, R2, nR3, d1, d2, d3, b1, b2, b3)
 
-        # --- Attitude law (36)-(38): error (39) wrapped, rate error against the
-        # differentiator's rate (or the feed-forward), M = J tau (35).
-        e = (tt - th + pi) % tau - pi
-        de = (ft if use_ff else z2t) - wth
-        m_th = jth * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
-                      + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
-                      + z3t + cth * wth)
-        e = (tp - ps + pi) % tau - pi
-        de = (fp if use_ff else z2p) - wps
-        m_ps = jps * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
-                      + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
-                      + z3p + cps * wps)
-        e = (tf - ph + pi) % tau - pi
-        de = (ff_ if use_ff else z2f) - wph
-        m_ph = jph * (k3 * (e ** a3 if e > 0.0 else -((-e) ** a3) if e < 0.0 else cs(abs(e) ** a3, e))
-                      + k4 * (de ** a4 if de > 0.0 else -((-de) ** a4) if de < 0.0 else cs(abs(de) ** a4, de))
-                      + z3f + cph * wph)
+        # --- Attitude law (36)-(38), per channel.
+        m_th = attitude_moment(tt, th, ft if use_ff else z2t, wth, z3t, jth, k3, k4, a3, a4, cth)
+        m_ps = attitude_moment(tp, ps, fp if use_ff else z2p, wps, z3p, jps, k3, k4, a3, a4, cps)
+        m_ph = attitude_moment(tf, ph, ff_ if use_ff else z2f, wph, z3f, jph, k3, k4, a3, a4, cph)
 
         # Differentiator state update: z1' = z2, z2' = z3, z3' = dz3.
         z1t += h * z2t
@@ -144,122 +163,22 @@ def advance_kernel(c, s, n_steps):
             b_th = m_th * inv_jth
             b_ps = m_ps * inv_jps
             b_ph = m_ph * inv_jph
-        # --- RK4 of (4)-(5) with T and M held, as Rk4Integrator.step.
-        # Stage 1. (4): thrust along the third row of (1), gravity, linear drag.
-        st = sin(th)
-        ct = cos(th)
-        sp = sin(ps)
-        cp = cos(ps)
-        sf = sin(ph)
-        cf = cos(ph)
-        cfst = cf * st
-        vax = vx - wx  # the air-relative velocity v - w of the drag
-        vay = vy - wy
-        vaz = vz - wz
-        ax1 = a_t * (cfst * cp + sf * sp) - kx * vax
-        ay1 = a_t * (cfst * sp - sf * cp) - ky * vay
-        az1 = a_t * cf * ct - g - kz * vaz
-        if use_quad:
-            q = cq * math.sqrt(vax * vax + vay * vay + vaz * vaz)
-            ax1 -= q * vax
-            ay1 -= q * vay
-            az1 -= q * vaz
-        dth1 = b_th - pth * wth  # (5)
-        dps1 = b_ps - pps * wps
-        dph1 = b_ph - pph * wph
-        # Stage 2
-        vx2 = vx + hh * ax1
-        vy2 = vy + hh * ay1
-        vz2 = vz + hh * az1
-        wth2 = wth + hh * dth1
-        wps2 = wps + hh * dps1
-        wph2 = wph + hh * dph1
-        t = th + hh * wth
-        u = ps + hh * wps
-        f = ph + hh * wph
-        st = sin(t)
-        ct = cos(t)
-        sp = sin(u)
-        cp = cos(u)
-        sf = sin(f)
-        cf = cos(f)
-        cfst = cf * st
-        vax = vx2 - wx  # the air-relative velocity v - w of the drag
-        vay = vy2 - wy
-        vaz = vz2 - wz
-        ax2 = a_t * (cfst * cp + sf * sp) - kx * vax
-        ay2 = a_t * (cfst * sp - sf * cp) - ky * vay
-        az2 = a_t * cf * ct - g - kz * vaz
-        if use_quad:
-            q = cq * math.sqrt(vax * vax + vay * vay + vaz * vaz)
-            ax2 -= q * vax
-            ay2 -= q * vay
-            az2 -= q * vaz
-        dth2 = b_th - pth * wth2
-        dps2 = b_ps - pps * wps2
-        dph2 = b_ph - pph * wph2
-        # Stage 3
-        vx3 = vx + hh * ax2
-        vy3 = vy + hh * ay2
-        vz3 = vz + hh * az2
-        wth3 = wth + hh * dth2
-        wps3 = wps + hh * dps2
-        wph3 = wph + hh * dph2
-        t = th + hh * wth2
-        u = ps + hh * wps2
-        f = ph + hh * wph2
-        st = sin(t)
-        ct = cos(t)
-        sp = sin(u)
-        cp = cos(u)
-        sf = sin(f)
-        cf = cos(f)
-        cfst = cf * st
-        vax = vx3 - wx  # the air-relative velocity v - w of the drag
-        vay = vy3 - wy
-        vaz = vz3 - wz
-        ax3 = a_t * (cfst * cp + sf * sp) - kx * vax
-        ay3 = a_t * (cfst * sp - sf * cp) - ky * vay
-        az3 = a_t * cf * ct - g - kz * vaz
-        if use_quad:
-            q = cq * math.sqrt(vax * vax + vay * vay + vaz * vaz)
-            ax3 -= q * vax
-            ay3 -= q * vay
-            az3 -= q * vaz
-        dth3 = b_th - pth * wth3
-        dps3 = b_ps - pps * wps3
-        dph3 = b_ph - pph * wph3
-        # Stage 4
-        vx4 = vx + h * ax3
-        vy4 = vy + h * ay3
-        vz4 = vz + h * az3
-        wth4 = wth + h * dth3
-        wps4 = wps + h * dps3
-        wph4 = wph + h * dph3
-        t = th + h * wth3
-        u = ps + h * wps3
-        f = ph + h * wph3
-        st = sin(t)
-        ct = cos(t)
-        sp = sin(u)
-        cp = cos(u)
-        sf = sin(f)
-        cf = cos(f)
-        cfst = cf * st
-        vax = vx4 - wx  # the air-relative velocity v - w of the drag
-        vay = vy4 - wy
-        vaz = vz4 - wz
-        ax4 = a_t * (cfst * cp + sf * sp) - kx * vax
-        ay4 = a_t * (cfst * sp - sf * cp) - ky * vay
-        az4 = a_t * cf * ct - g - kz * vaz
-        if use_quad:
-            q = cq * math.sqrt(vax * vax + vay * vay + vaz * vaz)
-            ax4 -= q * vax
-            ay4 -= q * vay
-            az4 -= q * vaz
-        dth4 = b_th - pth * wth4
-        dps4 = b_ps - pps * wps4
-        dph4 = b_ph - pph * wph4
+        # --- RK4 of (4)-(5) with T and M held, as Rk4Integrator.step: four stages, each at the
+        # state the last one's derivatives reach (half a step, half a step, a whole step).
+        held = (a_t, b_th, b_ps, b_ph, wx, wy, wz, kx, ky, kz, g, pth, pps, pph, use_quad, cq)
+        ax1, ay1, az1, dth1, dps1, dph1 = plant_derivatives(th, ps, ph, vx, vy, vz, wth, wps, wph, *held)
+        vx2, vy2, vz2, wth2, wps2, wph2 = (vx + hh * ax1, vy + hh * ay1, vz + hh * az1,
+                                           wth + hh * dth1, wps + hh * dps1, wph + hh * dph1)
+        ax2, ay2, az2, dth2, dps2, dph2 = plant_derivatives(th + hh * wth, ps + hh * wps, ph + hh * wph,
+                                                            vx2, vy2, vz2, wth2, wps2, wph2, *held)
+        vx3, vy3, vz3, wth3, wps3, wph3 = (vx + hh * ax2, vy + hh * ay2, vz + hh * az2,
+                                           wth + hh * dth2, wps + hh * dps2, wph + hh * dph2)
+        ax3, ay3, az3, dth3, dps3, dph3 = plant_derivatives(th + hh * wth2, ps + hh * wps2, ph + hh * wph2,
+                                                            vx3, vy3, vz3, wth3, wps3, wph3, *held)
+        vx4, vy4, vz4, wth4, wps4, wph4 = (vx + h * ax3, vy + h * ay3, vz + h * az3,
+                                           wth + h * dth3, wps + h * dps3, wph + h * dph3)
+        ax4, ay4, az4, dth4, dps4, dph4 = plant_derivatives(th + h * wth3, ps + h * wps3, ph + h * wph3,
+                                                            vx4, vy4, vz4, wth4, wps4, wph4, *held)
         # Combination (position first: it uses the old v).
         px += h6 * (vx + 2.0 * (vx2 + vx3) + vx4)
         py += h6 * (vy + 2.0 * (vy2 + vy3) + vy4)

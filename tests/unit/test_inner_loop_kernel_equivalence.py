@@ -269,3 +269,41 @@ def test_public_pieces_are_bit_identical_to_the_reference(seed):
         u = (float(rng.uniform(0, 20)), *rng.normal(0.0, 0.05, 3).tolist())
         got, want = plant.step(x, *u, 1e-3), rplant.step(x, *u, 1e-3)
         assert got == want and bits(got) == bits(want)
+
+
+# ---------------------------------------------------------------- the kernel's pieces
+
+def test_the_kernels_sig_is_the_copysign_form_bit_for_bit():
+    from sim.inner_kernel import sig_pow
+
+    for x in (-2.5, -1e-300, -0.0, 0.0, 1e-300, 0.3, 7.0):
+        for b in (0.7, 0.9, 1.0):
+            want = math.copysign(abs(x) ** b, x)
+            got = sig_pow(x, b)
+            assert got == want and math.copysign(1.0, got) == math.copysign(1.0, want), (x, b)
+
+
+def test_the_attitude_moment_wraps_the_error_and_damps_the_rate():
+    from sim.inner_kernel import TWO_PI, attitude_moment
+
+    args = (0.0, 0.0, 10.0, 10.0, 0.7, 0.7, 0.0)
+    base = attitude_moment(0.3, 0.1, 0.0, 0.0, 0.0, 2.0, *args[2:])
+    assert base == pytest.approx(attitude_moment(0.3 + TWO_PI, 0.1, 0.0, 0.0, 0.0, 2.0, *args[2:]), abs=1e-12)
+    assert base == pytest.approx(2.0 * 10.0 * 0.2 ** 0.7)  # J k3 sig^a3(e), no rate error, no z3
+    assert attitude_moment(0.0, 0.0, 0.0, 0.0, 1.5, 2.0, *args[2:]) == 3.0  # J z3 (the feed-forward)
+
+
+def test_the_plant_derivatives_hover_and_drag():
+    from sim.inner_kernel import plant_derivatives
+
+    g, k = 9.81, 0.25
+    hover = plant_derivatives(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                              k, k, k, g, 0.1, 0.1, 0.1, False, 0.0)
+    assert hover == (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # In a wind w the drag acts on v - w; quadratic drag adds c_q |v - w| (v - w).
+    ax, ay, az, *_ = plant_derivatives(0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, g, 0.0, 0.0, 0.0, 5.0, 0.0,
+                                       0.0, k, k, k, g, 0.1, 0.1, 0.1, True, 0.5)
+    assert (ax, ay, az) == (pytest.approx(-k * -3.0 - 0.5 * 3.0 * -3.0), 0.0, 0.0)
+    *_, dth, dps, dph = plant_derivatives(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 3.0, g, 0.5, 0.0, 0.0, 0.0, 0.0,
+                                          0.0, k, k, k, g, 0.1, 0.2, 0.3, False, 0.0)
+    assert (dth, dps, dph) == (pytest.approx(0.5 - 0.1), pytest.approx(-0.4), pytest.approx(-0.9))
