@@ -1,6 +1,6 @@
 """Generated swarms: a scenario for N followers from a formation shape, a topology family and
 the number of followers that hear the leader (pure: the base scenario and any offsets are
-passed in; bridge/scenario/reader.py writes the result as TOML, `formation scenario new`).
+passed in; bridge/scenario/writer.py writes the result as TOML, `formation scenario new`).
 
 Shapes (offsets d_i0 from the leader, ENU, in the leader's horizontal plane; ``spacing_m`` is
 the distance between neighbouring slots):

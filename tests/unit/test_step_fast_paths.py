@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from agents import frames as F
-from agents.messages import EstimateMessage
+from agents.messages import FLAT_SIZE, M_P_EST, EstimateMessage
 from agents.trust import formation_error_m
 from bridge.runs.series import CSV_COLUMNS, TRUTH_COLUMNS, SeriesWriter, TruthWriter, read_series, read_truth
 from sim.network import CLEAN_FATE, Channel, ChannelSpec, Fate, NetworkModel, Partition, StepInbox
@@ -179,7 +179,7 @@ def test_csv_floats_read_back_exactly(tmp_path):
     rows = []
     for k in range(40):
         v = rng.choice(values, 40)
-        msg = EstimateMessage.from_flat(1, k, k * 0.004, tuple(v[:21].tolist()))
+        msg = EstimateMessage.from_flat(1, k, k * 0.004, tuple(v[:FLAT_SIZE].tolist()))
         out = OuterOutput(float(v[21]), v[22:25].copy(), msg, v[25:28].copy(), bool(k % 2))
         sw.row(k, k * 0.004, v[28:31], tuple(v[31:34].tolist()), v[34:37], out if k % 5 else None, k * 4)
         tw.row(k * 4, k * 0.004, rng.choice(values, 12), VehicleState.of_vector(rng.choice(values, 12)),
@@ -192,7 +192,7 @@ def test_csv_floats_read_back_exactly(tmp_path):
     for k, v in enumerate(rows):
         assert series["p_x"][k] == v[28] and series["theta"][k] == v[34]
         if k % 5:
-            assert series["p_est_z"][k] == v[2] and series["thrust_n"][k] == v[21]
+            assert series["p_est_z"][k] == v[M_P_EST + 2] and series["thrust_n"][k] == v[21]
     # every value written with %.17g is the float that was formatted
     header, parsed = _parse(tmp_path / "t.csv")
     assert header == ",".join(TRUTH_COLUMNS) and len(parsed) == 40
