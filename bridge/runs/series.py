@@ -10,14 +10,23 @@ vehicle and no setpoint: its rows leave those columns NaN and its stamp -1.
 the real-time push of each outer period), by stamp: the plant's true state, what it reported,
 the thrust its rotors produced and the wind it flew in. The logs keep both: the report's
 formation errors are the truth's, joined to the agent's rows by stamp.
+
+``agent<k>_timing.csv`` (``TIMING_COLUMNS``): one row per outer step of an agent, its step
+clock: step, sim time, wall time (monotonic, s) and the age of the oldest neighbour message it
+used (sim s). ``agent<k>_trust.csv`` (``TRUST_COLUMNS``): every drop and re-admission of a
+neighbour. Both are written whole when the agent ends (``write_table``).
+``agent<k>_inputs.json``: a list with one object of input counters per process of that agent
+(``append_counters``: a replacement adds its own).
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
 from agents.follower import OuterOutput
+from agents.messages import M_P_EST, M_V_EST
 
 CSV_COLUMNS = (["step", "t_s"] + [f"p_{c}" for c in "xyz"] + [f"v_{c}" for c in "xyz"]
                + ["theta", "psi", "phi", "theta_d", "psi_d", "phi_d", "thrust_n", "saturated"]
@@ -25,6 +34,9 @@ CSV_COLUMNS = (["step", "t_s"] + [f"p_{c}" for c in "xyz"] + [f"v_{c}" for c in 
                + [f"e_est_{c}" for c in "xyz"]  # (22): xhat_i - x_i + d_i0, the error the agent steers by
                + ["stamp_ms"])  # the autopilot's time_boot_ms of the telemetry used (-1: none)
 OPTIONAL_COLUMNS = {"stamp_ms"}  # absent from series written before it existed
+
+TIMING_COLUMNS = ("step", "t_s", "wall_s", "neighbour_age_s")
+TRUST_COLUMNS = ("t_s", "neighbour", "trusted", "reason")
 
 TRUTH_COLUMNS = (["stamp_ms", "t_s"] + [f"p_{c}" for c in "xyz"] + [f"v_{c}" for c in "xyz"]
                  + ["theta", "psi", "phi"] + [f"p_meas_{c}" for c in "xyz"] + [f"v_meas_{c}" for c in "xyz"]
@@ -98,10 +110,11 @@ class SeriesWriter(_Rows):
         if out is None:
             self._add(self._IDLE % (k, t, *p, *v, *att, stamp_ms))
             return
-        f = out.message.flat  # p_est is f[0:3], v_est f[6:9] (FIELDS_3)
+        f = out.message.flat
+        pe, ve = f[M_P_EST:M_P_EST + 3], f[M_V_EST:M_V_EST + 3]
         d = self.offset_m
         self._add(self._FMT % (k, t, *p, *v, *att, *out.att_d_rad.tolist(), out.thrust_n, out.saturated,
-                               *f[0:3], *f[6:9], f[0] - p[0] + d[0], f[1] - p[1] + d[1], f[2] - p[2] + d[2],
+                               *pe, *ve, pe[0] - p[0] + d[0], pe[1] - p[1] + d[1], pe[2] - p[2] + d[2],
                                stamp_ms))
 
 
@@ -131,6 +144,29 @@ class TruthWriter(_Rows):
         # sign is the one thing == does not see; NaN is never equal), so the text is the same.
         same = m == x and 0.0 not in x
         self._add("%d,%r," % (stamp_ms, t_s) + truth + "," + (truth if same else self._NINE % tuple(m)) + tail)
+
+
+def _cell(x) -> str:
+    """A table cell: a number as repr writes it (exact), a string quoted (its quotes made ')."""
+    return '"' + x.replace('"', "'") + '"' if isinstance(x, str) else repr(x)
+
+
+def write_table(path: Path, columns, rows, append: bool = False) -> None:
+    """A small CSV written at once (``TIMING_COLUMNS``, ``TRUST_COLUMNS``); append: go on with
+    an existing file (a replacement process of the same agent) without a second header."""
+    new = not (append and path.exists())
+    with open(path, "w" if new else "a") as f:
+        if new:
+            f.write(",".join(columns) + "\n")
+        for row in rows:
+            f.write(",".join(_cell(x) for x in row) + "\n")
+
+
+def append_counters(path: Path, counters: dict, append: bool = False) -> None:
+    """``agent<k>_inputs.json``: this process's counters added to the list of an earlier
+    process's (append) or as the first."""
+    runs = json.loads(path.read_text()) if append and path.exists() else []
+    path.write_text(json.dumps(runs + [{str(k): v for k, v in counters.items()}], indent=1))
 
 
 class EmptySeries(ValueError):

@@ -506,12 +506,11 @@ def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_on
 def test_an_agent_refused_offboard_for_too_short_a_stream_streams_on_and_asks_again(autopilot, caplog):
     """Real time: an agent that starts after the swarm's t = 0 has streamed its setpoints for
     less than PX4's second when it asks for OFFBOARD. Refused "temporarily", it keeps the stream
-    going and asks again until the autopilot takes it (bridge/nodes/agent.py), against the
+    going and asks again until the autopilot takes it (bridge/nodes/engagement.py), against the
     real autopilot process."""
-    from types import SimpleNamespace
-
-    from bridge.nodes.agent import Agent
     from bridge.mavlink.offboard import OffboardLink
+    from bridge.nodes.agent_options import AgentOptions
+    from bridge.nodes.engagement import Engagement
 
     ap = autopilot()
     link = OffboardLink(int(ap.ports["offboard_port"]), ap.sysid - 1).open()
@@ -524,7 +523,8 @@ def test_an_agent_refused_offboard_for_too_short_a_stream_streams_on_and_asks_ag
             link.keepalive()
             time.sleep(0.02)
         with caplog.at_level("WARNING", logger="formation.agent"):
-            Agent._request_offboard_streaming(SimpleNamespace(link=link, label=ap.sysid - 1))
+            Engagement(link, ap.sysid - 1, AgentOptions(lockstep=False, duration_s=1.0), reengage=True,
+                       hover_norm=1.0 / 2.5).request_offboard_streaming()
         hb = link.heartbeat
         deadline = time.monotonic() + 2.0
         while hb.custom_mode != PX4_OFFBOARD and time.monotonic() < deadline:

@@ -69,7 +69,7 @@ def test_absent_steps_of_the_schedule():
 def test_a_replacement_is_heard_from_far_enough_back_that_its_join_is_deterministic():
     """The n-th kill starts process n + 1; its readers' buses hold the step the replacement's
     fresh inbox first takes in until that process is up (a delayed network reaches further back)."""
-    from bridge.nodes.agent import rejoin_holds
+    from bridge.nodes.agent_schedule import rejoin_holds
     from sim.faults import rejoins
     from sim.network import NetworkModel, rejoin_steps
 
