@@ -44,10 +44,10 @@ TRUTH_COLUMNS = (["stamp_ms", "t_s"] + [f"p_{c}" for c in "xyz"] + [f"v_{c}" for
 
 
 # The floats of a row, written with 17 significant digits: enough for every double, so a row reads
-# back (float(), np.genfromtxt) to exactly the floats written, as repr's shortest digits do; but
-# repr searches for the shortest, which on these full-precision values costs a third more, on every
-# row of every step (an agent's and its autopilot's). t_s keeps repr: a multiple of the outer step
-# reads shorter so ("0.004", not "0.0040000000000000001"), at repr's low cost for short digits.
+# back (float(), np.genfromtxt) to exactly the floats written, as repr's shortest digits do, without
+# repr's search for the shortest digits on every row of every step (an agent's and its autopilot's;
+# the cost: docs/results/agent-logs.md). t_s keeps repr: a multiple of the outer step reads shorter
+# so ("0.004", not "0.0040000000000000001"), and repr finds short digits cheaply.
 _G17 = "%.17g"
 
 
