@@ -57,6 +57,9 @@ __all__ = ["CONTROLLER_EXIT_CODE", "LEADER_AHEAD_STEPS", "Agent", "AgentError", 
 log = logging.getLogger("formation.agent")
 
 CONTROLLER_EXIT_CODE = ExitCode.CONTROLLER_FAILED  # the launcher's and the agent command's name for it
+# Lockstep, after step 0: how many link timeouts a neighbour may be silent before it is a hang.
+NEIGHBOUR_WAIT_LINK_TIMEOUTS = 2.0
+THRUST_NORM_ROUNDING = 1e-9  # a normalised thrust over 1 by at most this is rounding, not a setpoint too strong
 
 
 class StampClock:
@@ -121,10 +124,11 @@ class Agent:
             self.gate.wait_for(k)
         self.now_s = k * self.dt
         # The first steps may wait start_timeout_s: the swarm's other hosts may start later.
-        # Later, twice the link timeout: a neighbour may itself be waiting link_timeout_s for its
-        # dead autopilot (then its token goes and it is dropped), and the swarm's steps wait on
-        # one another, so a live neighbour's silence is only a hang past that.
-        timeout_s = max(self.opt.link_timeout_s, self.opt.start_timeout_s) if k <= 0 else 2.0 * self.opt.link_timeout_s
+        # Later, NEIGHBOUR_WAIT_LINK_TIMEOUTS link timeouts: a neighbour may itself be waiting
+        # link_timeout_s for its dead autopilot (then its token goes and it is dropped), and the
+        # swarm's steps wait on one another, so a live neighbour's silence is only a hang past that.
+        timeout_s = max(self.opt.link_timeout_s, self.opt.start_timeout_s) if k <= 0 \
+            else NEIGHBOUR_WAIT_LINK_TIMEOUTS * self.opt.link_timeout_s
         try:
             return self.feed.step_inbox(k, timeout_s, self._republish)
         except BusTimeout as exc:
@@ -148,7 +152,7 @@ class Agent:
     def setpoint(self, t_ms: int, out: OuterOutput) -> None:
         """Send the step's attitude and thrust to the autopilot, stamped t_ms."""
         norm = out.thrust_n / self.full_scale_n
-        if norm > 1.0 + 1e-9:
+        if norm > 1.0 + THRUST_NORM_ROUNDING:
             raise AgentError(f"agent {self.label}: thrust {out.thrust_n:.1f} N exceeds the MAVLink full scale "
                              f"{self.full_scale_n:.1f} N; fly the realistic profile over MAVLink")
         self.link.send_attitude_target(t_ms, out.att_d_rad, min(max(norm, 0.0), 1.0))
