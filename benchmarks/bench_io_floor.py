@@ -52,6 +52,7 @@ from bridge.bus.wire import decode_estimate, encode_estimate, publish_key
 from bridge.runs.host_load import cpu_ticks, shares_pct
 from bridge.scenario.reader import load_scenario
 from bridge.bus.zenoh_bus import peer_mesh_configs
+from bridge.swarm.ports import free_tcp_ports
 from common import first_message  # this script's directory is on sys.path
 
 STEP = struct.Struct("<q")  # the step index, first in every MAVLink-sized datagram of this benchmark
@@ -245,7 +246,7 @@ def measure(scenario_name: str, steps: int, warmup: int, codecs: bool, bus: str 
     period_s = 1.0 / paced_hz if paced_hz else None
     labels = list(scenario.labels)
     swarm = f"floor{os.getpid()}"
-    configs = peer_mesh_configs(len(labels), swarm)
+    configs = peer_mesh_configs(len(labels), swarm, ports=free_tcp_ports(len(labels)))
     ctx = mp.get_context("fork")
     ready = ctx.Barrier(len(labels))
     results = ctx.Queue()

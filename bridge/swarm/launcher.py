@@ -41,7 +41,7 @@ from bridge.swarm.fork_server import SPAWN_MODES, ForkedProcess, ForkServer, For
 from bridge.runs.host_load import cpu_ticks
 from bridge.runs.json_file import write_json
 from bridge.cli.options import option_argv
-from bridge.swarm.ports import PortInUse, PortPlan, PortPlanError, check_port_plan, check_udp_ports_free, free_udp_ports, gcs_port
+from bridge.swarm.ports import PortInUse, PortPlan, PortPlanError, check_port_plan, check_udp_ports_free, free_tcp_ports, free_udp_ports, gcs_port
 from bridge.bus.zenoh_bus import peer_mesh_configs
 from sim.scenario import Scenario
 
@@ -259,7 +259,7 @@ class Swarm:
             offboard_ports[k] = (int(fields["offboard_port"]), int(fields["offboard_local_port"]))
         meta["offboard_ports"] = {str(k): p[0] for k, p in offboard_ports.items()}  # where each agent listens
         write_json(self.out / "run.json", meta)
-        mesh = None if self.zenoh_router else peer_mesh_configs(len(labels), self.s.swarm_id)
+        mesh = None if self.zenoh_router else peer_mesh_configs(len(labels), self.s.swarm_id, ports=free_tcp_ports(len(labels)))
         if mesh is not None:
             meta["zenoh_listen"] = {str(k): list(mesh[i].listen) for i, k in enumerate(labels)}
             write_json(self.out / "run.json", meta)

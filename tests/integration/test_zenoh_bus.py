@@ -15,9 +15,15 @@ from estimate_samples import assert_same, make_msg
 
 from bridge.bus.wire import alive_key, encode_estimate, estimate_key, leader_key
 from bridge.swarm.ports import free_tcp_ports
-from bridge.bus.zenoh_bus import BusConfig, EstimateBus, peer_mesh_configs
+from bridge.bus.config import BusConfig, peer_mesh_configs
+from bridge.bus.zenoh_bus import EstimateBus
 
 LINK_TIMEOUT_S = 5.0
+
+
+def mesh(n, swarm):
+    """A full peer mesh of n sessions on free loopback ports."""
+    return peer_mesh_configs(n, swarm, ports=free_tcp_ports(n))
 
 
 # ------------------------------------------------------------------------------------ configs
@@ -54,12 +60,12 @@ def test_bad_config_is_refused_naming_the_field(kwargs, words):
 
 
 def test_peer_mesh_connects_every_session_to_all_others():
-    cfgs = peer_mesh_configs(4, "s1")
+    cfgs = mesh(4, "s1")
     listens = [c.listen[0] for c in cfgs]
     assert len(set(listens)) == 4 and all(ep.startswith("tcp/127.0.0.1:") for ep in listens)
     for i, c in enumerate(cfgs):
         assert set(c.connect) == set(listens) - {listens[i]} and c.mode == "peer"
-    assert peer_mesh_configs(1, "s1")[0].connect == ()
+    assert mesh(1, "s1")[0].connect == ()
     with pytest.raises(ValueError, match="distinct"):
         peer_mesh_configs(2, "s1", ports=[5000, 5000])
 
@@ -125,7 +131,7 @@ def eventually(pred, timeout_s=LINK_TIMEOUT_S):
 
 def test_three_buses_exchange_messages_only_with_their_neighbours(swarm, opened):
     bus, _ = opened
-    c = peer_mesh_configs(3, swarm)
+    c = mesh(3, swarm)
     leader, b1, b2 = bus(c[0], 0, []), bus(c[1], 1, [0, 2]), bus(c[2], 2, [1])
     assert b1.wait_alive([0, 2], LINK_TIMEOUT_S) and b2.wait_alive([1], LINK_TIMEOUT_S)
     assert leader.wait_alive([1, 2], LINK_TIMEOUT_S)
@@ -144,7 +150,7 @@ def test_three_buses_exchange_messages_only_with_their_neighbours(swarm, opened)
 
 def test_wait_for_returns_when_the_step_arrives_and_times_out_otherwise(swarm, opened):
     bus, _ = opened
-    c = peer_mesh_configs(2, swarm)
+    c = mesh(2, swarm)
     a, b = bus(c[0], 1, [2]), bus(c[1], 2, [1])
     assert a.wait_alive([2], LINK_TIMEOUT_S) and b.wait_alive([1], LINK_TIMEOUT_S)
 
@@ -166,7 +172,7 @@ def test_wait_for_returns_when_the_step_arrives_and_times_out_otherwise(swarm, o
 
 def test_garbled_and_foreign_payloads_are_dropped_and_counted(swarm, opened):
     bus, raw = opened
-    c = peer_mesh_configs(2, swarm)
+    c = mesh(2, swarm)
     b1 = bus(c[0], 1, [0, 2])
     s = raw(c[1])
     wait_sees_token(s, swarm, 1)
@@ -191,7 +197,7 @@ def test_garbled_and_foreign_payloads_are_dropped_and_counted(swarm, opened):
 
 def test_stale_and_repeated_steps_are_dropped(swarm, opened):
     bus, _ = opened
-    c = peer_mesh_configs(2, swarm)
+    c = mesh(2, swarm)
     a, b = bus(c[0], 1, [2]), bus(c[1], 2, [1])
     assert b.wait_alive([1], LINK_TIMEOUT_S)
     for step, seed in [(5, 0.0), (3, 1.0), (5, 2.0), (6, 3.0)]:
@@ -203,7 +209,7 @@ def test_stale_and_repeated_steps_are_dropped(swarm, opened):
 
 def test_a_neighbour_whose_session_closes_is_noticed_and_logged(swarm, opened, caplog):
     bus, _ = opened
-    c = peer_mesh_configs(3, swarm)
+    c = mesh(3, swarm)
     lost = []
     got = threading.Event()
     a = bus(c[0], 1, [2], on_neighbour_lost=lambda j: (lost.append(j), got.set()))
@@ -212,7 +218,7 @@ def test_a_neighbour_whose_session_closes_is_noticed_and_logged(swarm, opened, c
     assert a.wait_alive([2, 3], LINK_TIMEOUT_S)
     assert a.alive == {2, 3} and a.lost == set()
 
-    caplog.set_level(logging.WARNING, logger="bridge.bus.zenoh_bus")
+    caplog.set_level(logging.WARNING, logger="bridge.bus")
     t0 = time.monotonic()
     b.close()
     assert got.wait(2.0), "neighbour loss not noticed within 2 s"
@@ -227,7 +233,7 @@ def test_a_neighbour_whose_session_closes_is_noticed_and_logged(swarm, opened, c
 
 def test_a_lost_neighbour_that_comes_back_is_alive_again(swarm, opened):
     bus, _ = opened
-    c = peer_mesh_configs(2, swarm)
+    c = mesh(2, swarm)
     a = bus(c[0], 1, [2])
     b = bus(c[1], 2, [1])
     assert a.wait_alive([2], LINK_TIMEOUT_S)
@@ -242,7 +248,7 @@ def test_a_lost_neighbour_that_comes_back_is_alive_again(swarm, opened):
 
 def test_closing_a_bus_reports_no_loss_and_unblocks_waiters(swarm, opened):
     bus, _ = opened
-    c = peer_mesh_configs(2, swarm)
+    c = mesh(2, swarm)
     lost = []
     a = bus(c[0], 1, [2], on_neighbour_lost=lost.append)
     bus(c[1], 2, [1])
@@ -261,7 +267,7 @@ def test_closing_a_bus_reports_no_loss_and_unblocks_waiters(swarm, opened):
 
 def test_publish_refuses_another_agents_message(swarm, opened):
     bus, _ = opened
-    a = bus(peer_mesh_configs(1, swarm)[0], 1, [])
+    a = bus(mesh(1, swarm)[0], 1, [])
     with pytest.raises(ValueError, match="label 2"):
         a.publish(make_msg(label=2))
 

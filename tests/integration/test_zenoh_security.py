@@ -20,7 +20,8 @@ from bridge.bus.certs import make_certs
 from bridge.bus.wire import alive_key, encode_estimate, estimate_key, leader_key
 from bridge.swarm.ports import free_tcp_ports
 from bridge.scenario.reader import load_scenario
-from bridge.bus.zenoh_bus import BusConfig, EstimateBus
+from bridge.bus.config import BusConfig
+from bridge.bus.zenoh_bus import EstimateBus
 from bridge.bus.security import acl_config, agent_reads, parse_credentials, read_password, router_config
 
 ATTEMPTS = 20
