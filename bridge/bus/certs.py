@@ -20,6 +20,9 @@ import os
 import re
 from pathlib import Path
 
+SECRET_FILE_MODE = 0o600  # a private key is readable by its owner only
+BACKDATE = datetime.timedelta(minutes=5)  # certificates are valid from a little before now: hosts' clocks differ
+MAX_DAYS = 3650  # the longest validity make_certs gives
 _HOST_NAME = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.-]{0,251}[A-Za-z0-9])?$")
 
 
@@ -36,10 +39,10 @@ def check_host_name(name: str) -> str:
 
 def _write_private(path: Path, data: bytes) -> None:
     """Write a secret file created with mode 0600 (never readable by others, even briefly)."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, SECRET_FILE_MODE)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
-    os.chmod(path, 0o600)
+    os.chmod(path, SECRET_FILE_MODE)
 
 
 def _subject(common_name: str):
@@ -69,7 +72,7 @@ def _load_or_make_ca(out: Path, days: int):
     name = _subject("formation-sitl test CA")
     cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name).public_key(key.public_key())
             .serial_number(x509.random_serial_number())
-            .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=days))
+            .not_valid_before(now - BACKDATE).not_valid_after(now + datetime.timedelta(days=days))
             .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
             .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
                                          content_commitment=False, key_encipherment=False, data_encipherment=False,
@@ -91,8 +94,8 @@ def make_certs(out_dir: str | Path, hosts: list[str], days: int = 30) -> dict[st
 
     if not hosts:
         raise ValueError("name at least one host (--host NAME)")
-    if not 1 <= days <= 3650:
-        raise ValueError(f"days must be in 1..3650, got {days}")
+    if not 1 <= days <= MAX_DAYS:
+        raise ValueError(f"days must be in 1..{MAX_DAYS}, got {days}")
     names = [check_host_name(h) for h in hosts]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -107,7 +110,7 @@ def make_certs(out_dir: str | Path, hosts: list[str], days: int = 30) -> dict[st
         key = ec.generate_private_key(ec.SECP256R1())
         cert = (x509.CertificateBuilder().subject_name(_subject(name)).issuer_name(ca_cert.subject)
                 .public_key(key.public_key()).serial_number(x509.random_serial_number())
-                .not_valid_before(now - datetime.timedelta(minutes=5))
+                .not_valid_before(now - BACKDATE)
                 .not_valid_after(min(now + datetime.timedelta(days=days), ca_cert.not_valid_after_utc))
                 .add_extension(x509.SubjectAlternativeName([san]), critical=False)
                 .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)

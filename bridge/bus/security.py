@@ -1,4 +1,4 @@
-"""Securing the estimate bus across machines (DESIGN.md "Security"): credentials files, the
+"""Securing the estimate bus across machines (docs/design/security.md): credentials files, the
 access-control list made from a scenario, and the Zenoh router's configuration.
 
 Credentials file (Zenoh's usrpwd ``dictionary_file`` format): one ``user:password`` per line;

@@ -1,5 +1,5 @@
 """The estimate bus's wire format: the payload of an EstimateMessage and the Zenoh keys it
-travels on (DESIGN.md "Zenoh"). Pure: bytes and strings in and out, no session.
+travels on (docs/design/zenoh.md). Pure: bytes and strings in and out, no session.
 
 Keys: ``formation/<swarm>/est/<label>`` (a follower's message), ``formation/<swarm>/leader``
 (the leader's, label 0), liveliness tokens ``formation/<swarm>/alive/<label>``.
@@ -13,7 +13,7 @@ offset  bytes   type       field
 3       1       u8         version = 1
 4       2       u16        label (0 = leader, 1..N followers); must match the key's label
 6       8       i64        step: outer step index, >= -1 (the initial publication is -1)
-14      8       f64        t_s: sim time [s] the values hold at (DESIGN.md "Time")
+14      8       f64        t_s: sim time [s] the values hold at (docs/design/time.md)
 22      168     21 x f64   the vectors of ``agents.messages.FIELDS_3``, in that order,
                            3 components each (x East, y North, z Up: ENU inertial frame):
                            p_est_m [m], p_est_rate_mps [m/s], v_est_mps [m/s],
@@ -41,10 +41,13 @@ from agents.messages import FIELDS_3, EstimateMessage
 PAYLOAD_MAGIC = b"FMN"
 PAYLOAD_VERSION = 1
 PAYLOAD_VERSION_PLAN = 2  # version 1 plus the pipelined exchange's plan
+AXES = 3  # components of each vector of FIELDS_3
 _HEADER = struct.Struct("<3sBHqd")
-_BODY = struct.Struct(f"<{3 * len(FIELDS_3)}d")
+_BODY = struct.Struct(f"<{AXES * len(FIELDS_3)}d")
 PAYLOAD_SIZE = _HEADER.size + _BODY.size  # 190 bytes for version 1
 _PLAN_COUNT = struct.Struct("<H")
+_PLAN_VALUE = struct.Struct("<d")
+_VERSION_AT = len(PAYLOAD_MAGIC)  # the version byte follows the magic
 PLAN_MAX = 600
 LABEL_MAX = 0xFFFF
 STEP_MIN = -1
@@ -95,14 +98,15 @@ def decode_estimate(data: bytes | bytearray | memoryview, expected_label: int | 
     """
     data = bytes(data)
     versions = (PAYLOAD_VERSION, PAYLOAD_VERSION_PLAN)
-    if len(data) >= 4 and data[:3] == PAYLOAD_MAGIC and data[3] not in versions:
-        raise PayloadError("version", f"payload version {data[3]} unknown (expected one of {versions})")
+    tagged = len(data) > _VERSION_AT and data[:_VERSION_AT] == PAYLOAD_MAGIC
+    if tagged and data[_VERSION_AT] not in versions:
+        raise PayloadError("version", f"payload version {data[_VERSION_AT]} unknown (expected one of {versions})")
     plan_n = 0
-    if len(data) >= 4 and data[:3] == PAYLOAD_MAGIC and data[3] == PAYLOAD_VERSION_PLAN:
+    if tagged and data[_VERSION_AT] == PAYLOAD_VERSION_PLAN:
         if len(data) < PAYLOAD_SIZE + _PLAN_COUNT.size:
             raise PayloadError("length", f"payload length {len(data)} bytes, too short for version 2")
         (plan_n,) = _PLAN_COUNT.unpack_from(data, PAYLOAD_SIZE)
-        expected = PAYLOAD_SIZE + _PLAN_COUNT.size + 8 * plan_n
+        expected = PAYLOAD_SIZE + _PLAN_COUNT.size + _PLAN_VALUE.size * plan_n
         if not 1 <= plan_n <= PLAN_MAX or len(data) != expected:
             raise PayloadError("length", f"payload length {len(data)} bytes with a plan of {plan_n} values, "
                                          f"expected {expected} (plan 1..{PLAN_MAX})")
@@ -123,10 +127,10 @@ def decode_estimate(data: bytes | bytearray | memoryview, expected_label: int | 
     if not math.isfinite(sum(values)):  # NaN and inf survive the sum (so may huge finite values)
         for i, x in enumerate(values):
             if not math.isfinite(x):
-                raise PayloadError("non_finite", f"payload field {FIELDS_3[i // 3]}[{i % 3}] is not finite ({x})")
+                raise PayloadError("non_finite", f"payload field {FIELDS_3[i // AXES]}[{i % AXES}] is not finite ({x})")
     if max(values) > VALUE_MAX or min(values) < -VALUE_MAX:
         i = max(range(len(values)), key=lambda n: abs(values[n]))
-        raise PayloadError("magnitude", f"payload field {FIELDS_3[i // 3]}[{i % 3}] is {values[i]:g}, "
+        raise PayloadError("magnitude", f"payload field {FIELDS_3[i // AXES]}[{i % AXES}] is {values[i]:g}, "
                                         f"beyond {VALUE_MAX:g}")
     plan = struct.unpack_from(f"<{plan_n}d", data, PAYLOAD_SIZE + _PLAN_COUNT.size) if plan_n else ()
     if plan_n and not math.isfinite(sum(plan)):
