@@ -17,6 +17,7 @@ from bridge.bus.wire import alive_key, encode_estimate, estimate_key, leader_key
 from bridge.swarm.ports import free_tcp_ports
 from bridge.bus.config import BusConfig, peer_mesh_configs
 from bridge.bus.zenoh_bus import EstimateBus
+from sim.network import Channel, ChannelSpec, NetworkModel
 
 LINK_TIMEOUT_S = 5.0
 
@@ -263,6 +264,25 @@ def test_closing_a_bus_reports_no_loss_and_unblocks_waiters(swarm, opened):
     assert result == [False] and time.monotonic() - t0 < 2.0
     a.close()  # idempotent
     assert lost == [] and not a.is_open
+
+
+def test_a_real_time_bus_applies_the_emulated_network_on_receipt(swarm, opened):
+    bus, _ = opened
+    c = mesh(2, swarm)
+    spec = ChannelSpec(loss=0.3, delay_ms=40.0, seed=3)
+    a = bus(c[0], 1, [2], network=NetworkModel(edges={(2, 1): spec}))
+    b = bus(c[1], 2, [1])
+    assert a.wait_alive([2], LINK_TIMEOUT_S) and b.wait_alive([1], LINK_TIMEOUT_S)
+    fates = Channel(spec, 2, 1)
+    kept = [s for s in range(40) if not fates.fate(s).lost]
+    t0 = time.monotonic()
+    for step in range(40):
+        b.publish(make_msg(label=2, step=step))
+    assert eventually(lambda: a.latest(2) is not None)
+    assert time.monotonic() - t0 >= 0.039  # held for the channel's delay
+    assert eventually(lambda: a.latest(2).step == kept[-1])
+    assert a.emulated_lost == {2: 40 - len(kept)} and a.received == {2: len(kept)}
+    assert [s for s in range(40) if a.get(2, s) is not None] == kept[-8:]  # the last HISTORY_STEPS
 
 
 def test_publish_refuses_another_agents_message(swarm, opened):
