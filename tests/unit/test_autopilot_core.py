@@ -111,7 +111,7 @@ def test_arming_in_offboard_refused_when_stream_stale():
     ap.step(100)  # 0.1 s, still fresh
     ap.step(1000)  # > COM_OF_LOSS_T: disarmed offboard falls back to hold
     assert ap.mode is Mode.HOLD
-    ap.mode = Mode.OFFBOARD  # force, to check the arm guard itself
+    ap.modes.mode = Mode.OFFBOARD  # force, to check the arm guard itself
     assert ap.arm() is not None and not ap.armed
 
 
@@ -201,11 +201,11 @@ def test_bad_setpoints_are_rejected_counted_and_move_nothing(q, thrust, rates, r
 def test_body_rate_feed_forward_becomes_euler_rates():
     ap = make()
     assert ap.offer_attitude_setpoint(level_q(math.pi / 2), 0.4, (0.1, 0.0, 0.0)) is None
-    ff = ap._sp.rate_ff_radps
+    ff = ap.setpoints.target.rate_ff_radps
     # FRD roll rate 0.1 at level attitude = phi_dot 0.1 (roll is shared by FRD and FLU)
     np.testing.assert_allclose(ff, (0.0, 0.0, 0.1), atol=1e-12)
     assert ap.offer_attitude_setpoint(level_q(math.pi / 2), 0.4, (0.0, 0.0, 0.2)) is None
-    np.testing.assert_allclose(ap._sp.rate_ff_radps, (0.0, -0.2, 0.0), atol=1e-12)  # yaw: z down vs up
+    np.testing.assert_allclose(ap.setpoints.target.rate_ff_radps, (0.0, -0.2, 0.0), atol=1e-12)  # yaw: z down vs up
 
 
 def test_param_int32_is_bytewise_and_float_round_trips():

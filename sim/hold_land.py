@@ -1,0 +1,74 @@
+"""The hold, takeoff, landing and manual flight of the autopilot: a position law that gives
+the attitude target of the inner loop at the outer rate when no offboard setpoint does.
+
+Pure. It flies by the state the autopilot reports (the truth plus its sensor errors), as a real
+autopilot flies by its estimator: an acceleration command from a PD law on the position
+reference taken when the mode was entered, the nominal vehicle's linear drag compensated (4),
+limited in tilt and vertical thrust, then (34) in the yaw frame, as the agents do.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agents.nominal import NominalVehicle
+from agents.thrust_attitude import desired_thrust_attitude_xyz, limit_command_xyz
+from sim.modes import Mode
+from sim.vehicle import VehicleState
+
+# Position-law gains (1/s^2 and 1/s); the attitude loop (36)-(38) settles in a fraction of a
+# second, so this outer loop is an order slower.
+HOLD_KP_XY, HOLD_KD_XY = 1.0, 2.0
+HOLD_KP_Z, HOLD_KD_Z = 1.5, 2.5
+TAKEOFF_DONE_M = 0.1  # takeoff ends this close to its altitude (m)
+MIN_VERTICAL_ACCEL_G = 0.1  # the commanded vertical acceleration is at least this fraction of g
+
+
+class HoldLandControl:
+    """The position reference of HOLD / TAKEOFF / LAND and the law that flies it (MANUAL: no
+    RC, sticks centred, level at hover thrust)."""
+
+    def __init__(self, p_ref_enu_m, yaw_ref_rad: float) -> None:
+        self.p_ref_enu_m = np.array(p_ref_enu_m, dtype=float)
+        self.yaw_ref_rad = float(yaw_ref_rad)
+
+    def enter(self, mode: Mode, s: VehicleState, takeoff_alt_m: float) -> None:
+        """A mode is entered (or the vehicle armed in it) at the reported state ``s``: hold here,
+        TAKEOFF: takeoff_alt_m (MIS_TAKEOFF_ALT) above here."""
+        self.p_ref_enu_m = np.array(s.p_enu_m, dtype=float)
+        self.yaw_ref_rad = float(s.att_rad[1])
+        if mode is Mode.TAKEOFF:
+            self.p_ref_enu_m[2] = s.p_enu_m[2] + takeoff_alt_m
+
+    def attitude_command(self, mode: Mode, px, py, pz, vx, vy, vz, model: NominalVehicle,
+                         land_speed_mps: float, tilt_max_deg: float, thrust_max_n: float):
+        """((theta, psi, phi) rad, thrust N) for the position (m) and velocity (m/s), ENU.
+
+        Runs at every outer tick, so it is written in plain floats (no small numpy arrays).
+        land_speed_mps: MPC_LAND_SPEED; tilt_max_deg: MPC_TILTMAX_AIR; thrust_max_n: T_max.
+        """
+        g, m = model.gravity_mps2, model.mass_kg
+        kx, ky, kz = model.drag_per_s
+        if mode is Mode.MANUAL:
+            ax, ay, az = 0.0, 0.0, g
+        else:
+            rx, ry, rz = self.p_ref_enu_m
+            ax = HOLD_KP_XY * (rx - px) - HOLD_KD_XY * vx + kx * vx
+            ay = HOLD_KP_XY * (ry - py) - HOLD_KD_XY * vy + ky * vy
+            if mode is Mode.LAND:
+                az = HOLD_KD_Z * (-land_speed_mps - vz) + g
+            else:
+                az = HOLD_KP_Z * (rz - pz) - HOLD_KD_Z * vz + g
+            az += kz * vz  # linear drag compensation of (4)
+        # The thrust vector: vertical thrust at least MIN_VERTICAL_ACCEL_G, tilt within
+        # tilt_max_deg (the realistic profile's limiting), then (34) in the yaw frame.
+        ax, ay, az, _ = limit_command_xyz(ax, ay, az, math.inf, MIN_VERTICAL_ACCEL_G * g,
+                                          math.tan(math.radians(tilt_max_deg)), True)
+        psi = self.yaw_ref_rad
+        thrust, theta, _, phi = desired_thrust_attitude_xyz(ax, ay, az, psi, m, psi)
+        return (theta, psi, phi), min(thrust, thrust_max_n)
+
+    def takeoff_reached(self, pz) -> bool:
+        """The altitude pz (m, ENU) is within TAKEOFF_DONE_M of the takeoff reference."""
+        return abs(self.p_ref_enu_m[2] - pz) < TAKEOFF_DONE_M
