@@ -18,12 +18,17 @@ from pymavlink.dialects.v20 import common as mavlink
 from bridge.mavlink.link import COMP_ID
 from bridge.mavlink.telemetry import TelemetryBuilder
 from sim.autopilot import Autopilot, Mode
+from sim.modes import px4_mode_fields
 from sim.params import PARAM_TYPE_INT32
 
 # FTP (mavlink.io/en/services/ftp.html)
 FTP_OP_NAK, FTP_OP_ACK = 129, 128
 FTP_ERR_FAIL, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 1, 7, 10
 FTP_FILE_OPS = {3, 4, 5, 6, 7, 11, 12, 13, 14, 15, 16, 17}  # list/open/read/create/write/...
+# seq, session, opcode, size, req_opcode, burst_complete, padding, offset: 12 bytes, then data
+FTP_HEADER = struct.Struct("<HBBBBBBI")
+FTP_PAYLOAD_LEN = 251  # FILE_TRANSFER_PROTOCOL's payload field
+FTP_SEQ_MASK = 0xFFFF  # the sequence number is 16 bits
 
 
 def encode_param_value(value: float, param_type: int) -> float:
@@ -154,8 +159,7 @@ class GcsServices:
         if m.target_system != self.sys_id:
             self.reject("wrong target", f"SET_MODE to {m.target_system}")
             return
-        cm = int(m.custom_mode)
-        self.set_mode(int(m.base_mode), (cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
+        self.set_mode(int(m.base_mode), *px4_mode_fields(int(m.custom_mode)))
 
     def send_requested(self, link, msg_id: int) -> int:
         tel = self.telemetry
@@ -258,13 +262,14 @@ class GcsServices:
             self.reject("wrong target", f"FTP to {m.target_system}")
             return
         req = bytes(m.payload)
-        if len(req) < 12:
+        if len(req) < FTP_HEADER.size:
             self.reject("malformed FTP request")
             return
-        seq, session, opcode = struct.unpack_from("<HBB", req, 0)
+        seq, session, opcode = FTP_HEADER.unpack_from(req)[:3]
         err = FTP_ERR_FILE_NOT_FOUND if opcode in FTP_FILE_OPS else FTP_ERR_UNKNOWN_COMMAND
-        payload = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0)
-        payload += bytes([err]) + bytes(251 - 13)
+        nak = bytes([err])  # a NAK's data: the error code
+        payload = FTP_HEADER.pack((seq + 1) & FTP_SEQ_MASK, session, FTP_OP_NAK, len(nak), opcode, 0, 0, 0)
+        payload += nak + bytes(FTP_PAYLOAD_LEN - FTP_HEADER.size - len(nak))
         link.send(link.mav.file_transfer_protocol_encode(0, m.get_srcSystem(), m.get_srcComponent(),
                                                          list(payload)))
 

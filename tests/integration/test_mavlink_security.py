@@ -345,7 +345,7 @@ def test_the_agents_link_accepts_only_its_autopilot_and_counts_the_rest(tmp_path
         link.wait_heartbeat(2.0)
         while link.poll(0.1) is not None:
             pass
-        assert link._pos is None  # no position from anyone but its autopilot
+        assert link.positions.latest is None  # no position from anyone but its autopilot
         assert dict(link.rejected) == {"foreign address": 1, "foreign ids": 1, "unsigned": 1, "garbage": 1, REPLAYED: 1}
         link.send_attitude_target(0, (0.0, 0.0, 0.0), HOVER)  # it sends only to its autopilot
         data, _ = ap_sock.recvfrom(65535)
