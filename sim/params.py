@@ -1,7 +1,7 @@
 """The autopilot's parameter table: PX4's names, each with a type, unit, range and default.
 
-What a ground station reads and writes (PARAM_REQUEST_LIST / PARAM_SET, bridge/
-mavlink_services.py does the wire encoding). Writable parameters change the autopilot's
+What a ground station reads and writes (PARAM_REQUEST_LIST / PARAM_SET, bridge/mavlink/
+services.py does the wire encoding). Writable parameters change the autopilot's
 behaviour at once (COM_OF_LOSS_T, COM_OBL_RC_ACT, ...); the read-only ones describe the
 vehicle and the run.
 """
@@ -17,6 +17,9 @@ from sim.vehicle import VehicleParams
 # MAV_PARAM_TYPE values the PARAM table uses.
 PARAM_TYPE_INT32 = 6
 PARAM_TYPE_REAL32 = 9
+
+MAV_TYPE_QUADROTOR = 2  # MAVLink's MAV_TYPE
+SYS_AUTOSTART_GENERIC_QUADROTOR = 4001  # PX4's airframe id
 
 # COM_OBL_RC_ACT values (PX4 commander params).
 OBL_ACT_POSITION, OBL_ACT_ALTITUDE, OBL_ACT_MANUAL, OBL_ACT_RETURN = 0, 1, 2, 3
@@ -101,8 +104,8 @@ def default_param_specs(params: VehicleParams, gains: AttitudeGains, thrust_full
         ParamSpec("MPC_TILTMAX_AIR", f, 35.0, 5.0, 80.0, "deg", "tilt limit of the hold/land law"),
         ParamSpec("MIS_TAKEOFF_ALT", f, 2.5, 0.0, 100.0, "m", "takeoff climb above the arming altitude"),
         ParamSpec("MAV_SYS_ID", i, sys_id, 1, 255, "", "MAVLink system id", **ro),
-        ParamSpec("MAV_TYPE", i, 2, 0, 255, "", "MAV_TYPE_QUADROTOR", **ro),
-        ParamSpec("SYS_AUTOSTART", i, 4001, 0, 9999999, "", "airframe (generic quadrotor)", **ro),
+        ParamSpec("MAV_TYPE", i, MAV_TYPE_QUADROTOR, 0, 255, "", "MAV_TYPE_QUADROTOR", **ro),
+        ParamSpec("SYS_AUTOSTART", i, SYS_AUTOSTART_GENERIC_QUADROTOR, 0, 9999999, "", "airframe (generic quadrotor)", **ro),
         ParamSpec("SIM_INNER_HZ", f, inner_rate_hz, 1.0, 1e5, "Hz", "inner loop rate", **ro),
         ParamSpec("SIM_OUTER_HZ", f, outer_rate_hz, 1.0, 1e5, "Hz", "outer (setpoint) rate", **ro),
         ParamSpec("VEH_T_MAX", f, thrust_full_scale_n, 0.0, 1e6, "N", "thrust of normalized 1.0", **ro),

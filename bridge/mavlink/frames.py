@@ -4,7 +4,8 @@ pymavlink's per-character parser and per-message objects on the way out. Pure: n
 Why: in lockstep every outer step of every vehicle is one SET_ATTITUDE_TARGET one way and one
 LOCAL_POSITION_NED + ATTITUDE_QUATERNION the other; pymavlink's encoder (a message object, a
 header object, a CRC object per packet) and its parser (``parse_char`` once per packet plus one
-more call, the header unpacked twice) were a measurable share of both processes' CPU.
+more call, the header unpacked twice) are a large share of both processes' CPU on that path
+(docs/results/autopilot.md).
 
 What it does, byte for byte as pymavlink 2.4 does it:
 - ``frame(msg_id, payload, seq, sys_id, comp_id)``: an unsigned MAVLink 2 packet (header,

@@ -2,7 +2,7 @@
 MAVLink 2 signing, and the tlog every packet is written to.
 
 A link's peer (``remote``) is where it sends. Who may change it is the link's peer rule
-(DESIGN.md "Security": nothing re-targets a link on an unsigned or foreign packet):
+(docs/design/security.md: nothing re-targets a link on an unsigned or foreign packet):
 - ``PEER_FIXED`` (the offboard link without signing): the configured agent only; datagrams from
   any other address are dropped unread (``may_come_from``);
 - ``PEER_FIRST_SIGNED`` (the offboard link with signing): the configured agent until the first

@@ -1,5 +1,5 @@
 """MAVLink 2 signing for the swarm: keys, key files, and the check of an incoming packet's
-signature (DESIGN.md "Security").
+signature (docs/design/security.md).
 
 Keys. One 32-byte secret per vehicle, shared by its autopilot and its agent only. A key file
 holds 32 raw bytes, or 64 hex digits, or else a passphrase, hashed with SHA-256 into the key

@@ -19,11 +19,22 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from agents.frames import (euler_ned_from_paper, frd_from_flu_xyz, geodetic_from_enu, ned_from_enu_xyz,
                            quaternion_ned_frd_from_euler_wxyz, rates_frd_from_flu, vector_ned_from_enu)
+from bridge.mavlink.attitude_target import IGNORE_BODY_RATES
 from bridge.mavlink.link import TELEMETRY_IDS
 from sim.autopilot import Autopilot, Mode
 from sim.scenario import GeodeticOrigin
 
 PX4_VERSION = (1, 15, 0)  # the PX4 release whose MAVLink behaviour this mimics
+MAVLINK_VERSION = 3  # HEARTBEAT's mavlink_version
+DEG_E7, M_TO_MM, MPS_TO_CMPS = 1e7, 1e3, 100.0  # the wire's units: degrees * 1e7, mm, cm/s
+GPS_EPH_EPV_CM = 100  # the fix's reported horizontal and vertical dilution (1.00)
+GPS_SATELLITES = 12
+COG_UNKNOWN = 65535  # GPS_RAW_INT's course over ground when the vehicle does not move
+VEL_MAX_CMPS = 65534  # GPS_RAW_INT's largest ground speed (65535: unknown)
+COURSE_MIN_SPEED_MPS = 0.05  # slower: no course over ground
+BATTERY_MV, BATTERY_REMAINING_PCT, CURRENT_UNKNOWN = 16000, 100, -1  # SYS_STATUS: 16 V, full, current not measured
+CDEG_PER_TURN = 36000  # heading in centidegrees
+UID_PREFIX = 0x46524D0000000000  # "FRM": with the sysid, a stable uid per vehicle
 
 # The streamed messages' default rates (Hz) on the offboard and the GCS link (the ids:
 # bridge/mavlink/link.py's TELEMETRY_IDS).
@@ -135,7 +146,7 @@ class TelemetryBuilder:
         if self.core.failsafe:
             status = mavlink.MAV_STATE_CRITICAL
         return link.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                         self.base_mode(), self.core.custom_mode, status, 3)
+                                         self.base_mode(), self.core.custom_mode, status, MAVLINK_VERSION)
 
     def _rates_frd(self):
         return rates_frd_from_flu(self.core.body_rates_flu_radps())
@@ -172,9 +183,11 @@ class TelemetryBuilder:
     def local_position_ned(self, link):
         return link.mav.local_position_ned_encode(*self.local_position_ned_fields())
 
-    def _geodetic(self, p_enu):
+    def _geodetic(self, p_enu) -> tuple[int, int, int]:
+        """(lat degE7, lon degE7, alt mm) of an ENU position, as the wire carries them."""
         o = self.origin
-        return geodetic_from_enu(p_enu, o.lat_deg, o.lon_deg, o.alt_m)
+        lat, lon, alt = geodetic_from_enu(p_enu, o.lat_deg, o.lon_deg, o.alt_m)
+        return int(round(lat * DEG_E7)), int(round(lon * DEG_E7)), int(round(alt * M_TO_MM))
 
     def global_position_int(self, link):
         s = self.core.measured_state
@@ -182,22 +195,23 @@ class TelemetryBuilder:
         vn, ve, vd = vector_ned_from_enu(s.v_enu_mps)
         hdg = euler_ned_from_paper(s.att_rad)[2] % (2 * math.pi)
         return link.mav.global_position_int_encode(
-            self.core.time_boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
-            int(round((s.p_enu_m[2] - self._home_enu[2]) * 1e3)), _i16(vn * 100), _i16(ve * 100),
-            _i16(vd * 100), int(math.degrees(hdg) * 100) % 36000)
+            self.core.time_boot_ms, lat, lon, alt,
+            int(round((s.p_enu_m[2] - self._home_enu[2]) * M_TO_MM)), _i16(vn * MPS_TO_CMPS), _i16(ve * MPS_TO_CMPS),
+            _i16(vd * MPS_TO_CMPS), int(math.degrees(hdg) * 100) % CDEG_PER_TURN)
 
     def gps_raw_int(self, link):
         s = self.core.measured_state
         lat, lon, alt = self._geodetic(s.p_enu_m)
         vn, ve, _ = vector_ned_from_enu(s.v_enu_mps)
-        cog = int(math.degrees(math.atan2(ve, vn)) % 360 * 100) if math.hypot(vn, ve) > 0.05 else 65535
+        speed = math.hypot(vn, ve)
+        cog = int(math.degrees(math.atan2(ve, vn)) % 360 * 100) if speed > COURSE_MIN_SPEED_MPS else COG_UNKNOWN
         return link.mav.gps_raw_int_encode(int(self.core.t_s * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX,
-                                           int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
-                                           100, 100, min(int(math.hypot(vn, ve) * 100), 65534), cog, 12)
+                                           lat, lon, alt, GPS_EPH_EPV_CM, GPS_EPH_EPV_CM,
+                                           min(int(speed * MPS_TO_CMPS), VEL_MAX_CMPS), cog, GPS_SATELLITES)
 
     def sys_status(self, link):
         return link.mav.sys_status_encode(HEALTHY_SENSORS, HEALTHY_SENSORS, HEALTHY_SENSORS, 0,
-                                          16000, -1, 100, 0, 0, 0, 0, 0, 0)
+                                          BATTERY_MV, CURRENT_UNKNOWN, BATTERY_REMAINING_PCT, 0, 0, 0, 0, 0, 0)
 
     def extended_sys_state(self, link):
         core = self.core
@@ -214,8 +228,7 @@ class TelemetryBuilder:
     def home_position(self, link):
         lat, lon, alt = self._geodetic(self._home_enu)
         x, y, z = vector_ned_from_enu(self._home_enu)
-        return link.mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
-                                             x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+        return link.mav.home_position_encode(lat, lon, alt, x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
                                              int(self.core.t_s * 1e6))
 
     def system_time(self, link):
@@ -225,12 +238,12 @@ class TelemetryBuilder:
         core = self.core
         sp = core.offboard_setpoint
         q, thrust = sp if sp is not None else ((1.0, 0.0, 0.0, 0.0), 0.0)
-        return link.mav.attitude_target_encode(core.time_boot_ms, 7, list(q), 0.0, 0.0, 0.0, thrust)
+        return link.mav.attitude_target_encode(core.time_boot_ms, IGNORE_BODY_RATES, list(q), 0.0, 0.0, 0.0, thrust)
 
     def autopilot_version(self, link):
         major, minor, patch = PX4_VERSION
-        sw = (major << 24) | (minor << 16) | (patch << 8) | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
-        uid = 0x46524D0000000000 | self.core.config.sys_id  # "FRM" + sysid: stable, unique per vehicle
+        sw = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
+        uid = UID_PREFIX | self.core.config.sys_id
         return link.mav.autopilot_version_encode(CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                  0, 0, uid, [0] * 18)
 
