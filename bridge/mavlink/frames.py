@@ -184,3 +184,20 @@ def parse_datagram(data: bytes) -> list | None:
         out.append(dec.message(bytearray(data[i:end]), payload, seq, sys_id, comp_id, crc, msg_id))
         i = end
     return out if out else None
+
+
+def parse_whole_datagram(parser, data: bytes) -> tuple[list, bool] | None:
+    """Every message of one datagram, by parse_datagram, else by pymavlink's ``parser`` reset
+    first (so datagrams never mix), and whether bytes were left that never made a whole packet;
+    None if the parser raised (garbage must never escape)."""
+    fast = parse_datagram(data)
+    if fast is not None:
+        return fast, False
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
+    try:
+        return list(parser.parse_buffer(data) or []), parser.buf_len() > 0
+    except Exception:  # noqa: BLE001
+        return None

@@ -30,7 +30,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.mavlink.frames import next_frame, parse_datagram
+from bridge.mavlink.frames import next_frame, parse_whole_datagram
 from bridge.mavlink.signing import (SIGNING_EPOCH_UNIX_S, UNSIGNED, SignatureCheck,  # noqa: F401 - re-exported
                                     load_signing_key, signing_timestamp_now)
 
@@ -226,17 +226,8 @@ class Link:
         """All messages of one datagram; the parser is reset so datagrams never mix.
         A datagram that is not MAVLink gives [None]; bytes left over that never made a whole
         packet add "TRUNCATED"."""
-        fast = parse_datagram(data)  # the hot messages, unsigned and well formed; else None
-        if fast is not None:
-            return fast
-        p = self.parser
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = mavlink.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
-        try:
-            msgs = list(p.parse_buffer(data) or [])
-            truncated = p.buf_len() > 0
-        except Exception:  # noqa: BLE001 - garbage must never escape
+        parsed = parse_whole_datagram(self.parser, data)
+        if parsed is None:
             return [None]
+        msgs, truncated = parsed
         return msgs + ["TRUNCATED"] if truncated else msgs

@@ -21,7 +21,7 @@ from collections import Counter, deque
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.mavlink.frames import next_frame, parse_datagram
+from bridge.mavlink.frames import next_frame, parse_whole_datagram
 from bridge.mavlink.signing import SignatureCheck, signing_timestamp_now
 
 log = logging.getLogger("formation.link")
@@ -140,19 +140,11 @@ class OffboardEndpoint:
 
     # -- receiving ---------------------------------------------------------------------------
     def _parse(self, data: bytes) -> list:
-        fast = parse_datagram(data)  # a datagram of unsigned, well-formed hot messages; else pymavlink's parser
-        if fast is not None:
-            return fast
-        p = self._parser
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = mavlink.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
-        try:
-            msgs = list(p.parse_buffer(data) or [])
-            truncated = p.buf_len() > 0  # bytes that never made a whole packet
-        except Exception:  # noqa: BLE001 - garbage must never escape
+        """The messages of a datagram; None for garbage, and for bytes left over."""
+        parsed = parse_whole_datagram(self._parser, data)
+        if parsed is None:
             return [None]
+        msgs, truncated = parsed
         return msgs + [None] if truncated else msgs
 
     def _accept(self, msg, addr) -> bool:
