@@ -35,6 +35,7 @@ from bridge.mavlink.signing import (SIGNING_EPOCH_UNIX_S, UNSIGNED, SignatureChe
                                     load_signing_key, signing_timestamp_now)
 
 COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+LOOPBACK = "127.0.0.1"  # where a vehicle's links listen, and its agent
 PEER_FIXED, PEER_FIRST_SIGNED, PEER_LATEST_SIGNED, PEER_LATEST = "fixed", "first signed", "latest signed", "latest"
 # MAV_CMD_USER_1 as the lockstep clock: advance one outer period with no setpoint (param1: the
 # time_boot_ms the autopilot is at), answered as a setpoint is (bridge/nodes/autopilot.py).

@@ -51,20 +51,19 @@ import select
 import time
 from collections import Counter
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.mavlink.attitude_target import setpoint_fields
 from bridge.mavlink.frames import attitude_quaternion_payload, local_position_ned_payload
-from bridge.mavlink.link import (LOCKSTEP_TICK, PEER_FIRST_SIGNED, PEER_FIXED, PEER_LATEST, PEER_LATEST_SIGNED, Link, Tlog,
-                                 open_udp)
+from bridge.mavlink.link import (LOCKSTEP_TICK, LOOPBACK, PEER_FIRST_SIGNED, PEER_FIXED, PEER_LATEST, PEER_LATEST_SIGNED,
+                                 Link, Tlog, open_udp)
 from bridge.mavlink.services import GcsServices
 from bridge.mavlink.telemetry import GCS_RATES_HZ, OFFBOARD_RATES_HZ, TelemetryBuilder, TelemetrySchedule
 from bridge.nodes.autopilot_lockstep import NOW, LockstepHandshake
 from bridge.nodes.autopilot_realtime import RealTimePacer
 from bridge.runs.series import TruthWriter
-from bridge.swarm.ports import HOST, PortPlan
 from sim.autopilot import Autopilot, Mode
 from sim.scenario import GeodeticOrigin
 
@@ -327,7 +326,7 @@ class AutopilotNode:
         ``exit_at_step`` (the caller ends the process abruptly)."""
         self.log(f"start: sysid {self.sys_id}, {'lockstep' if self.lockstep else 'real-time'}, "
                  f"mode {self.core.mode.px4_name}, links " +
-                 ", ".join(f"{l.name} 127.0.0.1:{l.local_port}->{l.remote}" for l in self.links))
+                 ", ".join(f"{l.name} {LOOPBACK}:{l.local_port}->{l.remote}" for l in self.links))
         self.send_heartbeat()
         while not should_stop():
             if self.lockstep:  # each setpoint is answered at once (docs/design/time.md)
@@ -345,18 +344,28 @@ class AutopilotNode:
         return "stopped"
 
 
-def open_links(plan: PortPlan, sys_id: int, tlog: Tlog | None, signing_key: bytes | None,
+class LinkPorts(Protocol):
+    """The ports of one autopilot's two links (bridge/swarm/ports.py's PortPlan)."""
+
+    offboard_local: int
+    offboard_remote: int
+    gcs_local: int
+    gcs_remote: int | None
+    gcs_host: str
+
+
+def open_links(plan: LinkPorts, sys_id: int, tlog: Tlog | None, signing_key: bytes | None,
                offboard_rates: dict[str, float] | None = None,
                gcs_rates: dict[str, float] | None = None) -> list[Link]:
     """The offboard link (OFFBOARD_LINK_ID) and, if the plan has one, the GCS link (GCS_LINK_ID),
     with their peer rules (bridge/mavlink/link.py)."""
     signed = signing_key is not None
-    links = [Link("offboard", open_udp(HOST, plan.offboard_local), (HOST, plan.offboard_remote), sys_id,
+    links = [Link("offboard", open_udp(LOOPBACK, plan.offboard_local), (LOOPBACK, plan.offboard_remote), sys_id,
                   OFFBOARD_LINK_ID, tlog, signing_key,
                   TelemetrySchedule(OFFBOARD_RATES_HZ if offboard_rates is None else offboard_rates),
                   peer_rule=PEER_FIRST_SIGNED if signed else PEER_FIXED)]
     if plan.gcs_remote is not None:
-        links.append(Link("gcs", open_udp(HOST, plan.gcs_local), (plan.gcs_host, plan.gcs_remote), sys_id,
+        links.append(Link("gcs", open_udp(LOOPBACK, plan.gcs_local), (plan.gcs_host, plan.gcs_remote), sys_id,
                           GCS_LINK_ID, tlog, signing_key,
                           TelemetrySchedule(GCS_RATES_HZ if gcs_rates is None else gcs_rates),
                           peer_rule=PEER_LATEST_SIGNED if signed else PEER_LATEST))
