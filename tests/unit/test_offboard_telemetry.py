@@ -7,8 +7,9 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.mavlink.attitude_target import IGNORE_ATTITUDE, IGNORE_BODY_RATES, IGNORE_PITCH_RATE, IGNORE_THRUST, setpoint_fields
-from bridge.mavlink.offboard_telemetry import (POSITIONS_KEPT, PositionsByStamp, telemetry_of, telemetry_problem)
+from bridge.mavlink.attitude_target import (IGNORE_ATTITUDE, IGNORE_BODY_RATES, IGNORE_PITCH_RATE, IGNORE_THRUST,
+                                            setpoint_fields)
+from bridge.mavlink.offboard_telemetry import POSITIONS_KEPT, PositionsByStamp, telemetry_of, telemetry_problem
 
 
 def pos(t_ms, x=1.0, y=2.0, z=-3.0, v=(0.1, 0.2, -0.3)):
