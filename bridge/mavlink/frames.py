@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2  # 253
 HEADER_LEN = mavlink.HEADER_LEN_V2  # 10
+SEQ_MASK = 0xFF  # the packet sequence number is one byte
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id low 16, id high 8
 _HEADER_AFTER_MAGIC = struct.Struct("<BBBBBBHB")
 
@@ -71,10 +72,16 @@ def next_frame(mav, msg_id: int, payload: bytes) -> bytes:
     """The unsigned packet pymavlink's encoder ``mav`` would send next for this payload, with
     the encoder's sequence number and counters moved on as its ``send`` moves them."""
     buf = frame(msg_id, payload, mav.seq, mav.srcSystem, mav.srcComponent)
-    mav.seq = (mav.seq + 1) & 0xFF
+    count_sent(mav, buf)
+    return buf
+
+
+def count_sent(mav, buf: bytes) -> None:
+    """Move pymavlink's encoder ``mav`` on past the packet ``buf`` (its sequence number and
+    counters), as its ``send`` does."""
+    mav.seq = (mav.seq + 1) & SEQ_MASK
     mav.total_packets_sent += 1
     mav.total_bytes_sent += len(buf)
-    return buf
 
 
 def local_position_ned_payload(time_boot_ms: int, x: float, y: float, z: float, vx: float, vy: float,

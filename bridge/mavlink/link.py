@@ -30,7 +30,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.mavlink.frames import next_frame, parse_whole_datagram
+from bridge.mavlink.frames import count_sent, next_frame, parse_whole_datagram
 from bridge.mavlink.signing import (SIGNING_EPOCH_UNIX_S, UNSIGNED, SignatureCheck,  # noqa: F401 - re-exported
                                     load_signing_key, signing_timestamp_now)
 
@@ -207,9 +207,7 @@ class Link:
         for msg in msgs:
             buf = bytes(msg.pack(mav))
             bufs.append(buf)
-            mav.seq = (mav.seq + 1) % 256
-            mav.total_packets_sent += 1
-            mav.total_bytes_sent += len(buf)
+            count_sent(mav, buf)
         self.send_packets(bufs)
 
     @property
