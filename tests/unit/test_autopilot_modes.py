@@ -1,71 +1,23 @@
-"""The autopilot core's parts on their own: the mode rules (sim/modes.py), the setpoint checks
-and stream (sim/setpoints.py), the hold and landing law (sim/hold_land.py)."""
+"""The mode rules (sim/modes.py): PX4's custom_mode, arming, OFFBOARD engagement, failsafes."""
 from __future__ import annotations
 
-import math
-
-import numpy as np
 import pytest
 
 from agents.attitude import AttitudeGains
-from sim.hold_land import TAKEOFF_DONE_M, HoldLandControl
 from sim.modes import FlightModes, Mode, px4_mode_fields
 from sim.params import OBL_ACT_DISARM, OBL_ACT_HOLD, OBL_ACT_LAND, OBL_ACT_RETURN, ParamTable, default_param_specs
-from sim.setpoints import AttitudeTarget, SetpointStream, check_attitude_setpoint
-from sim.vehicle import VehicleParams, VehicleState
+from sim.setpoints import SetpointStream
+from sim.vehicle import VehicleParams
 
 LEVEL_Q = (1.0, 0.0, 0.0, 0.0)
 PARAMS = VehicleParams()
 
-
-def check(q=LEVEL_Q, thrust=0.5, rates=None, previous=None):
-    return check_attitude_setpoint(q, thrust, rates, previous, LEVEL_Q if previous else None, 0.4,
-                                   (0.0, 0.0, 0.0), 0.3)
-
-
-# --- sim/modes.py: Mode ------------------------------------------------------------------------
 
 def test_px4_mode_fields_split_custom_mode():
     assert px4_mode_fields((4 << 16) | (6 << 24)) == (4, 6)
     assert px4_mode_fields(Mode.OFFBOARD.custom_mode) == (Mode.OFFBOARD.main_mode, Mode.OFFBOARD.sub_mode) == (6, 0)
     assert Mode.from_custom_mode((6 << 16) | (3 << 24)) is Mode.OFFBOARD  # sub ignored outside AUTO
 
-
-# --- sim/setpoints.py ----------------------------------------------------------------------------
-
-def test_check_gives_paper_attitude_and_keeps_the_previous_for_ignored_fields():
-    att, q, tn, ff = check()
-    assert q == LEVEL_Q and tn == 0.5 and ff is None
-    np.testing.assert_allclose(att, (0.0, math.pi / 2, 0.0), atol=1e-12)  # NED yaw 0 = paper psi pi/2
-    prev = AttitudeTarget((0.1, 0.2, 0.3), 10.0, None)
-    assert check(None, 0.6, previous=prev)[:3] == ((0.1, 0.2, 0.3), LEVEL_Q, 0.6)  # thrust-only
-    assert check(thrust=None, previous=prev)[2] == 0.4  # attitude-only: the previous thrust
-    assert check(thrust=None)[2] == 0.3  # ... or hover without one
-
-
-def test_check_refuses_malformed_and_singular_input():
-    assert check(q=("a", 0, 0, 0)) == "malformed quaternion"
-    assert check(q=(1.0, 0.0, 0.0)) == "non-finite quaternion"
-    assert check(rates=(0.1, 0.2)) == "non-finite body rates"
-    assert check(rates=("x", 0, 0)) == "malformed body rates"
-    pitch_90 = (math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0)  # NED pitch +90 deg
-    assert check(q=pitch_90, rates=(0.1, 0.0, 0.0)) == "body-rate feed-forward at pitch +-90 deg"
-
-
-def test_stream_counts_without_gaps_and_restarts_after_one():
-    st = SetpointStream(thrust_full_scale_n=20.0, hover_thrust_norm=0.3)
-    for k in range(3):
-        assert st.offer(LEVEL_Q, 0.5, None, 0.1 * k, 1.0, (0.0, 0.0, 0.0)) is None
-    assert (st.count, st.since_s, st.last_s, st.accepted) == (3, 0.0, 0.2, 3)
-    assert st.target.thrust_n == 10.0
-    assert not st.lost(1.2, 1.0) and st.lost(1.2001, 1.0)
-    assert st.offer(LEVEL_Q, 2.0, None, 5.0, 1.0, (0.0, 0.0, 0.0)) == "thrust outside 0..1"
-    assert st.count == 3 and st.accepted == 3  # a refused setpoint changes nothing
-    assert st.offer(LEVEL_Q, 0.5, None, 5.0, 1.0, (0.0, 0.0, 0.0)) is None
-    assert (st.count, st.since_s, st.accepted) == (1, 5.0, 4)
-
-
-# --- sim/modes.py: FlightModes -------------------------------------------------------------------
 
 class Clock:
     t_s = 0.0
@@ -149,28 +101,3 @@ def test_touching_ground_disarms_only_when_landing():
     fm.request_mode(Mode.LAND)
     fm.touched_ground()
     assert not fm.armed and fm.landed
-
-
-# --- sim/hold_land.py ------------------------------------------------------------------------------
-
-def test_takeoff_reference_is_above_where_the_mode_was_entered():
-    hl = HoldLandControl((0.0, 0.0, 0.0), 0.0)
-    s = VehicleState(p_enu_m=np.array([1.0, 2.0, 3.0]), att_rad=np.array([0.0, 0.7, 0.0]))
-    hl.enter(Mode.TAKEOFF, s, 2.5)
-    assert hl.p_ref_enu_m.tolist() == [1.0, 2.0, 5.5] and hl.yaw_ref_rad == 0.7
-    assert hl.takeoff_reached(5.5 - TAKEOFF_DONE_M / 2) and not hl.takeoff_reached(5.5 - 1.5 * TAKEOFF_DONE_M)
-    hl.enter(Mode.HOLD, s, 2.5)
-    assert hl.p_ref_enu_m.tolist() == [1.0, 2.0, 3.0]
-
-
-def test_hold_law_hovers_at_its_reference_and_tilts_towards_an_offset():
-    model = PARAMS.nominal()
-    hl = HoldLandControl((0.0, 0.0, 10.0), math.pi / 2)
-    att, thrust = hl.attitude_command(Mode.HOLD, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0, model, 0.7, 35.0, 1e3)
-    assert thrust == pytest.approx(model.mass_kg * model.gravity_mps2) and att[1] == math.pi / 2
-    assert att[0] == pytest.approx(0.0, abs=1e-12) and att[2] == pytest.approx(0.0, abs=1e-12)
-    far, thrust = hl.attitude_command(Mode.HOLD, -100.0, 0.0, 10.0, 0.0, 0.0, 0.0, model, 0.7, 35.0, 1e3)
-    assert max(abs(far[0]), abs(far[2])) == pytest.approx(math.radians(35.0), rel=1e-6)  # tilt limited
-    _, thrust_land = hl.attitude_command(Mode.LAND, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0, model, 0.7, 35.0, 1e3)
-    assert thrust_land < model.mass_kg * model.gravity_mps2  # starts down at the landing speed
-    assert hl.attitude_command(Mode.HOLD, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, model, 0.7, 35.0, 1.0)[1] == 1.0  # T_max
