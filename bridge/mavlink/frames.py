@@ -4,7 +4,8 @@ pymavlink's per-character parser and per-message objects on the way out. Pure: n
 Why: in lockstep every outer step of every vehicle is one SET_ATTITUDE_TARGET one way and one
 LOCAL_POSITION_NED + ATTITUDE_QUATERNION the other; pymavlink's encoder (a message object, a
 header object, a CRC object per packet) and its parser (``parse_char`` once per packet plus one
-more call, the header unpacked twice) were a measurable share of both processes' CPU.
+more call, the header unpacked twice) are a large share of both processes' CPU on that path
+(docs/results/autopilot.md).
 
 What it does, byte for byte as pymavlink 2.4 does it:
 - ``frame(msg_id, payload, seq, sys_id, comp_id)``: an unsigned MAVLink 2 packet (header,
@@ -27,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2  # 253
 HEADER_LEN = mavlink.HEADER_LEN_V2  # 10
+SEQ_MASK = 0xFF  # the packet sequence number is one byte
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id low 16, id high 8
 _HEADER_AFTER_MAGIC = struct.Struct("<BBBBBBHB")
 
@@ -70,10 +72,16 @@ def next_frame(mav, msg_id: int, payload: bytes) -> bytes:
     """The unsigned packet pymavlink's encoder ``mav`` would send next for this payload, with
     the encoder's sequence number and counters moved on as its ``send`` moves them."""
     buf = frame(msg_id, payload, mav.seq, mav.srcSystem, mav.srcComponent)
-    mav.seq = (mav.seq + 1) & 0xFF
+    count_sent(mav, buf)
+    return buf
+
+
+def count_sent(mav, buf: bytes) -> None:
+    """Move pymavlink's encoder ``mav`` on past the packet ``buf`` (its sequence number and
+    counters), as its ``send`` does."""
+    mav.seq = (mav.seq + 1) & SEQ_MASK
     mav.total_packets_sent += 1
     mav.total_bytes_sent += len(buf)
-    return buf
 
 
 def local_position_ned_payload(time_boot_ms: int, x: float, y: float, z: float, vx: float, vy: float,
@@ -183,3 +191,20 @@ def parse_datagram(data: bytes) -> list | None:
         out.append(dec.message(bytearray(data[i:end]), payload, seq, sys_id, comp_id, crc, msg_id))
         i = end
     return out if out else None
+
+
+def parse_whole_datagram(parser, data: bytes) -> tuple[list, bool] | None:
+    """Every message of one datagram, by parse_datagram, else by pymavlink's ``parser`` reset
+    first (so datagrams never mix), and whether bytes were left that never made a whole packet;
+    None if the parser raised (garbage must never escape)."""
+    fast = parse_datagram(data)
+    if fast is not None:
+        return fast, False
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
+    try:
+        return list(parser.parse_buffer(data) or []), parser.buf_len() > 0
+    except Exception:  # noqa: BLE001
+        return None

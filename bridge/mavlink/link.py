@@ -2,7 +2,7 @@
 MAVLink 2 signing, and the tlog every packet is written to.
 
 A link's peer (``remote``) is where it sends. Who may change it is the link's peer rule
-(DESIGN.md "Security": nothing re-targets a link on an unsigned or foreign packet):
+(docs/design/security.md: nothing re-targets a link on an unsigned or foreign packet):
 - ``PEER_FIXED`` (the offboard link without signing): the configured agent only; datagrams from
   any other address are dropped unread (``may_come_from``);
 - ``PEER_FIRST_SIGNED`` (the offboard link with signing): the configured agent until the first
@@ -30,11 +30,12 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.mavlink.frames import next_frame, parse_datagram
+from bridge.mavlink.frames import count_sent, next_frame, parse_whole_datagram
 from bridge.mavlink.signing import (SIGNING_EPOCH_UNIX_S, UNSIGNED, SignatureCheck,  # noqa: F401 - re-exported
                                     load_signing_key, signing_timestamp_now)
 
 COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+LOOPBACK = "127.0.0.1"  # where a vehicle's links listen, and its agent
 PEER_FIXED, PEER_FIRST_SIGNED, PEER_LATEST_SIGNED, PEER_LATEST = "fixed", "first signed", "latest signed", "latest"
 # MAV_CMD_USER_1 as the lockstep clock: advance one outer period with no setpoint (param1: the
 # time_boot_ms the autopilot is at), answered as a setpoint is (bridge/nodes/autopilot.py).
@@ -206,9 +207,7 @@ class Link:
         for msg in msgs:
             buf = bytes(msg.pack(mav))
             bufs.append(buf)
-            mav.seq = (mav.seq + 1) % 256
-            mav.total_packets_sent += 1
-            mav.total_bytes_sent += len(buf)
+            count_sent(mav, buf)
         self.send_packets(bufs)
 
     @property
@@ -226,17 +225,8 @@ class Link:
         """All messages of one datagram; the parser is reset so datagrams never mix.
         A datagram that is not MAVLink gives [None]; bytes left over that never made a whole
         packet add "TRUNCATED"."""
-        fast = parse_datagram(data)  # the hot messages, unsigned and well formed; else None
-        if fast is not None:
-            return fast
-        p = self.parser
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = mavlink.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
-        try:
-            msgs = list(p.parse_buffer(data) or [])
-            truncated = p.buf_len() > 0
-        except Exception:  # noqa: BLE001 - garbage must never escape
+        parsed = parse_whole_datagram(self.parser, data)
+        if parsed is None:
             return [None]
+        msgs, truncated = parsed
         return msgs + ["TRUNCATED"] if truncated else msgs
