@@ -1,4 +1,4 @@
-"""A swarm that degrades safely (DESIGN.md "Faults"), with real processes: scheduled kills,
+"""A swarm that degrades safely (docs/design/faults-network.md), with real processes: scheduled kills,
 hangs and restarts, a degraded network and a lossy MAVLink link, hostile input. Free ports on
 127.0.0.1; every PID is checked gone afterwards."""
 from __future__ import annotations

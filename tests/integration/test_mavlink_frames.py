@@ -3,101 +3,17 @@ pymavlink: the same bytes out, the same messages in, and everything it does not 
 (signed, corrupted, other messages, truncated) left to pymavlink's parser as before."""
 from __future__ import annotations
 
-import random
 import socket
-import struct
 
-import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.mavlink import frames as F
 from bridge.mavlink.link import PEER_FIXED, Link, Tlog
 from bridge.mavlink.offboard import OffboardLink
 from bridge.mavlink.signing import signing_timestamp_now
-from bridge.mavlink.telemetry import OFFBOARD_RATES_HZ, TelemetrySchedule
+from mavlink_samples import pymavlink_parse, same_message
 
 M = mavlink
-
-
-def _f32(rng: random.Random) -> float:
-    """A float32 value: often 0 (trailing-zero truncation), else of any magnitude and sign."""
-    r = rng.random()
-    if r < 0.3:
-        return 0.0
-    if r < 0.35:
-        return -0.0
-    return struct.unpack("<f", struct.pack("<f", rng.uniform(-1, 1) * 10 ** rng.randint(-6, 6)))[0]
-
-
-def _u(rng: random.Random, bits: int) -> int:
-    return 0 if rng.random() < 0.3 else rng.randrange(1 << bits)
-
-
-def _random_message(rng: random.Random):
-    """(msg_id, pymavlink message, our full payload) of one random hot message."""
-    kind = rng.randrange(4)
-    if kind == 0:
-        args = (_u(rng, 32), *(_f32(rng) for _ in range(6)))
-        return M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLink_local_position_ned_message(*args), \
-            F.local_position_ned_payload(*args)
-    if kind == 1:
-        args = (_u(rng, 32), *(_f32(rng) for _ in range(7)))
-        offset = [_f32(rng) for _ in range(4)] if rng.random() < 0.3 else [0.0] * 4
-        return M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLink_attitude_quaternion_message(*args, offset), \
-            F.attitude_quaternion_payload(*args, offset)
-    if kind == 2:
-        args = (_u(rng, 32), _u(rng, 8), _u(rng, 8), _u(rng, 8), [_f32(rng) for _ in range(4)],
-                *(_f32(rng) for _ in range(4)))
-        return M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, M.MAVLink_set_attitude_target_message(*args), \
-            F.set_attitude_target_payload(*args)
-    args = (_u(rng, 8), _u(rng, 8), _u(rng, 16), _u(rng, 8), *(_f32(rng) for _ in range(7)))
-    return M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLink_command_long_message(*args), F.command_long_payload(*args)
-
-
-def _pymavlink_parse(data: bytes) -> list:
-    p = M.MAVLink(None)
-    p.robust_parsing = True
-    return list(p.parse_buffer(data) or [])
-
-
-def _same_message(ours, theirs) -> None:
-    assert type(ours) is type(theirs)
-    assert ours == theirs  # type, crc, seq, ids, every field
-    assert ours.__dict__.keys() == theirs.__dict__.keys()
-    for key, value in theirs.__dict__.items():
-        if key == "_header":
-            assert ours._header.__dict__ == value.__dict__
-        else:
-            assert ours.__dict__[key] == value and type(ours.__dict__[key]) is type(value), key
-    assert ours.get_type() == theirs.get_type() and ours.get_msgId() == theirs.get_msgId()
-    assert (ours.get_srcSystem(), ours.get_srcComponent(), ours.get_seq()) == \
-        (theirs.get_srcSystem(), theirs.get_srcComponent(), theirs.get_seq())
-
-
-def test_fast_frames_are_pymavlinks_bytes_and_parse_to_pymavlinks_messages():
-    rng = random.Random(7)
-    for _ in range(2000):
-        msg_id, msg, payload = _random_message(rng)
-        seq, sys_id, comp_id = rng.randrange(256), rng.randrange(1, 256), rng.randrange(256)
-        enc = M.MAVLink(None, srcSystem=sys_id, srcComponent=comp_id)
-        enc.seq = seq
-        expected = bytes(msg.pack(enc))
-        ours = F.frame(msg_id, payload, seq, sys_id, comp_id)
-        assert ours == expected, msg
-        (parsed,) = F.parse_datagram(ours)
-        (theirs,) = _pymavlink_parse(expected)
-        _same_message(parsed, theirs)
-
-
-def test_a_heartbeat_and_a_command_ack_parse_as_pymavlink_parses_them():
-    enc = M.MAVLink(None, srcSystem=3, srcComponent=1)
-    for msg in (enc.heartbeat_encode(2, 12, 0x9d, 6 << 16, 4, 3), enc.heartbeat_encode(0, 0, 0, 0, 0, 0),
-                enc.command_ack_encode(31010, 0, 0, 0, 3, 191)):
-        data = bytes(msg.pack(enc))
-        enc.seq += 1
-        (ours,) = F.parse_datagram(data)
-        (theirs,) = _pymavlink_parse(data)
-        _same_message(ours, theirs)
 
 
 def test_a_datagram_of_two_packets_parses_to_both_on_both_ends():
@@ -108,8 +24,8 @@ def test_a_datagram_of_two_packets_parses_to_both_on_both_ends():
     data = pos + att
     ours = F.parse_datagram(data)
     assert [m.get_type() for m in ours] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"]
-    for a, b in zip(ours, _pymavlink_parse(data)):
-        _same_message(a, b)
+    for a, b in zip(ours, pymavlink_parse(data)):
+        same_message(a, b)
     link = _link()
     try:
         assert [m.get_type() for m in link.parse(data)] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"]
@@ -158,7 +74,7 @@ def test_signed_corrupted_foreign_and_truncated_datagrams_go_to_pymavlink_as_bef
     try:
         for name, data in cases.items():
             assert F.parse_datagram(data) is None, name
-            got, expected = link.parse(data), _pymavlink_parse(data)
+            got, expected = link.parse(data), pymavlink_parse(data)
             if name == "truncated":
                 assert got == ["TRUNCATED"], got
                 continue
@@ -212,7 +128,7 @@ def test_a_signed_link_sends_the_reply_in_one_datagram_through_pymavlink():
         link.send_many([link.mav.local_position_ned_encode(4, 1, 2, 3, 0, 0, 0),
                         link.mav.attitude_quaternion_encode(4, 1, 0, 0, 0, 0, 0, 0, [0.0] * 4)])
         data, _ = rx.recvfrom(65535)
-        msgs = _pymavlink_parse(data)
+        msgs = pymavlink_parse(data)
         assert [m.get_type() for m in msgs] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"]
         assert [m.get_seq() for m in msgs] == [0, 1]
         assert F.parse_datagram(data) is None  # signed: never the fast path
@@ -244,16 +160,3 @@ def test_the_agents_fast_setpoint_and_tick_are_pymavlinks_bytes():
     finally:
         agent.close()
         rx.close()
-
-
-@pytest.mark.parametrize("commanded", [False, True])
-def test_the_lockstep_offboard_link_streams_only_what_was_asked_for(commanded):
-    sched = TelemetrySchedule(OFFBOARD_RATES_HZ)
-    if commanded:
-        assert sched.set_interval(M.MAVLINK_MSG_ID_ATTITUDE, 10000)
-    due, nxt = sched.take_due(100.0, commanded_only=True)
-    assert due == ([M.MAVLINK_MSG_ID_ATTITUDE] if commanded else [])
-    assert (nxt == pytest.approx(100.01)) if commanded else nxt == float("inf")
-    assert sched.set_interval(M.MAVLINK_MSG_ID_ATTITUDE, -1)  # stopped again
-    assert sched.take_due(101.0, commanded_only=True)[0] == []
-    assert len(sched.take_due(102.0)[0]) == len(OFFBOARD_RATES_HZ) - 1  # the default streams (real time)

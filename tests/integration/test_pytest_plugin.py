@@ -11,7 +11,6 @@ import os
 import subprocess
 import sys
 import time
-from importlib.metadata import entry_points
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -56,11 +55,6 @@ def _alive(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] != "Z"
     except OSError:
         return False
-
-
-def test_the_plugin_is_registered_as_a_pytest11_entry_point():
-    found = [e for e in entry_points(group="pytest11") if e.name == "formation"]
-    assert [e.value for e in found] == ["bridge.pytest_plugin"]
 
 
 def test_a_users_tests_in_a_fresh_folder_pass_and_a_failing_one_reports_the_run(tmp_path):

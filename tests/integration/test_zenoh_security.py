@@ -1,10 +1,9 @@
-"""The secured estimate bus (DESIGN.md "Security"): certificates, credentials, the ACL made from
-the scenario, and a real `formation router` (TLS, user/password, ACL) on 127.0.0.1 attacked by
-real Zenoh clients. Each attack test prints one row of the README's attack table
+"""The secured estimate bus (docs/design/security.md): a real `formation router` (TLS,
+user/password, ACL) on 127.0.0.1 attacked by real Zenoh clients (the ACL, credentials and
+certificates alone are tests/unit/test_bus_security.py). Each attack test prints one row of the README's attack table
 (``ATTACK <name> | attempts | accepted | what the victim logged``; run with ``-s``)."""
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -19,87 +18,10 @@ from estimate_samples import make_msg
 from bridge.bus.certs import make_certs
 from bridge.bus.wire import alive_key, encode_estimate, estimate_key, leader_key
 from bridge.swarm.ports import free_tcp_ports
-from bridge.scenario.reader import load_scenario
 from bridge.bus.zenoh_bus import BusConfig, EstimateBus
-from bridge.bus.security import acl_config, agent_reads, parse_credentials, read_password, router_config
 
 ATTEMPTS = 20
 PASSWORDS = {k: f"secret-{k}-{os.urandom(4).hex()}" for k in range(4)}
-
-
-# ------------------------------------------------------------------------------ pure parts
-
-def test_the_acl_lets_each_agent_put_only_on_its_own_keys_and_read_only_its_neighbours():
-    paper = load_scenario("paper")
-    acl = acl_config(paper)
-    assert acl["enabled"] and acl["default_permission"] == "deny"
-    rules = {r["id"]: r for r in acl["rules"]}
-    assert agent_reads(paper) == {0: [1], 1: [0, 2, 3], 2: [1, 3], 3: [1, 2]}
-    for k, reads in agent_reads(paper).items():
-        policy = next(p for p in acl["policies"] if p["subjects"] == [f"agent{k}"])
-        mine = [rules[r] for r in policy["rules"]]
-        puts_in = {e for r in mine if "put" in r["messages"] and "ingress" in r["flows"] for e in r["key_exprs"]}
-        assert puts_in == {leader_key("paper") if k == 0 else estimate_key("paper", k)}
-        tokens_in = {e for r in mine if "liveliness_token" in r["messages"] and "ingress" in r["flows"]
-                     for e in r["key_exprs"]}
-        assert tokens_in == {alive_key("paper", k)}
-        read = {e for r in mine if "put" in r["messages"] and "egress" in r["flows"] for e in r["key_exprs"]}
-        assert read == {leader_key("paper") if j == 0 else estimate_key("paper", j) for j in reads}
-    assert {s["id"]: s["usernames"] for s in acl["subjects"]} == {f"agent{k}": [f"agent{k}"] for k in range(4)}
-
-
-def test_credentials_files_are_parsed_strictly_and_passwords_stay_out_of_reprs(tmp_path):
-    assert parse_credentials("# swarm\nagent1:pw:with:colons\n\nagent2:x\n") == {"agent1": "pw:with:colons",
-                                                                                 "agent2": "x"}
-    for bad, words in [("agent1\n", "line 1"), ("agent1:a\nagent1:b\n", "appears twice"), (":pw\n", "line 1")]:
-        with pytest.raises(ValueError, match=words):
-            parse_credentials(bad)
-    f = tmp_path / "auth.txt"
-    f.write_text("agent1:pw1\n")
-    assert read_password(f, "agent1") == "pw1"
-    with pytest.raises(ValueError, match="no line for user 'agent2'"):
-        read_password(f, "agent2")
-    cfg = BusConfig("s", mode="client", connect=["tls/10.0.0.1:7447"], tls_root_ca="/ca.pem",
-                    username="agent1", password="pw1")
-    assert "pw1" not in repr(cfg)
-    z = cfg.to_zenoh_config()
-    assert json.loads(z.get_json("transport/auth/usrpwd/user")) == "agent1"
-    assert json.loads(z.get_json("transport/link/tls/root_ca_certificate")) == "/ca.pem"
-    with pytest.raises(ValueError, match="both or neither"):
-        BusConfig("s", mode="client", connect=["tls/h:1"], username="agent1")
-    with pytest.raises(ValueError, match="tls/"):
-        BusConfig("s", mode="client", connect=["tcp/h:1"], tls_root_ca="/ca.pem")
-
-
-def test_certs_make_a_ca_and_host_certificates_it_signed(tmp_path):
-    from cryptography import x509
-
-    written = make_certs(tmp_path, ["10.211.0.1", "router.lab"])
-    ca = x509.load_pem_x509_certificate(written["ca"].read_bytes())
-    for name, kind in (("10.211.0.1", x509.IPAddress), ("router.lab", x509.DNSName)):
-        cert = x509.load_pem_x509_certificate(written[name].read_bytes())
-        cert.verify_directly_issued_by(ca)
-        sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-        assert [str(v) for v in sans.get_values_for_type(kind)] == [name]
-        assert (tmp_path / f"{name}.key").stat().st_mode & 0o777 == 0o600
-    assert (tmp_path / "ca.key").stat().st_mode & 0o777 == 0o600
-    more = make_certs(tmp_path, ["host2"])  # the CA is reused
-    x509.load_pem_x509_certificate(more["host2"].read_bytes()).verify_directly_issued_by(ca)
-    with pytest.raises(ValueError, match="neither an IP address nor a DNS name"):
-        make_certs(tmp_path, ["../etc"])
-
-
-def test_a_router_config_names_what_is_missing(tmp_path):
-    with pytest.raises(ValueError, match="must be tls/"):
-        router_config(["tcp/127.0.0.1:7447"], tls_dir=tmp_path)
-    with pytest.raises(ValueError, match="formation certs .* --host 127.0.0.1"):
-        router_config(["tls/127.0.0.1:7447"], tls_dir=tmp_path)
-    with pytest.raises(ValueError, match="--tls-host"):
-        router_config(["tls/0.0.0.0:7447"], tls_dir=tmp_path)
-    bad = tmp_path / "auth.txt"
-    bad.write_text("nocolon\n")
-    with pytest.raises(ValueError, match="line 1"):
-        router_config(["tcp/127.0.0.1:7447"], auth_file=bad)
 
 
 # ------------------------------------------------------------------------------ a real router
@@ -225,19 +147,3 @@ def test_the_router_stamps_show_how_far_this_hosts_clock_is_off(router):
     finally:
         for bus in (ahead, synced, sender):
             bus.close()
-
-
-def test_an_agent_refuses_to_engage_when_its_clock_is_off_beyond_the_bound():
-    from bridge.nodes.agent import Agent, AgentError, AgentOptions
-
-    class Feed:
-        clock_offset_s = 0.025
-
-    paper = load_scenario("paper")
-    agent = Agent(paper, 0, Feed(), None, AgentOptions(lockstep=False, duration_s=1.0, max_clock_skew_s=0.01))
-    with pytest.raises(AgentError, match=r"\+25.0 ms off the Zenoh router's \(bound 10 ms\).*lockstep"):
-        agent._check_clock_skew()
-    Feed.clock_offset_s = -0.004
-    agent._check_clock_skew()  # inside the bound
-    Feed.clock_offset_s = 5.0
-    Agent(paper, 0, Feed(), None, AgentOptions(lockstep=False, duration_s=1.0, max_clock_skew_s=0.0))._check_clock_skew()

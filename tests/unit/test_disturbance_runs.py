@@ -4,9 +4,6 @@ the autopilot core flying the same plant from the same seeds, the robustness key
 and one lockstep swarm with wind, mismatch, lag and noise together reproducing the reference."""
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -18,19 +15,12 @@ from bridge.runs.report import summarize
 from bridge.scenario.reader import ScenarioError, load_scenario
 from sim.autopilot import Mode
 from sim.reference import ReferenceSimulator
-from sim.wind import WindField
+from disturbance_samples import ALL_ON
 from test_scenario import _refused, paper_doc, write
-
-ALL_ON = dict(wind_mps=6.0, turbulence="moderate", mass_ratio=1.2, thrust_lag_ms=20.0, pos_noise_m=0.01, seed=3)
-
 
 @pytest.fixture(scope="module")
 def paper():
     return load_scenario("paper")
-
-
-def paper_with(**overrides):
-    return load_scenario("paper").with_overrides(**overrides)
 
 
 # --- the scenario: model and truth ---------------------------------------------------------
@@ -177,48 +167,6 @@ def test_report_gives_steady_errors_and_a_band_chosen_for_the_noise(paper):
     assert n["disturbance"]["vehicles"]["1"]["sensor"]["pos_m"] == 0.05
     for key in ("formation_settling_s", "observer_settling_s", "final_position_error_m", "saturated_s", "bounds"):
         assert key in n or key == "bounds"
-
-
-def test_simulate_json_has_the_robustness_keys():
-    proc = subprocess.run([sys.executable, "-m", "bridge.cli", "simulate", "paper", "--profile", "realistic",
-                           "--duration", "2", "--json", "--no-bounds", "--wind", "3", "--turbulence", "light",
-                           "--pos-noise-m", "0.01", "--thrust-lag-ms", "20", "--mass-ratio", "1.2", "--seed", "5"],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    d = json.loads(proc.stdout)
-    assert set(d["steady_rms_m"]) == set(d["steady_max_m"]) == {"1", "2", "3"}
-    assert d["disturbance"]["seed"] == 5 and d["disturbance"]["turbulence"] == "light"
-    assert d["disturbance"]["vehicles"]["2"]["mass_ratio"] == pytest.approx(1.2)
-    assert d["settling_band_m"] == pytest.approx(0.03)
-
-
-# --- one lockstep swarm with everything on ----------------------------------------------------
-
-def test_lockstep_swarm_with_wind_mismatch_lag_and_noise_reproduces_the_reference(tmp_path):
-    """3 s (750 outer steps, through the observer's settling and the first saturated second) with
-    wind and turbulence, a 20% heavier plant, a 20 ms rotor lag and 1 cm position noise."""
-    out = tmp_path / "run"
-    flags = ["--wind", "6", "--turbulence", "moderate", "--mass-ratio", "1.2", "--thrust-lag-ms", "20",
-             "--pos-noise-m", "0.01", "--seed", "3"]
-    proc = subprocess.run([sys.executable, "-m", "bridge.cli", "run", "paper", "--lockstep", "--duration", "3",
-                           "--port-base", "0", "--no-gcs", "--json", "--out", str(out), *flags],
-                          capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    summary = json.loads(proc.stdout)
-    assert summary["max_deviation_from_reference_m"] < 1e-3
-    assert summary["max_measured_deviation_from_reference_m"] < 1e-3
-    assert summary["disturbance"]["vehicles"]["1"]["thrust_lag_s"] == pytest.approx(0.02)
-    # The autopilots logged the truth beside what they reported; the agents read the report.
-    truth = np.genfromtxt(out / "vehicle1_truth.csv", delimiter=",", names=True)
-    agent = np.genfromtxt(out / "agent1.csv", delimiter=",", names=True)
-    assert len(truth) == 751 and np.array_equal(truth["stamp_ms"], agent["stamp_ms"])
-    noise = agent["p_x"] - truth["p_x"]
-    assert noise.std() == pytest.approx(0.01, rel=0.15)
-    assert np.allclose(agent["p_x"], truth["p_meas_x"], atol=1e-6)  # float32 on the wire
-    # ... in the very gusts the reference simulator draws for vehicle 1 from seed 3.
-    field = WindField(paper_with(**ALL_ON).disturbance.wind, 3, 1, 0.004)
-    assert [field.velocity_enu(k) for k in range(751)] == list(zip(truth["wind_x"], truth["wind_y"], truth["wind_z"]))
-    assert truth["wind_x"].std() > 0.1
 
 
 # --- the robustness conditions, as a campaign will run them ------------------------------------

@@ -4,10 +4,7 @@ law alone and caps the rest, and the observer's exchange is chosen for the graph
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import subprocess
-import sys
 import tomllib
 from importlib import resources
 
@@ -130,22 +127,6 @@ def test_the_writer_keeps_the_plant_the_sensors_and_the_wind():
                                                      "thrust_lag_ms": 20.0, "pos_noise_m": 0.01, "seed": 5})
     assert s.followers[0].params != s.followers[0].nominal_params and s.followers[0].sensor.pos_m == 0.01
     same_model(s, parse_scenario(tomllib.loads(scenario_toml(s))))
-
-
-def test_formation_scenario_new_writes_a_file_and_prints_the_graph_figures(tmp_path):
-    out = tmp_path / "grid12.toml"
-    proc = subprocess.run([sys.executable, "-m", "bridge.cli", "scenario", "new", "--followers", "12", "--shape",
-                           "grid", "--topology", "knn:3", "--leader-links", "2", "--seed", "5", "-o", str(out),
-                           "--json"], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    fig = json.loads(proc.stdout)
-    s = load_scenario(out)
-    assert fig["followers"] == 12 and len(fig["leader_hearers"]) == 2
-    d = s.graph.degrees()
-    assert (fig["degree_min"], fig["degree_max"]) == (int(d.min()), int(d.max())) and d.min() >= 3
-    assert fig["jacobi_radius"] == pytest.approx(s.graph.jacobi_radius())
-    assert 0 < fig["algebraic_connectivity"] and 0 < fig["leader_connectivity"] < fig["degree_max"]
-    assert fig["exchange"] == s.exchange.kind
 
 
 def test_offsets_from_a_csv_file(tmp_path, capsys):

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from agents.graph import Graph, GraphError, connected_topology
 
-PAPER_EDGES = [[0, 1], [1, 2], [2, 1], [1, 3], [3, 1], [2, 3], [3, 2]]  # DESIGN.md item 3
+PAPER_EDGES = [[0, 1], [1, 2], [2, 1], [1, 3], [3, 1], [2, 3], [3, 2]]  # Fig. 2 is not in the paper's text (docs/design/departures.md)
 
 
 @pytest.fixture

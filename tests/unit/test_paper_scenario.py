@@ -1,10 +1,7 @@
 """Section IV end to end in the reference simulator: the claims of issue 2, measured."""
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -86,29 +83,6 @@ def test_settling_times_change_by_under_2_percent_when_the_steps_are_halved():
             assert abs(a - b) <= 0.02 * a, (label, a, b)
         for a, b in zip(base["observer_settling_s"][label], inner["observer_settling_s"][label]):
             assert abs(a - b) <= 0.02 * a, (label, a, b)
-
-
-def test_cli_prints_json_with_the_documented_keys():
-    out = subprocess.run([sys.executable, "-m", "bridge.cli", "simulate", "paper", "--duration", "1", "--json",
-                          "--no-bounds"], capture_output=True, text=True, timeout=120, check=True)
-    data = json.loads(out.stdout)
-    for key in ("observer_settling_s", "formation_settling_s", "final_position_error_m", "max_thrust_n",
-                "max_tilt_rad", "sim_s", "wall_s"):
-        assert key in data
-    assert set(data["observer_settling_s"]) == {"1", "2", "3"}
-    assert len(data["formation_settling_s"]["1"]) == 6
-    assert data["sim_s"] == pytest.approx(1.0)
-
-
-def test_cli_refuses_a_broken_scenario_naming_the_field(tmp_path):
-    from importlib import resources
-    text = resources.files("bridge.scenario").joinpath("builtin", "paper.toml").read_text()
-    bad = tmp_path / "bad.toml"
-    bad.write_text(text.replace("mass_kg = 1.0", "mass_kg = -1.0", 1))
-    out = subprocess.run([sys.executable, "-m", "bridge.cli", "simulate", str(bad)], capture_output=True, text=True,
-                         timeout=60)
-    assert out.returncode == 2
-    assert "vehicle" in out.stderr and "mass_kg" in out.stderr
 
 
 def test_plots_are_written(tmp_path):

@@ -1,4 +1,4 @@
-"""The follower's law on a switching topology (DESIGN.md "Faults"): a neighbour missing from
+"""The follower's law on a switching topology (docs/design/faults-network.md): a neighbour missing from
 the inbox is out of the sums (a_ij = 0), with none left the vehicle holds, and a step that
 comes late integrates the observer over the real interval."""
 from __future__ import annotations
