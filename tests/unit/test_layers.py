@@ -1,11 +1,14 @@
-"""The three floors (DESIGN.md "Layers and processes"), read from the sources' imports with
-``ast`` (nothing is executed): agents/ (the laws) < sim/ (the plant, the autopilot core, the
-reference simulator) < bridge/ (all I/O). A module imports only its own floor and the floors
+"""The layers (docs/design/layers.md), read from the sources' imports with ``ast`` (nothing is
+executed). The three floors: agents/ (the laws) < sim/ (the plant, the autopilot core, the
+reference simulator) < bridge/ (all I/O); a module imports only its own floor and the floors
 below; there is no cycle between or inside the packages; no package is imported for a side
-effect; and the pure floors import no I/O library."""
+effect; and the pure floors import no I/O library. Inside bridge/ the subpackages are layered
+too (mavlink, bus, runs, scenario < nodes < swarm < cli < api, pytest_plugin): none imports a
+higher one, mavlink/ imports no zenoh and bus/ no pymavlink."""
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -23,15 +26,18 @@ def module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+@functools.cache
 def modules() -> dict[str, Path]:
     """Every module of the three packages, subpackages included."""
     return {module_name(f): f for pkg in FLOORS for f in sorted((ROOT / pkg).rglob("*.py"))}
 
 
-def imports(path: Path) -> list[tuple[str, int]]:
-    """Every module name an import statement of the file names (anywhere in it), with its line."""
+def imports(path: Path, top_level_only: bool = False) -> list[tuple[str, int]]:
+    """Every module name an import statement of the file names (anywhere in it, or with
+    ``top_level_only`` only outside functions: what importing the module itself loads), with its line."""
     out = []
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    tree = ast.parse(path.read_text(), str(path))
+    for node in (top_level_statements(tree) if top_level_only else ast.walk(tree)):
         if isinstance(node, ast.Import):
             out += [(a.name, node.lineno) for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -39,6 +45,16 @@ def imports(path: Path) -> list[tuple[str, int]]:
             out += [(f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules() else node.module, node.lineno)
                     for a in node.names]
     return out
+
+
+def top_level_statements(tree: ast.Module):
+    """The statements of a module that run when it is imported: all but function bodies."""
+    todo = list(tree.body)
+    while todo:
+        node = todo.pop()
+        yield node
+        if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            todo += [c for c in ast.iter_child_nodes(node) if isinstance(c, ast.stmt)]
 
 
 def project_edges() -> dict[str, set[str]]:
@@ -118,3 +134,83 @@ def test_the_checks_see_an_upward_import_and_a_cycle(tmp_path):
     assert ("sim.vehicle", 5) in imports(fake)  # "from sim import vehicle" names the module
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+# ------------------------------------------------------------------------- inside bridge/
+
+# The layer of each part of bridge/ (lowest first): a part imports only its own layer and lower ones.
+BRIDGE_LAYERS = {"mavlink": 1, "bus": 1, "runs": 1, "scenario": 1, "nodes": 2, "swarm": 3, "cli": 4,
+                 "api": 5, "pytest_plugin": 5}
+# Third-party libraries a part of bridge/ must not import: the MAVLink side knows no Zenoh, the
+# estimate bus no MAVLink.
+BRIDGE_FORBIDDEN = {"mavlink": {"zenoh"}, "bus": {"pymavlink"}}
+# Upward imports allowed inside functions only. The fork server runs `bridge.cli.main` in each
+# forked child, as a new interpreter would run `python -m bridge.cli` (so that the child is the
+# same program either way), and preloads the agent's and autopilot's commands before forking;
+# importing them at the top would make the launcher's module load the whole command line.
+LAZY_UPWARD = {"bridge.swarm.fork_server": {"bridge.cli", "bridge.cli.agent", "bridge.cli.autopilot"}}
+# Imports that break a rule today and are being moved by the other parts of the layout issue.
+MOVING = {"bridge.bus.zenoh_bus", "bridge.nodes.autopilot", "bridge.runs.conditions", "bridge.scenario.reader",
+          "bridge.swarm.launcher"}
+
+
+def bridge_part(name: str) -> str | None:
+    """``bridge.nodes.agent`` -> ``nodes``; ``bridge.api`` -> ``api``; ``bridge`` itself -> None."""
+    parts = name.split(".")
+    return parts[1] if parts[0] == "bridge" and len(parts) > 1 else None
+
+
+def bridge_violations(name: str, path: Path) -> list[str]:
+    """The imports of bridge module ``name`` (file ``path``) that break a rule inside bridge/."""
+    part = bridge_part(name)
+    if part is None:
+        return []
+    lazy_ok = LAZY_UPWARD.get(name, set())
+    top_level = {(m, line) for m, line in imports(path, top_level_only=True)}
+    bad = []
+    for mod, line in imports(path):
+        other = bridge_part(mod)
+        if mod.split(".")[0] in BRIDGE_FORBIDDEN.get(part, ()):
+            bad.append(f"{path.name}:{line} imports {mod} ({part}/ must not)")
+        elif other in BRIDGE_LAYERS and BRIDGE_LAYERS[other] > BRIDGE_LAYERS[part]:
+            if mod in lazy_ok and (mod, line) not in top_level:
+                continue
+            bad.append(f"{path.name}:{line} imports {mod} ({other}/ is above {part}/)")
+    return bad
+
+
+def _bridge_param(name: str):
+    if name in MOVING:
+        return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason="being moved by the layout issue"))
+    return name
+
+
+def test_every_part_of_bridge_has_a_layer():
+    parts = {bridge_part(m) for m in modules()} - {None}
+    assert parts == set(BRIDGE_LAYERS), parts ^ set(BRIDGE_LAYERS)
+
+
+@pytest.mark.parametrize("name", [_bridge_param(m) for m in sorted(modules()) if bridge_part(m)])
+def test_no_import_inside_bridge_runs_upward(name):
+    assert bridge_violations(name, modules()[name]) == []
+
+
+def test_the_bridge_checks_see_each_rule_broken(tmp_path):
+    fake = tmp_path / "fake.py"
+    fake.write_text("import zenoh\nfrom pymavlink import mavutil\nfrom bridge.swarm.ports import HOST\n"
+                    "from bridge.cli import main\n\ndef f():\n    import bridge.cli.agent\n")
+    assert bridge_violations("bridge.mavlink.fake", fake) == [
+        "fake.py:1 imports zenoh (mavlink/ must not)",
+        "fake.py:3 imports bridge.swarm.ports (swarm/ is above mavlink/)",
+        "fake.py:4 imports bridge.cli (cli/ is above mavlink/)",
+        "fake.py:7 imports bridge.cli.agent (cli/ is above mavlink/)"]
+    assert bridge_violations("bridge.bus.fake", fake)[0] == "fake.py:2 imports pymavlink (bus/ must not)"
+    assert bridge_violations("bridge.nodes.fake", fake) == [
+        "fake.py:3 imports bridge.swarm.ports (swarm/ is above nodes/)",
+        "fake.py:4 imports bridge.cli (cli/ is above nodes/)",
+        "fake.py:7 imports bridge.cli.agent (cli/ is above nodes/)"]
+    # the fork server may import the command line inside a function, not at the top
+    assert bridge_violations("bridge.swarm.fork_server", fake) == [
+        "fake.py:4 imports bridge.cli (cli/ is above swarm/)"]
+    assert bridge_violations("bridge.cli.fake", fake) == []
+    assert bridge_violations("bridge.api", fake) == []
