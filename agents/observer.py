@@ -105,7 +105,7 @@ def rate_from_sums_xyz(dx, dy, dz, rx, ry, rz, total, eta, alpha, dt_s):
 # (10) makes each rate depend on the neighbours' rates of the same instant. "jacobi" (the
 # default) uses the neighbours' rates of the last step: one Jacobi sweep per step of H r = s,
 # which needs about 250 Hz on the paper's graph to settle in 0.6 s. "pipelined" (research and
-# tables: benchmarks/observer_exchange) lets each agent publish its planned rates for the next
+# tables: research/observer_exchange) lets each agent publish its planned rates for the next
 # M steps as well: the sources of those steps are known ahead (the closed-form decay of (14)
 # from the current Delta_i, the leader's v0 + m dt a0), so every planned entry gets one more
 # sweep per step before it is used, with Chebyshev weights along the pipeline, the
@@ -174,7 +174,7 @@ def one_sweep_loop_radius(graph) -> float:
     Above 1 the loop is unstable near zero and survives only where the decay saturates: a limit
     cycle (1.37 on the paper's graph: rate errors of 4.6e-3 m/s at 250 Hz) or, where it is
     unstable at larger errors as well, divergence (a ring of 16 with 3 leader links: 2.29).
-    benchmarks/observer_exchange/README.md has the analysis (linloop.py, M = 0, h = 1)."""
+    research/observer_exchange/README.md has the analysis (linloop.py, M = 0, h = 1)."""
     h = graph.h
     d_inv = 1.0 / np.diag(h)
     a = graph.adjacency[1:, 1:]

@@ -21,11 +21,9 @@ import sys
 import tempfile
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot_procs import command, connect, start_autopilot, wait_msg  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from bridge.lab.autopilot_process import command, connect, start_autopilot, wait_msg
 
 
 def cpu_seconds(pid: int) -> float:

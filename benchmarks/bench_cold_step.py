@@ -14,8 +14,8 @@ steal out of a thread's CPU time), the share of the machine's time its host took
 and a small arithmetic loop's beside it (little code, little data: how much of the rise is the clock of
 the core rather than the state the piece left in caches and predictors).
 
-Why it matters (README, "Measured"): the real-time swarm's CPU per step is 1.5-2x lockstep's
-for the same work, and `bench_io_floor.py --paced` shows the same rise with no work at all. A
+Why it matters (docs/results/step-cost.md): a real-time swarm's processes sleep between their
+steps, and `bench_io_floor.py --paced` shows a step's cost rising with no work in it at all. A
 rise here, in one process, is the machine's, not the swarm's.
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ from bridge.mavlink import frames as mf
 from bridge.nodes.agent import build_core
 from bridge.bus.wire import decode_estimate, encode_estimate
 from bridge.runs.host_load import cpu_ticks, shares_pct
-from common import first_message  # this script's directory is on sys.path
+from bridge.lab.samples import first_message
 from bridge.scenario.reader import load_scenario
 
 

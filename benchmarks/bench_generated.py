@@ -1,4 +1,4 @@
-"""Settling of generated swarms in the reference simulator (issue 10's targets for it), and what
+"""Settling of generated swarms in the reference simulator (against the targets of docs/results/generated-swarms.md), and what
 the gain rule, the exchange and the leader links change. Deterministic: the figures do not
 depend on the machine.
 
@@ -6,9 +6,9 @@ depend on the machine.
 
 Each row: the scenario (a built-in from `formation scenario new`, or one made here the same
 way), what was varied, the observer's exchange, the gain rule's degree_cap, the worst
-follower's observer and formation settling times (DESIGN.md item 7: last time a position error
+follower's observer and formation settling times (docs/design/departures.md item 7: last time a position error
 component is outside 1 cm; inf: still outside at the end), the largest final |e_i|, and the
-target where issue 10 sets one. Realistic profile, the paper's gains, 20 s.
+target where there is one. Realistic profile, the paper's gains, 20 s.
 --quick: the three targets only.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""A swarm across hosts (issue 11): what the router costs, and what unsynchronised clocks do.
+"""A swarm across hosts: what the router costs, and what unsynchronised clocks do.
 
     python benchmarks/bench_multihost.py [--repeats 2] [--lockstep-duration 4] [--realtime-duration 12]
                                           [--offsets-ms 0,2,10,50,200] [--skip-router-cost] [--skip-clock]
@@ -7,7 +7,7 @@
    (127.0.0.1), with the agents in a peer mesh, through a plain TCP router, and through a router
    with TLS, user/password and the scenario's ACL plus MAVLink signing. Prints the stepping speed
    (sim s per wall s, from the agents' step clocks) and the wall time per outer step, medians.
-2. Clock offset between hosts (needs root: network namespaces, tests/netns_lab.py): the router in
+2. Clock offset between hosts (needs root: network namespaces, bridge/lab/netns.py): the router in
    one namespace, the leader and follower 1 in a second, followers 2 and 3 in a third, through the
    secured router. The third host's agents run with `--clock-offset` (their wall clock shifted, as
    an unsynchronised host's is), both hosts started with one shared `--epoch`. For each offset,
@@ -32,11 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "tests"))
-from netns_lab import NetnsLab  # noqa: E402
+from bridge.lab.netns import NetnsLab
+from bridge.runs.run_dir import step_timings
 
-from bridge.runs.run_dir import step_timings  # noqa: E402
+REPO = Path(__file__).resolve().parent.parent
 
 PY = [sys.executable, "-m", "bridge.cli"]
 

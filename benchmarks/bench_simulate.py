@@ -9,19 +9,23 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
 import timeit
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import generated_scenario  # noqa: E402
+from agents.follower import outer_step_kernel
+from bridge.scenario.reader import load_scenario
+from sim.generator import SwarmRequest, generate
+from sim.reference import ReferenceSimulator
+from sim.scenario import Scenario
 
-from agents.follower import outer_step_kernel  # noqa: E402
-from bridge.scenario.reader import load_scenario  # noqa: E402
-from sim.reference import ReferenceSimulator  # noqa: E402
+
+def generated_scenario(n_followers: int, rng: np.random.Generator, base: Scenario) -> Scenario:
+    """n followers on a circle around the leader (`formation scenario new --followers N`: knn:2,
+    one in five hearing the leader, the exchange chosen for the graph), seeded from rng."""
+    req = SwarmRequest(n_followers, seed=int(rng.integers(2**31)), name=f"generated-{n_followers}")
+    return generate(base, req)[0]
 
 
 def rate(scenario, duration_s: float, repeat: int) -> float:
@@ -51,7 +55,7 @@ def main() -> None:
     print(f"{'paper, ideal, outer 100 Hz':32} {rate(paper.with_overrides(outer_rate_hz=100.0), 5.0, args.repeat):15.1f}")
     rng = np.random.default_rng(7)
     for n in (10, 30):
-        s = generated_scenario(n, rng).with_overrides(profile="realistic")
+        s = generated_scenario(n, rng, paper).with_overrides(profile="realistic")
         print(f"{f'{n} followers, realistic':32} {rate(s, 1.0, args.repeat):15.1f}")
     # Where the time goes: inner steps (compiled, called once per outer period) and outer
     # steps (compiled kernel plus the Python around it: messages, the core's arrays).

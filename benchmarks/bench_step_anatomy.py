@@ -13,10 +13,9 @@ time the window times the outer rate).
 Threads that switch less than once in 20 steps (timers, the GC, idle pools) are left out of the
 per-thread lines but counted in the totals.
 
-Why it matters (README, "Measured"): in the swarm each piece of a step costs several times what
-it costs in a warm loop (a MAVLink state datagram's parse and checks: about 12 us in a loop of
-one process, about 85 us of the agent's thread CPU in the run), because 7 processes on 2 cores
-switch every ~100 us and every thread runs cold. The number of wake-ups per step is the lever.
+Why it matters (docs/results/step-cost.md): in the swarm each piece of a step costs several times what
+it costs in a warm loop of one process, because the swarm's processes outnumber the cores, switch
+often and run cold. The number of wake-ups per step is the lever.
 """
 from __future__ import annotations
 
@@ -31,7 +30,7 @@ import threading
 import time
 from pathlib import Path
 
-from bench_swarm import swarm_processes  # this script's directory is on sys.path
+from bridge.lab.run_processes import swarm_processes
 from bridge.swarm.fork_server import SPAWN_MODES
 
 

@@ -1,5 +1,5 @@
 """The swarm as processes (`formation run`), by size: lockstep speed, real-time timing, CPU per
-vehicle-step, memory and settling, in one table (issue 10's targets; README "Scale").
+vehicle-step, memory and settling, in one table (docs/results/scale.md).
 
     python benchmarks/bench_swarm.py [--sizes 3,10,16,32,50] [--lockstep-duration 12]
                                      [--realtime-duration 8] [--outer-rate 100] [--repeat 1]
@@ -27,8 +27,7 @@ each, one lockstep run and one real-time run, every process real (Zenoh bus, MAV
   vehicle-step [us]), and the real swarm's agent+AP over it: the work our code adds, measured
   in the same stretch of the machine's load.
 On this machine's 2 cores, real time with every process is CPU-bound beyond a few followers;
-the figures say how far. They vary between runs of the same code (lockstep swarm16 gave 0.78x
-and 1.36x back to back): with --repeat N each size runs N times and every figure is the median,
+the figures say how far. They vary between runs of the same code (docs/results/scale.md): with --repeat N each size runs N times and every figure is the median,
 with the range of lockstep speed and late steps beside it.
 """
 from __future__ import annotations
@@ -44,30 +43,14 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_io_floor import measure as measure_floor  # this script's directory is on sys.path
+from bridge.lab.io_floor import measure as measure_floor
+from bridge.lab.run_processes import swarm_processes
 from bridge.swarm.fork_server import SPAWN_MODES
 from bridge.runs.run_dir import step_timings
 
 
 def timings(run_dir: Path) -> list[np.ndarray]:
     return [t for t in step_timings(run_dir) if t.size > 2]
-
-
-def swarm_processes(out: Path) -> dict[str, int]:
-    """The agent and autopilot processes of the run writing to ``out``: 'agent1', 'autopilot2', ... -> PID."""
-    found = {}
-    for pid in (p for p in os.listdir("/proc") if p.isdigit()):
-        try:
-            # A forked child's title (bridge/swarm/fork_server.py) is its command line in one string.
-            argv = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").split()
-        except OSError:
-            continue
-        if b"bridge.cli" not in argv or str(out).encode() not in b" ".join(argv):
-            continue
-        for role in (b"agent", b"autopilot"):
-            if role in argv:
-                found[(role + argv[argv.index(b"--vehicle") + 1]).decode()] = int(pid)
-    return found
 
 
 def _children(out: Path) -> dict[int, bool]:

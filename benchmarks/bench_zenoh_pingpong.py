@@ -8,7 +8,7 @@ subscriber and with a channel subscriber, each with Zenoh's default transport an
 lowlatency transport (QoS off), and over a plain UDP socket. Prints the round trip
 and the CPU of each side per round trip (one send and one receive). A lockstep step of the
 paper swarm sends 4 Zenoh messages and receives 8, which is what bounds its speed
-(README, "Measured").
+(docs/results/step-cost.md).
 """
 from __future__ import annotations
 

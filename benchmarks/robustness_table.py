@@ -3,7 +3,7 @@ simulator (deterministic: the figures do not depend on the machine).
 
     python benchmarks/robustness_table.py [--duration S] [--seed N] [--no-sweeps] [--no-scaling]
 
-1. The README table (bridge/runs/conditions.py ROBUSTNESS_TABLE): per condition the formation's
+1. The robustness table of docs/results/robustness.md (bridge/runs/conditions.py ROBUSTNESS_TABLE): per condition the formation's
    settling time into the settling band (the tolerance, or 3 sigma of the position noise), the
    attitude's into 0.01 rad, the steady RMS and max of |e_i| (the worst follower, after settling
    or over the last quarter of the run), the longest saturated time, and the verdict (settles /

@@ -1,6 +1,9 @@
 """MAVLink test helpers shared by tests/unit and tests/integration: pymavlink's parse of a
-datagram, a field-by-field comparison of two parsed messages, and signed setpoints and commands."""
+datagram, a field-by-field comparison of two parsed messages, signed setpoints and commands, a
+wire quaternion, and PX4 custom modes as a heartbeat carries them."""
 from __future__ import annotations
+
+import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -46,3 +49,17 @@ def setpoint_bytes(enc, t_ms: int = 0, sysid: int = 2, thrust: float = HOVER) ->
 
 def arm_bytes(enc, sysid: int = 2) -> bytes:
     return bytes(enc.command_long_encode(sysid, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(enc))
+
+
+def q_from_rpy(roll, pitch, yaw):
+    """Wire quaternion (w, x, y, z) NED->FRD from roll/pitch/yaw (ZYX), standard aerospace."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+
+
+PX4_HOLD = (4 << 16) | (3 << 24)
+PX4_LAND = (4 << 16) | (6 << 24)
+PX4_OFFBOARD = 6 << 16

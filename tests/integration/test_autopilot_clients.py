@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from autopilot_procs import start_autopilot
+from bridge.lab.autopilot_process import start_autopilot
 
 
 @pytest.fixture

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot_procs import (PX4_HOLD, PX4_LAND, PX4_OFFBOARD, command, connect, q_from_rpy,
-                             start_autopilot, wait_msg)
+from bridge.lab.autopilot_process import command, connect, start_autopilot, wait_msg
+from mavlink_samples import PX4_HOLD, PX4_LAND, PX4_OFFBOARD, q_from_rpy
 
 M = mavlink
 

@@ -1,7 +1,7 @@
 """MAVLink 2 signing and peer pinning (docs/design/security.md), against real autopilot processes
 over UDP on 127.0.0.1: each attack as a test with 0 accepted (the signature check alone is
 tests/unit/test_mavlink_signing.py). Each attack test prints one row (``ATTACK <name> | attempts | accepted |
-what the victim logged``; run with ``-s`` to see them): the README's attack table."""
+what the victim logged``; run with ``-s`` to see them): the attack table of docs/results/attacks.md."""
 from __future__ import annotations
 
 import ast
@@ -15,7 +15,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot_procs import start_autopilot, wait_msg, connect
+from bridge.lab.autopilot_process import connect, start_autopilot, wait_msg
 from bridge.mavlink.offboard import OffboardLink
 from bridge.mavlink.signing import NEW_STREAM_WINDOW, REPLAYED, signing_timestamp_now
 from mavlink_samples import HOVER, KEY, arm_bytes, setpoint_bytes, signed_encoder

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from netns_lab import NetnsLab
+from bridge.lab.netns import NetnsLab
 from processes import alive
 
 REPO = Path(__file__).resolve().parents[2]

@@ -1,6 +1,6 @@
 """The secured estimate bus (docs/design/security.md): a real `formation router` (TLS,
 user/password, ACL) on 127.0.0.1 attacked by real Zenoh clients (the ACL, credentials and
-certificates alone are tests/unit/test_bus_security.py). Each attack test prints one row of the README's attack table
+certificates alone are tests/unit/test_bus_security.py). Each attack test prints one row of the attack table of docs/results/attacks.md
 (``ATTACK <name> | attempts | accepted | what the victim logged``; run with ``-s``)."""
 from __future__ import annotations
 

@@ -3,7 +3,7 @@ executed). The three floors: agents/ (the laws) < sim/ (the plant, the autopilot
 reference simulator) < bridge/ (all I/O); a module imports only its own floor and the floors
 below; there is no cycle between or inside the packages; no package is imported for a side
 effect; and the pure floors import no I/O library. Inside bridge/ the subpackages are layered
-too (mavlink, bus, runs, scenario < nodes < swarm < cli < api, pytest_plugin): none imports a
+too (mavlink, bus, runs, scenario < nodes < swarm < cli < api, pytest_plugin, lab): none imports a
 higher one, mavlink/ imports no zenoh and bus/ no pymavlink."""
 from __future__ import annotations
 
@@ -140,7 +140,7 @@ def test_the_checks_see_an_upward_import_and_a_cycle(tmp_path):
 
 # The layer of each part of bridge/ (lowest first): a part imports only its own layer and lower ones.
 BRIDGE_LAYERS = {"mavlink": 1, "bus": 1, "runs": 1, "scenario": 1, "nodes": 2, "swarm": 3, "cli": 4,
-                 "api": 5, "pytest_plugin": 5}
+                 "api": 5, "pytest_plugin": 5, "lab": 5}
 # Third-party libraries a part of bridge/ must not import: the MAVLink side knows no Zenoh, the
 # estimate bus no MAVLink.
 BRIDGE_FORBIDDEN = {"mavlink": {"zenoh"}, "bus": {"pymavlink"}}

@@ -1,4 +1,4 @@
-"""A small lab of network namespaces for tests and benchmarks that need several hosts.
+"""A small lab of network namespaces, for tests and benchmarks that need several hosts on one machine.
 
 ``NetnsLab(["router", "hostA", "hostB"])`` makes one namespace per host (names made unique with
 this process's id), a bridge in the first one and a veth link from every other host to it,

@@ -1,7 +1,8 @@
-"""Test helpers: start a real `formation autopilot` process on free ports, stop it by PID."""
+"""One real `formation autopilot` process on free ports, and a pymavlink client for it: started
+as the launcher starts one (`python -m bridge.cli.autopilot ...`, READY line with its ports on
+stdout), stopped by its PID. For tests and benchmarks of the autopilot node."""
 from __future__ import annotations
 
-import math
 import os
 import signal
 import subprocess
@@ -11,7 +12,9 @@ from dataclasses import dataclass
 
 from pymavlink import mavutil
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+READY_TIMEOUT_S = 20.0  # how long a starting autopilot may take to print READY
+STOP_TIMEOUT_S = 10.0  # how long a stopped autopilot may take to exit after SIGTERM
+IDLE_PERIOD_S = 0.02  # how often wait_msg calls on_idle while it waits
 
 
 @dataclass
@@ -28,7 +31,7 @@ class AutopilotProc:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
             try:
-                self.proc.wait(timeout=10)
+                self.proc.wait(timeout=STOP_TIMEOUT_S)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=5)
@@ -38,9 +41,9 @@ class AutopilotProc:
 def start_autopilot(log_dir: str, *extra: str, vehicle: int = 1, scenario: str = "paper") -> AutopilotProc:
     cmd = [sys.executable, "-m", "bridge.cli.autopilot", "--scenario", scenario, "--vehicle", str(vehicle),
            "--port-base", "0", "--log-dir", log_dir, *extra]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=open(os.path.join(log_dir, "stderr.txt"), "w"),
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=open(os.path.join(log_dir, "stderr.txt"), "w"),
                             text=True)
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + READY_TIMEOUT_S
     line = ""
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
@@ -64,14 +67,14 @@ def connect(port: int, source_system: int = 255, source_component: int = 190):
 def wait_msg(conn, mtype, cond=lambda m: True, timeout=5.0, on_idle=None):
     """The first message of a type (or types) satisfying cond, or None after timeout.
 
-    on_idle() is called every 20 ms of waiting (e.g. to keep a setpoint stream going)."""
+    on_idle() is called every IDLE_PERIOD_S of waiting (e.g. to keep a setpoint stream going)."""
     types = {mtype} if isinstance(mtype, str) else set(mtype)
     deadline = time.monotonic() + timeout
     next_idle = time.monotonic()
     while time.monotonic() < deadline:
         if on_idle is not None and time.monotonic() >= next_idle:
             on_idle()
-            next_idle = time.monotonic() + 0.02
+            next_idle = time.monotonic() + IDLE_PERIOD_S
         m = conn.recv_match(blocking=True, timeout=0.01)
         if m is not None and m.get_type() in types and cond(m):
             return m
@@ -82,17 +85,3 @@ def command(conn, target, cmd, *params, timeout=3.0, on_idle=None):
     p = list(params) + [0.0] * (7 - len(params))
     conn.mav.command_long_send(target, 1, cmd, 0, *p)
     return wait_msg(conn, "COMMAND_ACK", lambda m: m.command == cmd, timeout, on_idle)
-
-
-def q_from_rpy(roll, pitch, yaw):
-    """Wire quaternion (w, x, y, z) NED->FRD from roll/pitch/yaw (ZYX), standard aerospace."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
-
-
-PX4_HOLD = (4 << 16) | (3 << 24)
-PX4_LAND = (4 << 16) | (6 << 24)
-PX4_OFFBOARD = 6 << 16
