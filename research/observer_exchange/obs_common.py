@@ -18,6 +18,14 @@ def dec_seq(x, dt, M, L=0, hold=0):
         p = np.where(np.abs(ramp) > np.abs(p), ramp, p)
     return (p[1:] - p[:-1]) / dt
 
+def settle_times(e, tt, band=0.01):
+    """per agent (column of e): the last time tt its error exceeds band (0.0 if never)."""
+    out = []
+    for i in range(e.shape[1]):
+        idx = np.nonzero(e[:, i] > band)[0]
+        out.append(tt[idx.max()] if len(idx) else 0.0)
+    return np.array(out)
+
 def helix(t):
     return (np.array([5*np.sin(.2*t), 5*np.cos(.2*t), t]),
             np.array([np.cos(.2*t), -np.sin(.2*t), 1.0]),
@@ -67,12 +75,7 @@ def run(hz, mode, W=None, b=None, P0=None, V0=None, T=3.0, leader=helix, M=10, t
         errs[k] = np.abs(P - x0).max(1); verrs[k] = np.abs(V - v0).max(1)
         rerr[k] = np.abs(Pr - v0).max(); vrerr[k] = np.abs(Vr - a0).max()
     tt = np.arange(n)*dt
-    def st(e):
-        out = []
-        for i in range(N):
-            idx = np.nonzero(e[:, i] > 0.01)[0]
-            out.append(tt[idx.max()] if len(idx) else 0.0)
-        return np.array(out)
+    st = lambda e: settle_times(e, tt)
     w = slice(int(1.5*hz), n)
     return dict(sp=st(errs), sv=st(verrs), rerr=rerr[w].max(), vrerr=vrerr[w].max(),
                 maxerr=errs.max(), errs=errs, verrs=verrs, final=errs[-1].max())

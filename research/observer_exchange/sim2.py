@@ -1,6 +1,6 @@
 """Pipelined predictive Jacobi with optional Chebyshev weights along the pipeline."""
 import numpy as np
-from obs_common import dec_seq, helix, team_graph
+from obs_common import dec_seq, helix, settle_times, team_graph
 
 def cheb_omegas(sig, M):
     om = np.ones(M+2)
@@ -82,12 +82,7 @@ def run(hz, W=None, b=None, P0=None, V0=None, T=3.0, leader=helix, M=10, spec=No
         rerr[k] = np.abs(Pr - v0).max(); vrerr[k] = np.abs(Vr - a0).max()
         if record: rec.append((DP.copy(), Pr.copy()))
     tt = np.arange(n)*dt
-    def st(e):
-        out = []
-        for i in range(N):
-            idx = np.nonzero(e[:, i] > 0.01)[0]
-            out.append(tt[idx.max()] if len(idx) else 0.0)
-        return np.array(out)
+    st = lambda e: settle_times(e, tt)
     w = slice(int(1.5*hz), n)
     return dict(sp=st(errs), sv=st(verrs), rerr=rerr[w].max(), vrerr=vrerr[w].max(),
                 maxerr=errs.max(), final=errs[-1].max(), rec=rec)
