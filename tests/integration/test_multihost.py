@@ -1,5 +1,5 @@
-"""One swarm, three hosts (issue 11): network namespaces joined by veth links to a bridge, with
-private test addresses of their own (tests/netns_lab.py). The router (TLS, user/password, ACL
+"""One swarm, three hosts: network namespaces joined by veth links to a bridge, with
+private test addresses of their own (bridge/lab/netns.py). The router (TLS, user/password, ACL
 from the scenario) runs in one; the leader and follower 1 in another, followers 2 and 3 in the
 third, each host started with `formation run --vehicles`, MAVLink signing on, the second host
 seconds after the first host's swarm is up and waiting for it. The lockstep run must reproduce

@@ -1,4 +1,4 @@
-"""Section IV end to end in the reference simulator: the claims of issue 2, measured."""
+"""Section IV end to end in the reference simulator: settling, attitude, bounds and the step-size check."""
 from __future__ import annotations
 
 import math
