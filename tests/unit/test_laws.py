@@ -240,7 +240,7 @@ def test_position_law_closed_with_plant_gives_error_dynamics_eq23_exact_observer
     p = x0[None, :] + np.array([OFFSETS[i] for i in (1, 2, 3)]) + rng.normal(size=(3, 3)) * 3
     v = v0[None, :] + rng.normal(size=(3, 3)) * 2
     phat, vhat = np.tile(x0, (3, 1)), np.tile(v0, (3, 1))  # the observer has converged
-    # The observer's own rates in that state: xhat' = v0 and vhat' = a0 (DESIGN item 4).
+    # The observer's own rates in that state: xhat' = v0 and vhat' = a0 (docs/design/departures.md item 4).
     phat_rate, vhat_rate = np.zeros((3, 3)), np.zeros((3, 3))
     for i in (1, 2, 3):
         labels = sorted(PAPER.neighbours(i))
@@ -298,7 +298,7 @@ def _formation_command(v_common, a0):
 
 
 def test_zero_error_with_hovering_leader_commands_exactly_plus_g():
-    """DESIGN item 1: (21) printed -g; the hover command must be [0, 0, +g]."""
+    """docs/design/departures.md item 1: (21) printed -g; the hover command must be [0, 0, +g]."""
     for u in _formation_command(np.zeros(3), np.zeros(3)):
         np.testing.assert_array_equal(u, [0.0, 0.0, G])
         # and the plant (4) with (34) then does not move

@@ -139,7 +139,8 @@ def test_paper_scenario_has_section4_gains_graph_and_duration(paper):
     assert (paper.attitude.k3, paper.attitude.k4, paper.attitude.alpha3) == (10.0, 10.0, 0.7)
     assert paper.attitude.alpha4 == pytest.approx(2 * 0.7 / 1.7, rel=1e-15)
     assert paper.yaw_d_rad == 0.0
-    assert set(paper.graph.edges) == {(0, 1), (1, 2), (2, 1), (1, 3), (3, 1), (2, 3), (3, 2)}  # DESIGN item 3
+    # the topology of docs/design/departures.md item 3
+    assert set(paper.graph.edges) == {(0, 1), (1, 2), (2, 1), (1, 3), (3, 1), (2, 3), (3, 2)}
     # The paper gives no rates; the inner loop must still be a whole multiple of the outer one.
     assert paper.inner_steps_per_outer * paper.outer_rate_hz == pytest.approx(paper.inner_rate_hz, rel=1e-12)
 
