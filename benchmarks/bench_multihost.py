@@ -160,8 +160,8 @@ def clock_offsets(offsets_ms: list[float], duration: float) -> None:
             for off in offsets_ms:
                 s, err = _split_run(lab, tmp, tls, auth, "realtime", duration, off / 1e3, ["--max-clock-skew", "0"],
                                     f"rt{off:g}")
-                if s is None:
-                    print(f"   {off:>9g} failed: {err}")
+                if s is None or None in s["final_position_error_m"].values():
+                    print(f"   {off:>9g} failed: {err or 'a vehicle left no record'}")
                     continue
                 settle = [t for v in s["formation_settling_s"].values() for t in v[:3]]
                 worst = "never" if any(t is None for t in settle) else f"{max(settle):.2f}"
