@@ -109,7 +109,7 @@ def rate_from_sums_xyz(dx, dy, dz, rx, ry, rz, total, eta, alpha, dt_s):
 # (10) makes each rate depend on the neighbours' rates of the same instant. "jacobi" (the
 # default) uses the neighbours' rates of the last step: one Jacobi sweep per step of H r = s,
 # which needs about 250 Hz on the paper's graph to settle in 0.6 s. "pipelined" (research and
-# tables: benchmarks/observer_exchange) lets each agent publish its planned rates for the next
+# tables: research/observer_exchange) lets each agent publish its planned rates for the next
 # M steps as well: the sources of those steps are known ahead (the closed-form decay of (14)
 # from the current Delta_i, the leader's v0 + m dt a0), so every planned entry gets one more
 # sweep per step before it is used, with Chebyshev weights along the pipeline, the

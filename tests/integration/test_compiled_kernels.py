@@ -77,4 +77,3 @@ def test_processes_call_only_the_specialisations_load_kernels_loads():
 def test_a_vehicle_leader_also_calls_only_what_load_kernels_loads():
     proc = _run("vehicle")
     assert proc.returncode == 0 and "OK" in proc.stdout, proc.stderr[-3000:]
-
