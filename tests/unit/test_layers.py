@@ -150,8 +150,7 @@ BRIDGE_FORBIDDEN = {"mavlink": {"zenoh"}, "bus": {"pymavlink"}}
 # importing them at the top would make the launcher's module load the whole command line.
 LAZY_UPWARD = {"bridge.swarm.fork_server": {"bridge.cli", "bridge.cli.agent", "bridge.cli.autopilot"}}
 # Imports that break a rule today and are being moved by the other parts of the layout issue.
-MOVING = {"bridge.bus.zenoh_bus", "bridge.nodes.autopilot", "bridge.runs.conditions", "bridge.scenario.reader",
-          "bridge.swarm.launcher"}
+MOVING = {"bridge.runs.conditions", "bridge.scenario.overrides", "bridge.swarm.launcher"}
 
 
 def bridge_part(name: str) -> str | None:
