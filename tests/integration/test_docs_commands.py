@@ -10,9 +10,10 @@ order of README.md then the guides (by file name), is:
 - run, unless SKIP below says why not, in one working directory shared by all (so a command
   may use a file an earlier one wrote: ``scenario new -o s16.toml`` then ``simulate s16.toml``),
   with ``examples/`` of the repository and the files of FIXTURES in it, and asserted to exit 0.
-  WORKERS commands run at once; a command waits for the earlier ones that write a path it
-  names (``-o``, ``--out``, ``--plot DIR``, ``certs DIR``), and one with a placeholder for all
-  earlier ones.
+  WORKERS commands run at once, in page order, except that a command runs after every command
+  that writes a path it names (``-o``, ``--out``, ``--plot DIR``, ``certs DIR``), even a later
+  one (a page may run "your file" before showing how to make it); one with a placeholder runs
+  after all the commands before it.
 
 For time, ``--duration`` is set to DURATION_S wherever the subcommand takes it (replaced if
 the command gives one), and a subcommand that takes ``--port-base`` gets ``--port-base 0``
@@ -218,16 +219,14 @@ def resolve(argv: list[str], workdir: Path) -> list[str]:
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory) -> dict[Command, tuple[list[str], int, str]]:
-    """Every command that is to run, run: WORKERS at a time, each after the earlier ones whose
-    output it names (a placeholder: after every earlier one). Command -> (argv, exit code, stderr)."""
+    """Every command that is to run, run: WORKERS at a time, each after the commands that write
+    what it names (a placeholder: after every one before it). Command -> (argv, exit code, stderr)."""
     workdir = tmp_path_factory.mktemp("docs_commands")
     for name in LINKED:
         (workdir / name).symlink_to(ROOT / name)
     for name, text in FIXTURES.items():
         (workdir / name).write_text(text)
     jobs = [c for c in COMMANDS if skip_reason(c) is None and parse_error(c) is None]
-    futures: list[Future] = []
-    written: list[set[str]] = []
 
     def one(c: Command, argv: list[str], deps: list[Future]):
         for d in deps:
@@ -243,16 +242,26 @@ def results(tmp_path_factory) -> dict[Command, tuple[list[str], int, str]]:
             return argv, -1, f"did not end within {TIMEOUT_S} s"
         return argv, proc.returncode, proc.stderr
 
+    argvs = {c: prepared(c, i) for i, c in enumerate(jobs)}
+    written = {c: outputs(argvs[c]) for c in jobs}
+    placeholder = {c: any(re.search(r"<[^>]+>", a) for a in argvs[c]) for c in jobs}
+
+    def writers(c: Command) -> list[Command]:
+        names = {a.split(":")[0].rstrip("/") for a in argvs[c]}
+        return [w for w in jobs if w != c and any(n == o or n.startswith(o + "/") for n in names for o in written[w])]
+
+    order: list[Command] = []  # page order, each command after the ones that write what it names
+    waiting = list(jobs)
+    while waiting:
+        ready = next((c for c in waiting if all(w in order for w in writers(c))), waiting[0])  # a cycle: page order
+        order.append(ready)
+        waiting.remove(ready)
+    futures: dict[Command, Future] = {}
     with ThreadPoolExecutor(max_workers=WORKERS) as pool:
-        for i, c in enumerate(jobs):
-            argv = prepared(c, i)
-            names = {a.split(":")[0].rstrip("/") for a in argv} | {a for a in argv}
-            placeholder = any(re.search(r"<[^>]+>", a) for a in argv)
-            deps = [f for f, w in zip(futures, written) if placeholder or names & w
-                    or any(n.startswith(o + "/") for n in names for o in w)]
-            futures.append(pool.submit(one, c, argv, deps))
-            written.append(outputs(argv))
-        return {c: f.result() for c, f in zip(jobs, futures)}
+        for i, c in enumerate(order):
+            deps = order[:i] if placeholder[c] else [w for w in writers(c) if w in futures]
+            futures[c] = pool.submit(one, c, argvs[c], [futures[d] for d in deps])
+        return {c: f.result() for c, f in futures.items()}
 
 
 def test_the_pages_have_commands():
