@@ -139,13 +139,15 @@ def page_rows() -> tuple[list[Row], set[str]]:
             sections.update(paths)
             continue
         cells = [c.strip() for c in re.split(r"(?<!\\)\|", line.strip().strip("|"))] if line.startswith("|") else []
-        if len(cells) != 6 or cells[0] in ("Key", "---"):
+        if len(cells) != 5 or cells[0] == "Key" or set(cells[0]) <= set("-"):
             continue
         key = re.fullmatch(r"`([^`]+)`", cells[0])
         include = re.fullmatch(r"every key of `([^`]+)`", cells[0])
         assert key or include, f"a row's key cell must be `key` or 'every key of `table`': {cells[0]!r}"
+        typed = re.fullmatch(r"(.*?)\s*\[([^\[\]]+)\]", cells[1])  # "number [Hz]": the type, the unit
+        type_, unit = (typed.group(1), typed.group(2)) if typed else (cells[1], "")
         for path in paths:
-            rows.append(Row(path, key.group(1) if key else "*" + include.group(1), *cells[1:]))
+            rows.append(Row(path, key.group(1) if key else "*" + include.group(1), type_, unit, *cells[2:]))
     return rows, sections
 
 
@@ -212,6 +214,10 @@ def literal(cell: str):
     return tomllib.loads(f"v = {m.group(1)}")["v"] if m else None
 
 
+def name(r: Row) -> str:
+    return f"{r.path}.{r.key}".lstrip(".")
+
+
 def key_rows(page):
     return [r for r in page[0] if not r.key.startswith("*")]
 
@@ -226,7 +232,7 @@ def test_every_stated_default_is_the_readers(page):
         left_out = parse(doc)
         container(doc, r.path)[r.key] = literal(r.default)
         if not same(left_out, parse(doc)):
-            wrong.append(f"{r.path}.{r.key} = {r.default}")
+            wrong.append(f"{name(r)} = {r.default}")
         checked += 1
     assert checked > 80, f"only {checked} defaults found in the page: is its table format still parsed?"
     assert not wrong, f"defaults in docs/reference/scenario-file.md the reader does not take: {wrong}"
@@ -249,7 +255,7 @@ def test_the_sign_checks_are_the_readers(reads, page):
         positive, nonnegative = "`> 0`" in r.check, "`≥ 0`" in r.check
         if read is not None and "number" in read.how:
             if read.positive != positive or (read.nonnegative and not read.positive) != nonnegative:
-                wrong.append(f"{r.path}.{r.key}: the reader checks "
+                wrong.append(f"{name(r)}: the reader checks "
                              f"{'> 0' if read.positive else '>= 0' if read.nonnegative else 'no sign'}")
         for flag, bad in ((positive, 0), (nonnegative, -1)):
             if flag:
@@ -257,7 +263,7 @@ def test_the_sign_checks_are_the_readers(reads, page):
                 container(doc, r.path)[r.key] = bad
                 try:
                     parse(doc)
-                    wrong.append(f"{r.path}.{r.key} = {bad} is accepted")
+                    wrong.append(f"{name(r)} = {bad} is accepted")
                 except ScenarioError:
                     pass
     assert not wrong, f"checks in docs/reference/scenario-file.md that are not the reader's: {wrong}"
@@ -269,7 +275,7 @@ def test_the_choices_are_the_readers(reads, page):
         read = reads.get((r.path, r.key))
         stated = set(re.findall(r"`([^`]+)`", r.check.split("one of", 1)[1])) if "one of" in r.check else None
         if read is not None and (read.choices or stated) and read.choices != stated:
-            wrong.append(f"{r.path}.{r.key}: the reader takes one of {sorted(read.choices or [])}, the page says "
+            wrong.append(f"{name(r)}: the reader takes one of {sorted(read.choices or [])}, the page says "
                          f"{sorted(stated or [])}")
     assert not wrong, wrong
 
@@ -281,8 +287,8 @@ def test_the_types_and_units_are_the_readers(reads, page):
         read = reads.get((r.path, r.key))
         for how in read.how if read else ():
             if not any(w in r.type for w in words[how]):
-                wrong.append(f"{r.path}.{r.key}: read as {how}, the type says {r.type!r}")
+                wrong.append(f"{name(r)}: read as {how}, the type says {r.type!r}")
         suffix = next((s for s in sorted(SUFFIX_UNITS, key=len, reverse=True) if r.key.endswith(s)), None)
         if suffix and not r.unit.startswith(SUFFIX_UNITS[suffix]):
-            wrong.append(f"{r.path}.{r.key}: the unit {r.unit!r} is not {SUFFIX_UNITS[suffix]}")
+            wrong.append(f"{name(r)}: the unit {r.unit!r} is not {SUFFIX_UNITS[suffix]}")
     assert not wrong, wrong
