@@ -12,6 +12,7 @@ SIGINT/SIGTERM end it cleanly: its time series is complete up to the last step.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -23,8 +24,9 @@ from pathlib import Path
 
 from agents.controller import ControllerError
 from agents.messages import FIELDS_3
-from bridge.nodes.agent import (CONTROLLER_EXIT_CODE, Agent, AgentError, AgentOptions, StepGate, absent_windows,
-                                  bus_neighbours, rejoin_holds)
+from bridge.nodes.agent import Agent, AgentError, AgentOptions, StepGate, absent_windows, bus_neighbours, rejoin_holds
+from bridge.nodes.config import AgentNodeConfig, ConfigError, check_host_port, read_document
+from bridge.nodes.protocol import FAILED_CONTROLLER, UNTIL_END, ExitCode, Order, Said
 from bridge.cli.disturbance_args import add_disturbance_arguments, disturbance_overrides
 from bridge.nodes.heap import freeze_startup_heap
 from bridge.mavlink.link_emulation import AGENT_LINK_ID, Impairment
@@ -40,6 +42,7 @@ from sim.faults import NEVER
 from sim.reference import load_kernels
 
 log = logging.getLogger("formation.agent")
+PROGRESS_EVERY_S = 0.25  # PROGRESS lines at most this often (and at the last step)
 
 
 class Stopped(BaseException):
@@ -49,8 +52,13 @@ class Stopped(BaseException):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags; each dest is an AgentNodeConfig field, or a scenario override (config_from_args)."""
     p.add_argument("--scenario", required=True)
     p.add_argument("--vehicle", type=int, required=True, help="label K (0 = leader)")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="the whole configuration as one JSON document (bridge/nodes/config.py AgentNodeConfig; the "
+                        "launcher writes one per child in the run directory): the other options are not read, "
+                        "--scenario and --vehicle must be the document's")
     p.add_argument("--mavlink-port", type=int, default=None, help="offboard UDP port to listen on (default 14540+K)")
     p.add_argument("--autopilot", default=None, metavar="HOST:PORT",
                    help="the autopilot's end of the offboard link; the link accepts and answers only it "
@@ -65,8 +73,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", default=None, help="actuator profile (default: realistic; ideal cannot fly over MAVLink)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     p.add_argument("--leader", choices=("virtual", "vehicle"), default=None, help="override the scenario's leader kind")
-    p.add_argument("--out", default=None, help="directory for agent<K>.csv")
-    p.add_argument("--swarm", default=None, help="Zenoh swarm id (default: the scenario's)")
+    p.add_argument("--out", dest="out_dir", default=None, help="directory for agent<K>.csv")
+    p.add_argument("--swarm", dest="swarm_id", default=None, help="Zenoh swarm id (default: the scenario's)")
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--zenoh-router", default=None, metavar="ENDPOINT", help="connect through a Zenoh router (client mode)")
@@ -74,12 +82,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="TLS to the router (tls/... endpoint): the CA that signed its certificate (formation certs)")
     p.add_argument("--zenoh-auth", default=None, metavar="FILE",
                    help="user:password lines; this agent logs in to the router as agent<K> with its line")
-    p.add_argument("--clock-offset", type=float, default=0.0, metavar="S",
+    p.add_argument("--clock-offset", dest="clock_offset_s", type=float, default=0.0, metavar="S",
                    help="real time: add S seconds to this host's wall clock (emulates unsynchronised hosts)")
-    p.add_argument("--max-clock-skew", type=float, default=0.01, metavar="S",
+    p.add_argument("--max-clock-skew", dest="max_clock_skew_s", type=float, default=0.01, metavar="S",
                    help="real time through a router: refuse to engage if this host's clock is more than S seconds "
                         "off the router's (default 0.01; 0: do not check)")
-    p.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
+    p.add_argument("--start-timeout", dest="start_timeout_s", type=float, default=60.0, metavar="S",
                    help="wall seconds to wait for the neighbours' first messages (they may run on other hosts)")
     p.add_argument("--go-stdin", action="store_true", help="wait for 'GO <epoch>' on stdin after READY")
     p.add_argument("--control-stdin", action="store_true",
@@ -88,9 +96,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "telemetry and message); the launcher's Python API (bridge/api.py) speaks it")
     p.add_argument("--until-step", type=int, default=None, metavar="STEP",
                    help="with --control-stdin, lockstep: start held before STEP (until an UNTIL line)")
-    p.add_argument("--epoch", type=float, default=None, help="real time: the swarm's t = 0 (unix seconds)")
-    p.add_argument("--link-timeout", type=float, default=10.0, help="wall seconds before a silent peer is an error")
-    p.add_argument("--autopilot-timeout", type=float, default=30.0,
+    p.add_argument("--epoch", dest="epoch_unix_s", type=float, default=None,
+                   help="real time: the swarm's t = 0 (unix seconds)")
+    p.add_argument("--link-timeout", dest="link_timeout_s", type=float, default=10.0,
+                   help="wall seconds before a silent peer is an error")
+    p.add_argument("--autopilot-timeout", dest="autopilot_timeout_s", type=float, default=30.0,
                    help="wall seconds to keep retrying (with back-off) an autopilot that does not answer")
     p.add_argument("--outer-rate", type=float, default=None, metavar="HZ", help="override time.outer_rate_hz")
     p.add_argument("--exchange", choices=("jacobi", "pipelined"), default=None, help="override observer.exchange")
@@ -104,11 +114,33 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "starts one after a scheduled kill. Real time: a restart, joining the flying swarm")
 
 
-def parse_host_port(text: str, what: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"{what} must be HOST:PORT, got {text!r}")
-    return host, int(port)
+def config_from_args(args: argparse.Namespace) -> AgentNodeConfig:
+    """The configuration the flags give (ConfigError, ScenarioError naming what is wrong)."""
+    named = {"profile": args.profile or "realistic", "duration_s": args.duration, "leader_kind": args.leader,
+             "outer_rate_hz": args.outer_rate, "exchange": args.exchange}
+    overrides = {**{k: v for k, v in named.items() if v is not None}, **network_options(args),
+                 **controller_options(args), **disturbance_overrides(args)}
+    if args.join_step == "never":
+        join_step = None
+    else:
+        try:
+            join_step = int(args.join_step)
+        except ValueError:
+            raise ConfigError("--join-step", f"must be a step >= 0 or 'never', got {args.join_step!r}") from None
+    fields = {f.name for f in dataclasses.fields(AgentNodeConfig)} - {"overrides", "join_step", "scenario", "vehicle"}
+    return AgentNodeConfig(scenario=args.scenario, vehicle=args.vehicle, overrides=overrides, join_step=join_step,
+                           **{name: (tuple(v) if isinstance(v := getattr(args, name), list) else v) for name in fields})
+
+
+def node_config(args: argparse.Namespace) -> AgentNodeConfig:
+    """--config's document, or the configuration of the flags."""
+    if args.config is None:
+        return config_from_args(args)
+    cfg = read_document(AgentNodeConfig, args.config)
+    if (cfg.scenario, cfg.vehicle) != (args.scenario, args.vehicle):
+        raise ConfigError("--config", f"{args.config} is scenario {cfg.scenario!r} vehicle {cfg.vehicle}, "
+                                      f"not --scenario {args.scenario!r} --vehicle {args.vehicle}")
+    return cfg
 
 
 def connect_autopilot(link: OffboardLink, total_s: float) -> None:
@@ -153,31 +185,77 @@ def state_of(agent: Agent) -> dict:
 
 
 def start_commands(agent: Agent, until_step: int | None) -> None:
-    """--control-stdin: a thread that reads the launcher's commands (UNTIL, QUERY) after GO."""
+    """--control-stdin: a thread that reads the launcher's orders (UNTIL, QUERY) after GO."""
     if until_step is not None:
-        agent.gate = StepGate(until_step, lambda k: say(f"PAUSED {k}"))
+        agent.gate = StepGate(until_step, lambda k: say(f"{Said.PAUSED.value} {k}"))
     elif agent.opt.lockstep:
-        agent.gate = StepGate(math.inf, lambda k: say(f"PAUSED {k}"))
+        agent.gate = StepGate(math.inf, lambda k: say(f"{Said.PAUSED.value} {k}"))
 
     def read() -> None:
         for line in sys.stdin:
             words = line.split()
             if not words:
                 continue
-            if words[0] == "UNTIL" and len(words) == 2 and agent.gate is not None:
-                agent.gate.allow(math.inf if words[1] == "end" else int(words[1]))
-            elif words[0] == "QUERY":
-                say("STATE " + json.dumps(state_of(agent)))
+            if words[0] == Order.UNTIL.value and len(words) == 2 and agent.gate is not None:
+                agent.gate.allow(math.inf if words[1] == UNTIL_END else int(words[1]))
+            elif words[0] == Order.QUERY.value:
+                say(f"{Said.STATE.value} " + json.dumps(state_of(agent)))
         if agent.gate is not None:  # the launcher is gone: nothing will move the gate again
             agent.gate.allow(math.inf)
 
     threading.Thread(target=read, name="commands", daemon=True).start()
 
 
+def bus_config(cfg: AgentNodeConfig, swarm_id: str) -> BusConfig:
+    """The agent's Zenoh session: a peer of the mesh, or a client of the router (TLS, login)."""
+    security = {}
+    if cfg.zenoh_tls_ca:
+        if not Path(cfg.zenoh_tls_ca).is_file():
+            raise ValueError(f"--zenoh-tls-ca: no such file {cfg.zenoh_tls_ca}")
+        security["tls_root_ca"] = str(Path(cfg.zenoh_tls_ca).resolve())
+    if cfg.zenoh_auth:
+        security["username"] = agent_username(cfg.vehicle)
+        security["password"] = read_password(cfg.zenoh_auth, security["username"])
+    if cfg.zenoh_router:
+        return BusConfig(swarm_id=cfg.swarm_id or swarm_id, mode="client", connect=(cfg.zenoh_router,), **security)
+    return BusConfig(swarm_id=cfg.swarm_id or swarm_id, listen=cfg.zenoh_listen, connect=cfg.zenoh_connect, **security)
+
+
+def wait_for_go(epoch: float | None) -> tuple[bool, float | None]:
+    """--go-stdin: read ``GO <epoch>``; (False, _) if stdin gave anything else or closed."""
+    line = sys.stdin.readline().split()
+    if not line or line[0] != Order.GO.value:
+        return False, epoch
+    return True, float(line[1]) if len(line) > 1 else epoch
+
+
+def linger_after_controller_failure(link_timeout_s: float) -> None:
+    """Stay (bus open, liveliness token kept) until the launcher stops the run, at most twice
+    the link timeout: the neighbours wait for this agent's next step rather than fly on without
+    it, so the run stops at the step that failed."""
+    try:
+        deadline = time.monotonic() + 2.0 * link_timeout_s
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
+    except Stopped:
+        pass
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s agent%(label)s %(levelname)s %(message)s"
                         .replace("%(label)s", str(args.vehicle)), stream=sys.stderr)
+    try:
+        cfg = node_config(args)
+        s = apply_overrides(load_scenario(cfg.scenario), cfg.overrides)
+        s.vehicle(cfg.vehicle)
+    except (ScenarioError, ConfigError) as exc:
+        print(f"formation agent: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
+    return serve(cfg, s)
 
+
+def serve(cfg: AgentNodeConfig, s) -> int:
+    """Run agent ``cfg.vehicle`` of scenario ``s`` (overrides applied) to its end or its stop."""
     stopping = []
 
     def on_signal(_sig, _frame):
@@ -190,131 +268,95 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    label = args.vehicle
+    label = cfg.vehicle
     try:
-        named = {"profile": args.profile or "realistic", "duration_s": args.duration, "leader_kind": args.leader,
-                 "outer_rate_hz": args.outer_rate, "exchange": args.exchange}
-        s = apply_overrides(load_scenario(args.scenario), {**{k: v for k, v in named.items() if v is not None},
-                                                           **network_options(args), **controller_options(args),
-                                                           **disturbance_overrides(args)})
-        s.vehicle(label)
-        join_step = NEVER if args.join_step == "never" else int(args.join_step)
-        if join_step < 0:
-            raise ValueError
-    except ScenarioError as exc:
-        print(f"formation agent: {exc}", file=sys.stderr)
-        return 2
-    except ValueError:
-        print(f"formation agent: --join-step must be a step >= 0 or 'never', got {args.join_step!r}", file=sys.stderr)
-        return 2
-    try:
-        autopilot = parse_host_port(args.autopilot, "--autopilot") if args.autopilot else None
-        key = load_signing_key(args.signing_key) if args.signing_key else None
+        autopilot = check_host_port("--autopilot", cfg.autopilot) if cfg.autopilot else None
+        key = load_signing_key(cfg.signing_key) if cfg.signing_key else None
     except (OSError, ValueError) as exc:
         print(f"formation agent: {exc}", file=sys.stderr)
-        return 2
-    if args.signing_key and readable_by_others(args.signing_key):
-        log.warning("signing key file %s is readable by others; chmod 600 it", args.signing_key)
+        return ExitCode.USAGE
+    if cfg.signing_key and readable_by_others(cfg.signing_key):
+        log.warning("signing key file %s is readable by others; chmod 600 it", cfg.signing_key)
     try:
-        security = {}
-        if args.zenoh_tls_ca:
-            if not Path(args.zenoh_tls_ca).is_file():
-                raise ValueError(f"--zenoh-tls-ca: no such file {args.zenoh_tls_ca}")
-            security["tls_root_ca"] = str(Path(args.zenoh_tls_ca).resolve())
-        if args.zenoh_auth:
-            security["username"] = agent_username(label)
-            security["password"] = read_password(args.zenoh_auth, security["username"])
-        if args.zenoh_router:
-            cfg = BusConfig(swarm_id=args.swarm or s.swarm_id, mode="client", connect=(args.zenoh_router,), **security)
-        else:
-            cfg = BusConfig(swarm_id=args.swarm or s.swarm_id, listen=tuple(args.zenoh_listen),
-                            connect=tuple(args.zenoh_connect), **security)
+        bus_cfg = bus_config(cfg, s.swarm_id)
     except (OSError, ValueError) as exc:
         print(f"formation agent: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     virtual = label == 0 and s.leader_kind == "virtual"
-    neighbours = bus_neighbours(s, label, args.lockstep)
+    neighbours = bus_neighbours(s, label, cfg.lockstep)
     try:
         load_kernels(s)  # before the clock starts (sim/reference.py)
     except ControllerError as exc:
         print(f"formation agent {label}: {exc}", file=sys.stderr)
-        return CONTROLLER_EXIT_CODE
+        return ExitCode.CONTROLLER_FAILED
     dt = 1.0 / s.outer_rate_hz
-    offset_s = args.clock_offset
+    offset_s = cfg.clock_offset_s
     # Messages stamped past the run's end (lockstep) or well past now (real time, set at GO) are refused.
-    bus = EstimateBus(cfg, label, neighbours, dt_s=dt, clock=(lambda: s.duration_s) if args.lockstep else None,
-                      future_s=3 * dt if args.lockstep else 1.0, lockstep=args.lockstep,
+    bus = EstimateBus(bus_cfg, label, neighbours, dt_s=dt, clock=(lambda: s.duration_s) if cfg.lockstep else None,
+                      future_s=3 * dt if cfg.lockstep else 1.0, lockstep=cfg.lockstep,
                       network=s.network if label != 0 else None,  # the leader only reads its children's clock
-                      absent=absent_windows(s, neighbours) if args.lockstep else None,
+                      absent=absent_windows(s, neighbours) if cfg.lockstep else None,
                       wall_clock=lambda: time.time() + offset_s,
-                      rejoin_holds=rejoin_holds(s, label) if args.lockstep else (),
-                      hold_timeout_s=max(args.link_timeout, 30.0))
+                      rejoin_holds=rejoin_holds(s, label) if cfg.lockstep else (),
+                      hold_timeout_s=max(cfg.link_timeout_s, 30.0))
     impairment = None if s.link_network.clean else Impairment(s.link_network, sender=label,
                                                               receiver=AGENT_LINK_ID + label)
-    link = None if virtual else OffboardLink(args.mavlink_port or offboard_api_port(label), label,
+    link = None if virtual else OffboardLink(cfg.mavlink_port or offboard_api_port(label), label,
                                              autopilot=autopilot, signing_key=key, impairment=impairment,
-                                             exact_pairing=args.lockstep)
-    out_dir = Path(args.out) if args.out else None
+                                             exact_pairing=cfg.lockstep)
     agent = None
     try:
         bus.open()
         if link is not None:
             link.open()
-            connect_autopilot(link, args.autopilot_timeout)
-        say(f"READY label={label}")
-        epoch = args.epoch
-        if args.go_stdin:
-            line = sys.stdin.readline().split()
-            if not line or line[0] != "GO":
-                say("STOPPED")
-                return 0
-            epoch = float(line[1]) if len(line) > 1 else epoch
-        if not args.lockstep:
+            connect_autopilot(link, cfg.autopilot_timeout_s)
+        say(f"{Said.READY.value} label={label}")
+        epoch = cfg.epoch_unix_s
+        if cfg.go_stdin:
+            go, epoch = wait_for_go(epoch)
+            if not go:
+                say(Said.STOPPED.value)
+                return ExitCode.OK
+        if not cfg.lockstep:
             t0 = time.time() if epoch is None else epoch
             bus.clock = lambda: time.time() + offset_s - t0
-        opts = AgentOptions(lockstep=args.lockstep, duration_s=s.duration_s, out_dir=out_dir,
-                            epoch_unix_s=epoch, link_timeout_s=args.link_timeout, join_step=join_step,
-                            clock_offset_s=args.clock_offset, start_timeout_s=args.start_timeout,
-                            max_clock_skew_s=args.max_clock_skew)
+        opts = AgentOptions(lockstep=cfg.lockstep, duration_s=s.duration_s,
+                            out_dir=Path(cfg.out_dir) if cfg.out_dir else None,
+                            epoch_unix_s=epoch, link_timeout_s=cfg.link_timeout_s,
+                            join_step=NEVER if cfg.join_step is None else cfg.join_step,
+                            clock_offset_s=cfg.clock_offset_s, start_timeout_s=cfg.start_timeout_s,
+                            max_clock_skew_s=cfg.max_clock_skew_s)
         agent = Agent(s, label, bus, link, opts)
-        if args.control_stdin:
-            start_commands(agent, args.until_step if args.lockstep else None)
+        if cfg.control_stdin:
+            start_commands(agent, cfg.until_step if cfg.lockstep else None)
         last = [0.0]
 
         def progress(k, n):
             now = time.monotonic()
-            if now - last[0] > 0.25 or k == n:
+            if now - last[0] > PROGRESS_EVERY_S or k == n:
                 last[0] = now
-                say(f"PROGRESS {k} {n}")
+                say(f"{Said.PROGRESS.value} {k} {n}")
 
         freeze_startup_heap()
-        say("ENGAGED")
-        if args.lockstep:
+        say(Said.ENGAGED.value)
+        if cfg.lockstep:
             agent.run_lockstep(progress)
         else:
             agent.run_realtime(progress)
-        say("DONE")
-        return 0
+        say(Said.DONE.value)
+        return ExitCode.OK
     except Stopped:
-        say("STOPPED")
-        return 0
+        say(Said.STOPPED.value)
+        return ExitCode.OK
     except ControllerError as exc:
         log.error("agent %d: the controller failed: %s", label, exc.what)
         print(f"formation agent {label}: {exc}", file=sys.stderr, flush=True)
-        # Say so, and stay (bus open, liveliness token kept) until the launcher stops the run: the
-        # neighbours wait for this agent's next step rather than fly on without it, so the run
-        # stops at the step that failed.
-        say("FAILED controller")
-        try:
-            deadline = time.monotonic() + 2.0 * args.link_timeout
-            while time.monotonic() < deadline:
-                time.sleep(0.05)
-        except Stopped:
-            pass
-        return CONTROLLER_EXIT_CODE
+        say(FAILED_CONTROLLER)
+        linger_after_controller_failure(cfg.link_timeout_s)
+        return ExitCode.CONTROLLER_FAILED
     except (AgentError, LinkError) as exc:
         print(f"formation agent {label}: {exc}", file=sys.stderr)
-        return 1
+        return ExitCode.ERROR
     finally:
         stopping.append(True)
         try:

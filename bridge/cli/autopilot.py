@@ -16,7 +16,6 @@ SIGINT/SIGTERM stop it gracefully (tlog flushed and closed, exit code 0).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import signal
 import sys
@@ -26,9 +25,10 @@ from pathlib import Path
 from bridge.nodes.autopilot import AutopilotNode, open_links
 from bridge.cli.disturbance_args import add_disturbance_arguments, disturbance_overrides
 from bridge.nodes.heap import freeze_startup_heap
-from bridge.mavlink.link import TELEMETRY_IDS, Tlog
+from bridge.mavlink.link import Tlog
 from bridge.mavlink.signing import load_signing_key, readable_by_others
-from bridge.mavlink.telemetry import GCS_RATES_HZ, OFFBOARD_RATES_HZ
+from bridge.nodes.config import AutopilotNodeConfig, ConfigError, parse_rates, read_document
+from bridge.nodes.protocol import ExitCode, Said
 from bridge.mavlink.link_emulation import AGENT_LINK_ID, Impairment
 from bridge.cli.options import add_fault_arguments, add_network_arguments, network_options
 from bridge.swarm.ports import PortPlan
@@ -38,8 +38,13 @@ from sim.autopilot import Autopilot, AutopilotConfig
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags; each dest is an AutopilotNodeConfig field, or a scenario override (config_from_args)."""
     p.add_argument("--scenario", required=True, help="scenario file or built-in name (e.g. paper)")
     p.add_argument("--vehicle", type=int, required=True, help="vehicle label K (0 = leader); sysid K+1")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="the whole configuration as one JSON document (bridge/nodes/config.py AutopilotNodeConfig; "
+                        "the launcher writes one per child in the run directory): the other options are not read, "
+                        "--scenario and --vehicle must be the document's")
     p.add_argument("--port-base", type=int, default=None,
                    help="shift every port by P; 0 = free ports, reported on stdout (default: PX4's ports)")
     p.add_argument("--gcs", default="default",
@@ -50,10 +55,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                       help="advance one outer period per agent setpoint (see bridge/nodes/autopilot.py)")
     p.add_argument("--signing-key", default=None, help="file with the MAVLink 2 signing key (enables signing)")
     p.add_argument("--log-dir", default=None, help="directory for the tlog and the state log (default: none)")
-    p.add_argument("--rate", action="append", default=[], metavar="[LINK:]MESSAGE=HZ",
+    p.add_argument("--rate", dest="rates", action="append", default=[], metavar="[LINK:]MESSAGE=HZ",
                    help="telemetry rate at start, e.g. ATTITUDE=50 (both links) or gcs:ATTITUDE=5; "
                         "0 disables; repeatable (MAV_CMD_SET_MESSAGE_INTERVAL changes it later)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    p.add_argument("--duration", dest="stop_after_wall_s", type=float, default=None,
+                   help="stop after this many wall seconds")
     p.add_argument("--outer-rate", type=float, default=None, metavar="HZ",
                    help="override time.outer_rate_hz (lockstep: one setpoint advances one outer period)")
     p.add_argument("--offboard-port", type=int, default=None, metavar="PORT",
@@ -62,6 +68,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_fault_arguments(p)
     add_disturbance_arguments(p)
     p.set_defaults(lockstep=False)
+
+
+def config_from_args(args: argparse.Namespace) -> AutopilotNodeConfig:
+    """The configuration the flags give (ConfigError naming what is wrong)."""
+    overrides = {**network_options(args), **disturbance_overrides(args),
+                 **({"outer_rate_hz": args.outer_rate} if args.outer_rate is not None else {})}
+    return AutopilotNodeConfig(scenario=args.scenario, vehicle=args.vehicle, lockstep=args.lockstep,
+                               overrides=overrides, port_base=args.port_base, gcs=args.gcs,
+                               signing_key=args.signing_key, log_dir=args.log_dir, rates=tuple(args.rates),
+                               stop_after_wall_s=args.stop_after_wall_s, offboard_port=args.offboard_port)
+
+
+def node_config(args: argparse.Namespace) -> AutopilotNodeConfig:
+    """--config's document, or the configuration of the flags."""
+    if args.config is None:
+        return config_from_args(args)
+    cfg = read_document(AutopilotNodeConfig, args.config)
+    if (cfg.scenario, cfg.vehicle) != (args.scenario, args.vehicle):
+        raise ConfigError("--config", f"{args.config} is scenario {cfg.scenario!r} vehicle {cfg.vehicle}, "
+                                      f"not --scenario {args.scenario!r} --vehicle {args.vehicle}")
+    return cfg
 
 
 def build_core(scenario, label: int, lockstep: bool = False) -> Autopilot:
@@ -79,46 +106,24 @@ def build_core(scenario, label: int, lockstep: bool = False) -> Autopilot:
     return Autopilot(cfg)
 
 
-def parse_rates(specs: list[str]) -> tuple[dict[str, float], dict[str, float]]:
-    """`[LINK:]MESSAGE=HZ` items -> (offboard rates, gcs rates), starting from the defaults."""
-    rates = {"offboard": dict(OFFBOARD_RATES_HZ), "gcs": dict(GCS_RATES_HZ)}
-    for spec in specs:
-        lhs, sep, hz = spec.partition("=")
-        link, _, name = lhs.rpartition(":")
-        links = [link] if link else ["offboard", "gcs"]
-        try:
-            value = float(hz)
-        except ValueError:
-            value = math.nan
-        if not sep or name not in TELEMETRY_IDS or any(l not in rates for l in links) \
-                or not (math.isfinite(value) and 0.0 <= value <= 1000.0):
-            raise ValueError(f"bad --rate {spec!r}: want [offboard:|gcs:]MESSAGE=HZ (0..1000), MESSAGE one of "
-                             f"{', '.join(TELEMETRY_IDS)}")
-        for l in links:
-            rates[l][name] = value
-    return rates["offboard"], rates["gcs"]
-
-
-def serve(scenario_name: str, label: int, *, port_base: int | None = None, gcs: str = "default",
-          lockstep: bool = False, signing_key_file: str | None = None, log_dir: str | None = None,
-          duration_s: float | None = None, rates: list[str] = (), options: dict | None = None, out=sys.stdout,
-          offboard_port: int | None = None) -> int:
-    """options: the scenario overrides (bridge/cli/options.py, bridge/cli/disturbance_args.py):
-    outer_rate_hz (lockstep: the period a setpoint advances), the network, fault and
-    disturbance options: the autopilot applies --link-net to what its offboard link receives, in
-    lockstep its own scheduled kill, and the disturbances to its plant. offboard_port: where the
-    agent listens, if the launcher picked it (default: the port plan's)."""
+def serve(cfg: AutopilotNodeConfig, out=sys.stdout) -> int:
+    """Run vehicle ``cfg.vehicle``'s autopilot until stopped. ``cfg.overrides``: outer_rate_hz
+    (lockstep: the period a setpoint advances), the network, fault and disturbance options: the
+    autopilot applies link_net to what its offboard link receives, in lockstep its own scheduled
+    kill, and the disturbances to its plant. ``cfg.offboard_port``: where the agent listens, if
+    the launcher picked it (default: the port plan's)."""
     from sim.reference import load_kernels
 
-    offboard_rates, gcs_rates = parse_rates(list(rates))
-    scenario = apply_overrides(load_scenario(scenario_name), options or {})
+    label, lockstep, log_dir, signing_key_file = cfg.vehicle, cfg.lockstep, cfg.log_dir, cfg.signing_key
+    offboard_rates, gcs_rates = parse_rates(cfg.rates)
+    scenario = apply_overrides(load_scenario(cfg.scenario), cfg.overrides)
     core = build_core(scenario, label, lockstep)
     load_kernels(scenario)  # before the clock starts (sim/reference.py)
     key = load_signing_key(signing_key_file) if signing_key_file else None
     if key is not None and readable_by_others(signing_key_file):
         print(f"formation autopilot: warning: signing key file {signing_key_file} is readable by others; "
               "chmod 600 it", file=sys.stderr)
-    plan = PortPlan.for_vehicle(label, port_base, None if gcs == "off" else gcs, offboard_port)
+    plan = PortPlan.for_vehicle(label, cfg.port_base, None if cfg.gcs == "off" else cfg.gcs, cfg.offboard_port)
     tlog = state = truth = None
     if log_dir:
         os.makedirs(log_dir, exist_ok=True)
@@ -147,17 +152,17 @@ def serve(scenario_name: str, label: int, *, port_base: int | None = None, gcs: 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     off, gcs_link = links[0], (links[1] if len(links) > 1 else None)
     freeze_startup_heap()
-    print(f"READY sysid={label + 1} offboard_port={plan.offboard_remote} "
+    print(f"{Said.READY.value} sysid={label + 1} offboard_port={plan.offboard_remote} "
           f"gcs_port={plan.gcs_remote if gcs_link else 'off'} offboard_local_port={off.local_port} "
           f"gcs_local_port={gcs_link.local_port if gcs_link else 'off'} local_port={off.local_port} "
           f"mode={'lockstep' if lockstep else 'realtime'} signing={'on' if key else 'off'}",
           file=out, flush=True)
-    t_end = None if duration_s is None else time.monotonic() + duration_s
+    t_end = None if cfg.stop_after_wall_s is None else time.monotonic() + cfg.stop_after_wall_s
     try:
         if node.run(lambda: stop["flag"] or (t_end is not None and time.monotonic() >= t_end)) == "killed":
             if state is not None:
                 state.flush()
-            os._exit(137)  # as SIGKILL would: no clean-up (DESIGN.md "Faults", lockstep)
+            os._exit(ExitCode.KILLED)  # as SIGKILL would: no clean-up (docs/design/faults-network.md, lockstep)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -174,23 +179,11 @@ def serve(scenario_name: str, label: int, *, port_base: int | None = None, gcs: 
 
 
 def run(args) -> int:
-    if args.gcs not in ("default", "off"):
-        host, sep, port = args.gcs.rpartition(":")
-        if not sep or not port.isdigit() or not 0 < int(port) < 65536:
-            print(f"formation autopilot: --gcs must be HOST:PORT or off, got {args.gcs!r}", file=sys.stderr)
-            return 2
-    if args.port_base is not None and not 0 <= args.port_base <= 50000:
-        print(f"formation autopilot: --port-base must be in 0..50000, got {args.port_base}", file=sys.stderr)
-        return 2
     try:
-        return serve(args.scenario, args.vehicle, port_base=args.port_base, gcs=args.gcs,
-                     lockstep=args.lockstep, signing_key_file=args.signing_key, log_dir=args.log_dir,
-                     duration_s=args.duration, rates=args.rate, offboard_port=args.offboard_port,
-                     options={**network_options(args), **disturbance_overrides(args),
-                              **({"outer_rate_hz": args.outer_rate} if args.outer_rate is not None else {})})
-    except (ScenarioError, OSError, ValueError) as exc:
+        return serve(node_config(args))
+    except (ScenarioError, OSError, ValueError) as exc:  # ConfigError is a ValueError
         print(f"formation autopilot: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -41,6 +41,22 @@ class Order(str, enum.Enum):
 
 
 FAILED_CONTROLLER = f"{Said.FAILED.value} controller"
+UNTIL_END = "end"  # "UNTIL end": no more holds, run to the last step
+
+
+def go_line(epoch_unix_s: float) -> str:
+    """The GO order: the swarm's t = 0 at that wall time (repr: the exact float goes across)."""
+    return f"{Order.GO.value} {epoch_unix_s!r}"
+
+
+def until_line(step: int | None) -> str:
+    """The UNTIL order: take the steps before ``step`` (None: every step left)."""
+    return f"{Order.UNTIL.value} {UNTIL_END if step is None else step}"
+
+
+def ready_fields(line: str) -> dict[str, str]:
+    """The KEY=VALUE fields of a READY line (an autopilot's ports: offboard_port, offboard_local_port, ...)."""
+    return dict(f.split("=", 1) for f in line.split()[1:] if "=" in f)
 
 
 class ExitCode(enum.IntEnum):
