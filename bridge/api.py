@@ -14,8 +14,9 @@
 its name: ``duration_s=6`` or ``duration=6`` is ``--duration 6``, ``fault=["t=6 kill agent 2"]``
 (or ``faults=``) is ``--fault 't=6 kill agent 2'``, ``no_gcs=True`` is ``--no-gcs``,
 ``wind_mps=3`` is ``--wind 3``; a unit suffix (_s, _hz, _m, _mps, _ms, _deg) may be left on or
-off. They are checked by the command's own parser (a bad one raises ValueError naming it), and
-the run is checked as the command checks it (``RunRefused``: a bad scenario, option or
+off. They make the run's configuration (bridge/swarm/config.py RunConfig; a bad one raises
+ValueError naming it, bridge/nodes/config.py ConfigError), and the run is checked as the
+command checks it (``RunRefused``: a bad scenario, option or
 controller; nothing is started). Ports are picked free unless ``port_base`` is given. The
 returned ``SwarmRun`` is up and engaged; a lockstep one is held before its first step until
 ``advance_to`` or the end is asked for.
@@ -27,78 +28,36 @@ every process by PID.
 """
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
 
 from agents.messages import FIELDS_3, EstimateMessage
-from bridge.cli.run import RunRefused, add_arguments, finish_run, plan_run, preflight
-from bridge.swarm.launcher import LaunchError
+from bridge.cli.disturbance_args import OPTIONS as DISTURBANCE_OPTIONS
+from bridge.cli.run import RunRefused, finish_run, plan_run, preflight
 from bridge.runs.series import read_series
+from bridge.swarm.children import LaunchError
+from bridge.swarm.config import RunConfig
 from sim.faults import Fault, FaultError
 
-UNIT_SUFFIXES = ("_s", "_hz", "_m", "_mps", "_ms", "_deg", "_rad")
-ALIASES = {"leader_kind": "leader", "out_dir": "out", "faults": "fault", "partitions": "partition",
-           "controller_params": "controller_param"}
+DISTURBANCE_TYPES = {key: kind for _, key, kind, _, _ in DISTURBANCE_OPTIONS}
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # raise instead of exiting the caller's process
-        raise ValueError(f"formation run: {message}")
-
-
-def _parser() -> _Parser:
-    p = _Parser(prog="formation run", add_help=False)
-    add_arguments(p)
-    return p
-
-
-def run_arguments(scenario: str, lockstep: bool, options: dict) -> argparse.Namespace:
-    """The Namespace `formation run SCENARIO --lockstep|--realtime ...options` parses to; keyword
-    names map to the command's options (the module docstring)."""
-    p = _parser()
-    actions = {a.dest: a for a in p._actions if a.option_strings}
-    argv = [str(scenario), "--lockstep" if lockstep else "--realtime"]
-    for key, value in options.items():
-        action = _action_for(key, actions)
-        flag = action.option_strings[0]
-        if value is None:
-            continue
-        if action.nargs == 0:  # a flag
-            if not isinstance(value, bool):
-                raise ValueError(f"option {key}: {flag} is a flag, give True or False, got {value!r}")
-            if value:
-                argv.append(flag)
-        elif isinstance(action, argparse._AppendAction):
-            for item in (value if isinstance(value, (list, tuple)) else [value]):
-                argv += [flag, _text(item)]
-        else:
-            argv += [flag, _text(value)]
-    return p.parse_args(argv)
-
-
-def _text(value) -> str:
-    return repr(value) if isinstance(value, float) else str(value)
-
-
-def _action_for(key: str, actions: dict):
-    for name in (key, ALIASES.get(key, key), *(key[:-len(s)] for s in UNIT_SUFFIXES if key.endswith(s))):
-        if name in actions and name not in ("lockstep", "help"):
-            return actions[name]
-    known = sorted(k for k in actions if k not in ("lockstep", "help"))
-    raise ValueError(f"unknown option {key!r} of formation run; known: {', '.join(known)}")
+def run_config(scenario: str, lockstep: bool, options: dict) -> RunConfig:
+    """The configuration of `formation run SCENARIO --lockstep|--realtime ...options`; keyword
+    names map to the command's options (the module docstring). ValueError naming a bad one."""
+    return RunConfig.from_options(scenario, lockstep, options, DISTURBANCE_TYPES)
 
 
 class SwarmRun:
     """One swarm started by ``start_swarm`` (the module docstring)."""
 
-    def __init__(self, args: argparse.Namespace) -> None:
-        self.args = args
-        self.lockstep = bool(args.lockstep)
-        args.extra_agent_args = ["--control-stdin"] + (["--until-step", "0"] if self.lockstep else [])
-        self.plan = plan_run(args)  # RunRefused: nothing started
+    def __init__(self, config: RunConfig) -> None:
+        self.config = dataclasses.replace(config, control_stdin=True)  # the agents take UNTIL and QUERY
+        self.lockstep = config.lockstep
+        self.plan = plan_run(self.config)  # RunRefused: nothing started
         self.scenario = self.plan.scenario
         self.dt_s = 1.0 / self.scenario.outer_rate_hz
         self.n_steps = int(round(self.scenario.duration_s / self.dt_s))
@@ -117,7 +76,7 @@ class SwarmRun:
         try:
             preflight(self.scenario)
             self.swarm.start()
-            self.swarm.go(epoch=self.args.epoch)
+            self.swarm.go(epoch=self.config.epoch_unix_s)
         except BaseException:
             self.stop()
             raise
@@ -282,8 +241,8 @@ def start_swarm(scenario: str = "paper", *, lockstep: bool = True, **options) ->
     options.setdefault("port_base", 0)
     if options.get("duration_s") is not None and options.get("duration") is not None:
         raise ValueError("give duration_s or duration, not both")
-    run = SwarmRun(run_arguments(scenario, lockstep, options))
+    run = SwarmRun(run_config(scenario, lockstep, options))
     return run.start()
 
 
-__all__ = ["RunRefused", "SwarmRun", "run_arguments", "start_swarm"]
+__all__ = ["RunRefused", "SwarmRun", "run_config", "start_swarm"]

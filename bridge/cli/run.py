@@ -20,15 +20,17 @@ import numpy as np
 
 from agents.controller import ControllerError
 from bridge.cli.disturbance_args import add_disturbance_arguments, disturbance_overrides
+from bridge.nodes.config import ConfigError
 from bridge.runs.json_file import write_json
+from bridge.swarm.children import LaunchError
+from bridge.swarm.config import DEFAULT_LINK_TIMEOUT_S, DEFAULT_PROFILE, EXCHANGES, LEADER_KINDS, RunConfig
 from bridge.swarm.fork_server import SPAWN_MODES
 from bridge.runs.host_load import cpu_ticks, shares_pct
-from bridge.swarm.launcher import LaunchError, Swarm
+from bridge.swarm.launcher import Swarm
 from bridge.runs.report import format_report, summarize
 from bridge.runs.run_dir import fault_summary, load_record, scenario_of, step_timings
 from bridge.swarm.run_lock import RunDirInUse, RunDirLock
-from bridge.cli.options import (add_controller_arguments, add_fault_arguments, add_network_arguments, controller_options,
-                            network_options)
+from bridge.cli.options import add_controller_arguments, add_fault_arguments, add_network_arguments
 from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario
 from sim.reference import ReferenceSimulator, load_swarm_kernels
 from sim.scenario import Scenario
@@ -40,14 +42,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     mode.add_argument("--lockstep", dest="lockstep", action="store_true", help="deterministic, faster than real time")
     mode.add_argument("--realtime", dest="lockstep", action="store_false", help="sim time follows the clock (default)")
     p.set_defaults(lockstep=False)
-    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
-    p.add_argument("--profile", default="realistic",
+    p.add_argument("--duration", dest="duration_s", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
+    p.add_argument("--profile", default=DEFAULT_PROFILE,
                    help="actuator profile (default realistic: MAVLink's normalized thrust cannot carry the ideal one)")
-    p.add_argument("--leader", choices=("virtual", "vehicle"), help="the leader: the trajectory alone, or flown on a vehicle")
-    p.add_argument("--outer-rate", type=float, metavar="HZ", help="override time.outer_rate_hz")
-    p.add_argument("--exchange", choices=("jacobi", "pipelined"),
+    p.add_argument("--leader", dest="leader_kind", choices=LEADER_KINDS, help="the leader: the trajectory alone, or flown on a vehicle")
+    p.add_argument("--outer-rate", dest="outer_rate_hz", type=float, metavar="HZ", help="override time.outer_rate_hz")
+    p.add_argument("--exchange", choices=EXCHANGES,
                    help="override observer.exchange: how followers exchange the observer's rates")
-    p.add_argument("--out", metavar="DIR", help="run directory (default runs/<scenario>-<time>)")
+    p.add_argument("--out", dest="out_dir", metavar="DIR", help="run directory (default runs/<scenario>-<time>)")
     p.add_argument("--port-base", type=int, default=None, help="shift every port; 0 = free ports")
     p.add_argument("--gcs", default="default", metavar="HOST:PORT",
                    help="where the autopilots send ground-station traffic (default 127.0.0.1:14550 + port base)")
@@ -57,7 +59,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_network_arguments(p, link=True)
     add_fault_arguments(p)
     add_controller_arguments(p)
-    p.add_argument("--link-timeout", type=float, default=10.0, metavar="S",
+    p.add_argument("--link-timeout", dest="link_timeout_s", type=float, default=DEFAULT_LINK_TIMEOUT_S, metavar="S",
                    help="wall seconds before an agent gives up on a silent autopilot or neighbour (default 10)")
     p.add_argument("--spawn", choices=SPAWN_MODES, default="fork",
                    help="fork: every agent and autopilot is a fork of one process that imported everything and "
@@ -75,11 +77,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--key-dir", metavar="DIR",
                    help="with --signing: take vehicle<k>.key from DIR (made there, with vehicle<k>.passphrase for "
                         "MAVProxy, where missing)")
-    p.add_argument("--epoch", type=float, metavar="UNIX_S",
+    p.add_argument("--epoch", dest="epoch_unix_s", type=float, metavar="UNIX_S",
                    help="real time: the swarm's t = 0, the same on every host (default: 2 s after this host is ready)")
-    p.add_argument("--clock-offset", type=float, default=0.0, metavar="S",
+    p.add_argument("--clock-offset", dest="clock_offset_s", type=float, default=0.0, metavar="S",
                    help="real time: shift this host's agents' wall clock by S seconds (emulates unsynchronised hosts)")
-    p.add_argument("--max-clock-skew", type=float, default=None, metavar="S",
+    p.add_argument("--max-clock-skew", dest="max_clock_skew_s", type=float, default=None, metavar="S",
                    help="real time through a router: agents refuse to engage if their host's clock is more than S "
                         "seconds off the router's (default 0.01; 0: do not check)")
     p.add_argument("--plot", action="store_true", help="write the figures into the run directory")
@@ -107,25 +109,6 @@ def signing_keys(scenario, vehicles, key_dir: Path) -> dict[int, Path]:
     labels = [k for k in (vehicles if vehicles is not None else scenario.labels)
               if not (k == 0 and scenario.leader_kind == "virtual")]
     return {k: p.resolve() for k, p in ensure_vehicle_keys(key_dir, labels).items()}
-
-
-def client_arguments(args) -> list[str]:
-    """What every agent is given besides its own arguments: Zenoh client security, clock offset."""
-    out = []
-    for flag, value in (("--zenoh-tls-ca", args.zenoh_tls_ca), ("--zenoh-auth", args.zenoh_auth)):
-        if value:
-            if not Path(value).is_file():
-                raise ValueError(f"{flag}: no such file {value}")
-            out += [flag, str(Path(value).resolve())]
-    if (args.zenoh_tls_ca or args.zenoh_auth) and not args.zenoh_router:
-        raise ValueError("--zenoh-tls-ca and --zenoh-auth are settings of the --zenoh-router connection")
-    if args.clock_offset:
-        out += ["--clock-offset", repr(args.clock_offset)]
-    if args.max_clock_skew is not None:
-        if not args.max_clock_skew >= 0:
-            raise ValueError(f"--max-clock-skew must be >= 0, got {args.max_clock_skew}")
-        out += ["--max-clock-skew", repr(args.max_clock_skew)]
-    return out
 
 
 def reference_deviations_m(record) -> tuple[float | None, float | None]:
@@ -218,49 +201,41 @@ class RunRefused(ValueError):
     """The run cannot start (bad options, scenario or controller): nothing was started."""
 
 
+def run_config(args: argparse.Namespace) -> RunConfig:
+    """The run's configuration from the parsed command line (every dest is a RunConfig field,
+    the disturbances apart); ConfigError naming the field."""
+    return RunConfig.from_fields({**vars(args), "disturbances": disturbance_overrides(args)})
+
+
 @dataclass
 class RunPlan:
-    """A checked run, not started: the scenario with its overrides, the run directory, the
-    launcher (bridge/swarm/launcher.py), and the vehicles of this host (None: all)."""
+    """A checked run, not started: its configuration, the scenario with its overrides, the run
+    directory, the launcher (bridge/swarm/launcher.py), and the vehicles of this host (None: all)."""
 
+    config: RunConfig
     scenario: Scenario
-    overrides: dict
     out: Path
     swarm: Swarm
     vehicles: list[int] | None
     lock: RunDirLock  # this launcher's hold on ``out`` (bridge/swarm/run_lock.py), released by finish_run
 
+    @property
+    def overrides(self) -> dict:
+        return self.config.overrides()
 
-def plan_run(args: argparse.Namespace) -> RunPlan:
-    """Check the command line's options and build the launcher; raises RunRefused."""
+
+def plan_run(config: RunConfig) -> RunPlan:
+    """Check the run against its scenario and build the launcher; raises RunRefused."""
     try:
-        scenario = load_scenario(args.scenario)
-        overrides = {"profile": args.profile}
-        if args.duration is not None:
-            overrides["duration_s"] = args.duration
-        if args.leader is not None:
-            overrides["leader_kind"] = args.leader
-        if args.outer_rate is not None:
-            overrides["outer_rate_hz"] = args.outer_rate
-        if args.exchange is not None:
-            overrides["exchange"] = args.exchange
-        overrides.update(network_options(args))
-        overrides.update(controller_options(args))
-        overrides.update(disturbance_overrides(args))
-        s = apply_overrides(scenario, overrides)
+        s = apply_overrides(load_scenario(config.scenario), config.overrides())
     except ScenarioError as exc:
         raise RunRefused(str(exc)) from None
     if s.profile_name == "ideal":
         raise RunRefused("the ideal profile asks for thrusts beyond MAVLink's normalized range; "
                          "use --profile realistic (or `formation simulate` for the ideal one)")
-    ref = str(Path(args.scenario).resolve()) if Path(args.scenario).exists() else args.scenario
-    out = Path(args.out or f"runs/{s.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    out = Path(config.out_dir or f"runs/{s.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     try:
-        vehicles = parse_vehicles(args.vehicles, s) if args.vehicles else None
-        if vehicles is not None and not args.zenoh_router:
-            raise ValueError("--vehicles runs part of the swarm here: the rest must be reached through --zenoh-router")
-        if args.key_dir and not args.signing:
-            raise ValueError("--key-dir goes with --signing")
+        vehicles = parse_vehicles(config.vehicles, s) if config.vehicles else None
     except ValueError as exc:
         raise RunRefused(str(exc)) from None
     try:  # before anything is written there
@@ -270,17 +245,13 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
     except OSError as exc:
         raise RunRefused(f"run directory {out}: {exc}") from None
     try:
-        keys = signing_keys(s, vehicles, Path(args.key_dir) if args.key_dir else out / "keys") if args.signing else {}
-        agent_args = client_arguments(args) + list(getattr(args, "extra_agent_args", []))
+        key_dir = Path(config.key_dir) if config.key_dir else out / "keys"
+        keys = signing_keys(s, vehicles, key_dir) if config.signing else {}
     except (OSError, ValueError) as exc:
         lock.discard()
         raise RunRefused(str(exc)) from None
-    swarm = Swarm(ref, s, lockstep=args.lockstep, out_dir=out, overrides=overrides, port_base=args.port_base,
-                  gcs=None if args.no_gcs else args.gcs, zenoh_router=args.zenoh_router, vehicles=vehicles,
-                  signing_keys={k: str(p) for k, p in keys.items()}, agent_args=agent_args,
-                  stop_on_failure=args.stop_on_failure, link_timeout_s=args.link_timeout,
-                  spawn=args.spawn)
-    return RunPlan(s, overrides, out, swarm, vehicles, lock)
+    swarm = Swarm(config, s, out_dir=out, vehicles=vehicles, signing_keys={k: str(p) for k, p in keys.items()})
+    return RunPlan(config, s, out, swarm, vehicles, lock)
 
 
 def preflight(s: Scenario) -> None:
@@ -308,13 +279,10 @@ def finish_run(plan: RunPlan, status: str, code: int, wall_s: float, plot: bool 
 
 def _finish_run(plan: RunPlan, status: str, code: int, wall_s: float, plot: bool, err) -> tuple[object, dict | None, int]:
     swarm, out, s = plan.swarm, plan.out, plan.scenario
-    meta_path = out / "run.json"
-    if meta_path.exists():
-        meta = json.loads(meta_path.read_text())
-        meta.update({"exit": status, "wall_s": wall_s, "pids": swarm.pids(), "failures": swarm.failures,
-                     "processes_left": swarm.processes_left(),
-                     "machine": shares_pct(swarm.cpu_ticks_at_go, cpu_ticks())})
-        write_json(meta_path, meta)
+    if swarm.run_json.written:
+        swarm.run_json.update(exit=status, wall_s=wall_s, pids=swarm.pids(), failures=swarm.failures,
+                              processes_left=swarm.processes_left(),
+                              machine=shares_pct(swarm.cpu_ticks_at_go, cpu_ticks()))
     if plan.vehicles is not None and set(plan.vehicles) != set(s.labels):
         print(f"this host ran vehicles {','.join(map(str, plan.vehicles))} of {len(s.labels)}: "
               f"`formation report {out} <the other hosts' run directories>` merges them into one report", file=err)
@@ -333,8 +301,8 @@ def _finish_run(plan: RunPlan, status: str, code: int, wall_s: float, plot: bool
 
 def run(args: argparse.Namespace) -> int:
     try:
-        plan = plan_run(args)
-    except RunRefused as exc:
+        plan = plan_run(run_config(args))
+    except (RunRefused, ConfigError) as exc:
         print(f"formation run: {exc}", file=sys.stderr)
         return 2
     s, out, swarm = plan.scenario, plan.out, plan.swarm
@@ -361,17 +329,17 @@ def run(args: argparse.Namespace) -> int:
         swarm.start()
         n_proc = len(swarm.children)
         print(f"swarm up: {n_proc} processes (PIDs {' '.join(map(str, swarm.pids()))}), run directory {out}", file=err)
-        if swarm.gcs_port is not None and args.gcs == "default":
+        if swarm.gcs_port is not None and plan.config.gcs == "default":
             print(f"ground station: QGroundControl or `mavproxy.py --master=udpin:127.0.0.1:{swarm.gcs_port}` "
                   f"(MAVSDK: udpin://0.0.0.0:{swarm.gcs_port}); system ids "
                   f"{', '.join(str(k + 1) for k in s.labels if not (k == 0 and s.leader_kind == 'virtual'))}", file=err)
-        swarm.go(epoch=args.epoch)
+        swarm.go(epoch=plan.config.epoch_unix_s)
         tty = err.isatty()
 
         def progress(k, n):
             if tty:
                 pct = int(100 * k / max(n, 1))
-                err.write(f"\r  {'lockstep' if args.lockstep else 'real time'} [{'#' * (pct // 4):<25}] {pct:3d}%")
+                err.write(f"\r  {'lockstep' if plan.config.lockstep else 'real time'} [{'#' * (pct // 4):<25}] {pct:3d}%")
                 err.flush()
         swarm.wait(progress)
         if tty:
@@ -388,7 +356,7 @@ def run(args: argparse.Namespace) -> int:
         swarm.stop()
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    record, summary, code = finish_run(plan, status, code, time.monotonic() - t0, args.plot, err)
+    record, summary, code = finish_run(plan, status, code, time.monotonic() - t0, plan.config.plot, err)
     if summary is not None:
-        print_summary(summary, args.json)
+        print_summary(summary, plan.config.json)
     return code

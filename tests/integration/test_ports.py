@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from bridge.swarm.launcher import LaunchError, Swarm
+from bridge.swarm.children import LaunchError
+from bridge.swarm.config import RunConfig
+from bridge.swarm.launcher import Swarm
 from bridge.swarm.ports import (
     MAX_LABEL,
     PortPlan,
@@ -94,11 +96,11 @@ def test_the_ledger_of_picks_forgets_what_is_older_than_the_hold_and_any_line_it
 
 def test_the_launcher_checks_the_plan_before_starting_anything(tmp_path):
     s = load_scenario("swarm16").with_overrides(profile="realistic")
-    swarm = Swarm("swarm16", s, lockstep=True, out_dir=tmp_path / "run", overrides={}, port_base=50000)
+    swarm = Swarm(RunConfig("swarm16", lockstep=True, port_base=50000), s, out_dir=tmp_path / "run")
     with pytest.raises(LaunchError, match="port plan: vehicle 1's autopilot GCS end would be udp port 68571"):
         swarm.start()
     assert swarm.children == []
-    swarm = Swarm("swarm16", s, lockstep=True, out_dir=tmp_path / "run", overrides={}, gcs="127.0.0.1:24012")
+    swarm = Swarm(RunConfig("swarm16", lockstep=True, gcs="127.0.0.1:24012"), s, out_dir=tmp_path / "run")
     with pytest.raises(LaunchError, match="24012 is both the ground-station port and vehicle 12's offboard API"):
         swarm.start()
     assert swarm.children == []

@@ -21,7 +21,7 @@ from agents.follower import FollowerCore
 from agents.frames import rotation_from_euler
 from agents.messages import EstimateMessage
 from agents.thrust_attitude import desired_thrust_attitude, limit_command
-from bridge.api import run_arguments
+from bridge.api import run_config
 from bridge.cli import main as formation
 from bridge.scenario.controller_loader import ControllerLoadError, load_class, parse_param
 from bridge.bus.wire import PAYLOAD_SIZE, PLAN_MAX, VALUE_MAX, decode_estimate, encode_estimate
@@ -315,16 +315,16 @@ def test_a_bad_controller_entry_is_refused_with_its_field(entry, says):
 
 
 def test_python_api_keywords_map_to_the_run_commands_options():
-    args = run_arguments("paper", True, {"duration_s": 3, "fault": ["t=1 kill agent 2"], "no_gcs": True,
-                                         "outer_rate_hz": 100.0, "wind_mps": 2.0, "controller": EXAMPLE,
-                                         "controller_param": ["kp=2"], "port_base": 0, "leader_kind": "vehicle"})
-    assert (args.lockstep, args.duration, args.fault, args.no_gcs, args.outer_rate, args.wind_mps) == \
-        (True, 3.0, ["t=1 kill agent 2"], True, 100.0, 2.0)
-    assert (args.controller, args.controller_param, args.port_base, args.leader) == (EXAMPLE, ["kp=2"], 0, "vehicle")
-    with pytest.raises(ValueError, match="unknown option 'durashun'"):
-        run_arguments("paper", True, {"durashun": 3})
-    with pytest.raises(ValueError, match="--leader: invalid choice"):
-        run_arguments("paper", True, {"leader": "boss"})
+    cfg = run_config("paper", True, {"duration_s": 3, "fault": ["t=1 kill agent 2"], "no_gcs": True,
+                                     "outer_rate_hz": 100.0, "wind_mps": 2.0, "controller": EXAMPLE,
+                                     "controller_param": ["kp=2"], "port_base": 0, "leader_kind": "vehicle"})
+    assert (cfg.lockstep, cfg.duration_s, cfg.fault, cfg.no_gcs, cfg.outer_rate_hz, cfg.disturbances) == \
+        (True, 3.0, ("t=1 kill agent 2",), True, 100.0, {"wind_mps": 2.0})
+    assert (cfg.controller, cfg.controller_param, cfg.port_base, cfg.leader_kind) == (EXAMPLE, ("kp=2",), 0, "vehicle")
+    with pytest.raises(ValueError, match="durashun: unknown option"):
+        run_config("paper", True, {"durashun": 3})
+    with pytest.raises(ValueError, match="leader_kind: must be one of virtual, vehicle"):
+        run_config("paper", True, {"leader": "boss"})
 
 
 def test_simulate_refuses_a_bad_controller_and_reports_a_failing_step(capsys):
