@@ -13,18 +13,15 @@ from __future__ import annotations
 import signal
 import threading
 import time
-from typing import TYPE_CHECKING
 
 from bridge.runs.json_file import write_json
 
-if TYPE_CHECKING:  # the supervisor this runs faults on (bridge/swarm/launcher.py)
-    from bridge.swarm.launcher import Swarm
-
 
 class FaultRunner:
-    """Carries out the faults of one swarm and writes faults.json."""
+    """Carries out the faults of one swarm and writes faults.json. ``swarm``: the supervisor
+    (bridge/swarm/launcher.py Swarm): its scenario, epoch, current processes, signal, restart_agent."""
 
-    def __init__(self, swarm: "Swarm") -> None:
+    def __init__(self, swarm) -> None:
         self.swarm = swarm
         self.done: list[dict] = []  # what faults.json records
         self._lock = threading.Lock()

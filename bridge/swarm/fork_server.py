@@ -1,11 +1,9 @@
 """The swarm's fork server: one process imports what every agent and autopilot runs and loads
 the compiled kernels once; each child is a fork of it, not a new interpreter.
 
-Why (benchmarks/bench_process_start.py): a new ``python -m bridge.cli agent`` spends 1.2-2 s of
-CPU importing numpy, numba, Zenoh and pymavlink and loading the kernels, and keeps about 65 MB
-of memory of its own, most of it numba's LLVM and the loaded kernels. A fork shares all of that
-with the server page by page until it writes to one (the server freezes its heap first, so the
-garbage collector does not touch the shared objects). What the child runs is what a new
+Why: a new interpreter spends seconds of CPU on its imports and kernels and keeps much memory of
+its own (docs/results/process-start.md); a fork shares it with the server page by page until it
+writes to one (the server freezes its heap first, so the garbage collector leaves it alone). What the child runs is what a new
 interpreter would run: ``bridge.cli.main(argv)``, its descriptors 0-2 the launcher's pipes and
 log file, the signals as in a new interpreter, its title (``ps``, /proc/PID/cmdline) the command
 line it would have had.
@@ -333,14 +331,7 @@ def _child(argv: list[str], title: str, fds: list[int], sock: socket.socket, pid
         sys.stdin = io.open(0, "r", closefd=False, encoding=sys.stdin.encoding, errors=sys.stdin.errors)
         signal.signal(signal.SIGINT, signal.default_int_handler)  # as a new interpreter has them
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        try:
-            import setproctitle
-            with open("/proc/self/comm") as f:
-                comm = f.read().strip()  # the interpreter's name, as a new one's ("python": pgrep, top)
-            setproctitle.setproctitle(title)
-            setproctitle.setthreadtitle(comm)  # setproctitle renamed the thread after the title's start
-        except (ImportError, OSError):
-            pass
+        set_title(title)
         from bridge import cli
         sys.argv = [cli.__file__, *argv]
         code = cli.main(argv)
@@ -357,6 +348,19 @@ def _child(argv: list[str], title: str, fds: list[int], sock: socket.socket, pid
         code = 1
     _flush()
     os._exit(int(code or 0) & 0xFF)
+
+
+def set_title(title: str) -> None:
+    """What ``ps`` shows (/proc/PID/cmdline); the thread keeps the interpreter's name ("python":
+    pgrep, top), which setproctitle would rename after the title's start."""
+    try:
+        import setproctitle
+        with open("/proc/self/comm") as f:
+            comm = f.read().strip()
+        setproctitle.setproctitle(title)
+        setproctitle.setthreadtitle(comm)
+    except (ImportError, OSError):
+        pass
 
 
 def _flush() -> None:
@@ -380,14 +384,7 @@ def main(argv: list[str] | None = None) -> int:
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the launcher's to handle: it stops the children
     warnings.filterwarnings("ignore", message=".*use of fork.*", category=DeprecationWarning)
-    try:
-        import setproctitle
-        with open("/proc/self/comm") as f:
-            comm = f.read().strip()
-        setproctitle.setproctitle(f"{os.path.basename(sys.executable)} -m bridge.swarm.fork_server")
-        setproctitle.setthreadtitle(comm)
-    except (ImportError, OSError):
-        pass
+    set_title(f"{os.path.basename(sys.executable)} -m bridge.swarm.fork_server")
     scenario = pickle.loads(sys.stdin.buffer.read())
     devnull = os.open(os.devnull, os.O_RDONLY)
     os.dup2(devnull, 0)

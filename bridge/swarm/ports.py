@@ -1,4 +1,4 @@
-"""The port plan of the swarm (DESIGN.md "Ids and ports"): the one place that knows the port
+"""The port plan of the swarm (docs/design/frames-ids-ports.md): the one place that knows the port
 arithmetic, and the one free-port helper.
 
 PX4's multi-vehicle SITL numbering, kept exactly for vehicle labels k = 0..9 (MAVLink system

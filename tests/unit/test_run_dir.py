@@ -80,8 +80,9 @@ def test_a_reused_run_directory_loses_the_earlier_runs_files_and_keeps_everythin
 
     earlier = ["run.json", "summary.json", "faults.json", "agent16.csv", "agent16_timing.csv", "agent16_trust.csv",
                "agent16_inputs.json", "agent16.stderr", "agent2-1.stderr", "autopilot16.stderr", "autopilot3-2.stderr",
-               "vehicle16.log", "vehicle16.tlog", "vehicle16_truth.csv"]
-    mine = ["notes.txt", "agent16.csv.bak", "my_run.json", "vehicle_map.csv"]
+               "vehicle16.log", "vehicle16.tlog", "vehicle16_truth.csv", "agent16.config.json", "agent2-1.config.json",
+               "autopilot16.config.json"]
+    mine = ["notes.txt", "agent16.csv.bak", "my_run.json", "vehicle_map.csv", "my.config.json"]
     for name in earlier + mine:
         (tmp_path / name).write_text("x")
     (tmp_path / "keys").mkdir()
