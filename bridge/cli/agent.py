@@ -2,11 +2,13 @@
 
 Connects to its autopilot as an offboard program connects to PX4 SITL (listens on the
 offboard port, 14540 + K by default), joins the Zenoh estimate bus, engages OFFBOARD and
-runs the outer loop. Prints machine-readable lines on stdout for the launcher:
-``READY label=K``, ``ENGAGED``, ``PROGRESS k n`` (a few per second), ``DONE`` / ``STOPPED``,
-``FAILED controller`` (its controller failed: the error, with the vehicle, the step and the
-traceback, is on stderr; it exits with code 4 once stopped, or after twice the link timeout).
-With --go-stdin it waits after READY for a line ``GO <epoch_unix_s>`` (the swarm's t = 0).
+runs the outer loop. Its configuration (bridge/nodes/config.py AgentNodeConfig) comes from its
+flags, or whole from ``--config FILE`` (the launcher writes one per child). It speaks the line
+protocol of bridge/nodes/protocol.py on stdout: ``READY label=K``, ``ENGAGED``, ``PROGRESS k n``
+(a few per second), ``DONE`` / ``STOPPED``, ``FAILED controller`` (its controller failed: the
+error, with the vehicle, the step and the traceback, is on stderr; it exits with
+ExitCode.CONTROLLER_FAILED once stopped, or after twice the link timeout). With --go-stdin it
+waits after READY for a line ``GO <epoch_unix_s>`` (the swarm's t = 0).
 SIGINT/SIGTERM end it cleanly: its time series is complete up to the last step.
 """
 from __future__ import annotations
@@ -25,7 +27,7 @@ from pathlib import Path
 from agents.controller import ControllerError
 from agents.messages import FIELDS_3
 from bridge.nodes.agent import Agent, AgentError, AgentOptions, StepGate, absent_windows, bus_neighbours, rejoin_holds
-from bridge.nodes.config import AgentNodeConfig, ConfigError, check_host_port, read_document
+from bridge.nodes.config import AgentNodeConfig, ConfigError, check_host_port, read_node_document
 from bridge.nodes.protocol import FAILED_CONTROLLER, UNTIL_END, ExitCode, Order, Said
 from bridge.cli.disturbance_args import add_disturbance_arguments, disturbance_overrides
 from bridge.nodes.heap import freeze_startup_heap
@@ -136,11 +138,7 @@ def node_config(args: argparse.Namespace) -> AgentNodeConfig:
     """--config's document, or the configuration of the flags."""
     if args.config is None:
         return config_from_args(args)
-    cfg = read_document(AgentNodeConfig, args.config)
-    if (cfg.scenario, cfg.vehicle) != (args.scenario, args.vehicle):
-        raise ConfigError("--config", f"{args.config} is scenario {cfg.scenario!r} vehicle {cfg.vehicle}, "
-                                      f"not --scenario {args.scenario!r} --vehicle {args.vehicle}")
-    return cfg
+    return read_node_document(AgentNodeConfig, args.config, args.scenario, args.vehicle)
 
 
 def connect_autopilot(link: OffboardLink, total_s: float) -> None:

@@ -5,8 +5,10 @@ a tlog (`<log-dir>/vehicle<K>.tlog`, readable by mavlogdump.py) and a state log
 (`<log-dir>/vehicle<K>.log`: mode changes, failsafes, rejected input) and its truth series
 (`<log-dir>/vehicle<K>_truth.csv`: the true state beside the reported one, bridge/runs/series.py).
 The disturbance options (--wind, --mass-ratio, --thrust-lag-ms, --pos-noise-m, --seed, ...)
-change the plant and its sensors on top of the scenario's sections. On start it prints
-one machine-readable line on stdout:
+change the plant and its sensors on top of the scenario's sections. Its configuration
+(bridge/nodes/config.py AutopilotNodeConfig) comes from its flags, or whole from ``--config
+FILE`` (the launcher writes one per child). On start it prints one machine-readable line on
+stdout (bridge/nodes/protocol.py Said.READY):
 
     READY sysid=<K+1> offboard_port=<dest> gcs_port=<dest|off> offboard_local_port=<bound>
           gcs_local_port=<bound|off> local_port=<offboard bound> mode=<realtime|lockstep>
@@ -27,7 +29,7 @@ from bridge.cli.disturbance_args import add_disturbance_arguments, disturbance_o
 from bridge.nodes.heap import freeze_startup_heap
 from bridge.mavlink.link import Tlog
 from bridge.mavlink.signing import load_signing_key, readable_by_others
-from bridge.nodes.config import AutopilotNodeConfig, ConfigError, parse_rates, read_document
+from bridge.nodes.config import AutopilotNodeConfig, parse_rates, read_node_document
 from bridge.nodes.protocol import ExitCode, Said
 from bridge.mavlink.link_emulation import AGENT_LINK_ID, Impairment
 from bridge.cli.options import add_fault_arguments, add_network_arguments, network_options
@@ -84,11 +86,7 @@ def node_config(args: argparse.Namespace) -> AutopilotNodeConfig:
     """--config's document, or the configuration of the flags."""
     if args.config is None:
         return config_from_args(args)
-    cfg = read_document(AutopilotNodeConfig, args.config)
-    if (cfg.scenario, cfg.vehicle) != (args.scenario, args.vehicle):
-        raise ConfigError("--config", f"{args.config} is scenario {cfg.scenario!r} vehicle {cfg.vehicle}, "
-                                      f"not --scenario {args.scenario!r} --vehicle {args.vehicle}")
-    return cfg
+    return read_node_document(AutopilotNodeConfig, args.config, args.scenario, args.vehicle)
 
 
 def build_core(scenario, label: int, lockstep: bool = False) -> Autopilot:

@@ -1,7 +1,7 @@
 """The disturbance options every command takes, on top of the scenario's [plant] and
-[disturbance] sections: parsed here once, turned into ``Scenario.with_overrides`` keywords,
-and back into flags for the processes the launcher starts (children load the scenario by
-name and get the overrides as flags).
+[disturbance] sections: parsed here once, turned into ``Scenario.with_overrides`` keywords
+(a run's configuration holds them: bridge/swarm/config.py RunConfig.disturbances), and back into
+flags (a campaign's conditions, bridge/cli/options.py ``option_argv``).
 """
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ def disturbance_overrides(args: argparse.Namespace) -> dict:
 
 
 def disturbance_flags(overrides: dict) -> list[str]:
-    """The flags that give a child process these overrides (other keys are ignored)."""
+    """The flags that give these overrides (other keys are ignored)."""
     argv = []
     for flag, key, _, _, _ in OPTIONS:
         if overrides.get(key) is not None:

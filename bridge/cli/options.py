@@ -64,7 +64,8 @@ def network_options(args: argparse.Namespace) -> dict:
 
 
 def option_argv(overrides: dict) -> list[str]:
-    """The command-line flags that give a child process (agent, autopilot) these overrides."""
+    """The command-line flags that give these overrides (a campaign's conditions to `formation run`,
+    bridge/runs/conditions.py)."""
     flags = {"profile": "--profile", "duration_s": "--duration", "leader_kind": "--leader",
              "outer_rate_hz": "--outer-rate", "exchange": "--exchange", "net": "--net", "link_net": "--link-net",
              "controller": "--controller"}
@@ -77,5 +78,5 @@ def option_argv(overrides: dict) -> list[str]:
         elif name in flags:
             argv += [flags[name], str(value)]
         elif name not in DISTURBANCE_KEYWORDS:
-            raise ValueError(f"option {name!r} cannot be passed to a child process")
+            raise ValueError(f"option {name!r} has no command-line flag")
     return argv + disturbance_flags(overrides)

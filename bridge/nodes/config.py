@@ -82,6 +82,16 @@ def read_document(cls, path: str | Path):
     return from_document(cls, data)
 
 
+def read_node_document(cls, path: str | Path, scenario: str, vehicle: int):
+    """The node config of class ``cls`` in ``path``, which must be of that scenario and vehicle
+    (the command line's --scenario and --vehicle, what ``ps`` shows of the process)."""
+    cfg = read_document(cls, path)
+    if (cfg.scenario, cfg.vehicle) != (scenario, vehicle):
+        raise ConfigError("--config", f"{path} is scenario {cfg.scenario!r} vehicle {cfg.vehicle}, "
+                                      f"not --scenario {scenario!r} --vehicle {vehicle}")
+    return cfg
+
+
 @dataclasses.dataclass(frozen=True)
 class AgentNodeConfig:
     """One agent process (bridge/nodes/agent.py), as `formation agent` takes it."""
