@@ -36,6 +36,7 @@ from bridge.mavlink.offboard import LinkError, OffboardLink
 from bridge.mavlink.signing import load_signing_key, readable_by_others
 from bridge.cli.options import (add_controller_arguments, add_fault_arguments, add_network_arguments, controller_options,
                             network_options)
+from bridge.swarm.config import DEFAULT_PROFILE, EXCHANGES, LEADER_KINDS
 from bridge.swarm.ports import offboard_api_port
 from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario
 from bridge.bus.zenoh_bus import BusConfig, EstimateBus
@@ -74,7 +75,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.set_defaults(lockstep=False)
     p.add_argument("--profile", default=None, help="actuator profile (default: realistic; ideal cannot fly over MAVLink)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
-    p.add_argument("--leader", choices=("virtual", "vehicle"), default=None, help="override the scenario's leader kind")
+    p.add_argument("--leader", choices=LEADER_KINDS, default=None, help="override the scenario's leader kind")
     p.add_argument("--out", dest="out_dir", default=None, help="directory for agent<K>.csv")
     p.add_argument("--swarm", dest="swarm_id", default=None, help="Zenoh swarm id (default: the scenario's)")
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
@@ -84,13 +85,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="TLS to the router (tls/... endpoint): the CA that signed its certificate (formation certs)")
     p.add_argument("--zenoh-auth", default=None, metavar="FILE",
                    help="user:password lines; this agent logs in to the router as agent<K> with its line")
-    p.add_argument("--clock-offset", dest="clock_offset_s", type=float, default=0.0, metavar="S",
-                   help="real time: add S seconds to this host's wall clock (emulates unsynchronised hosts)")
-    p.add_argument("--max-clock-skew", dest="max_clock_skew_s", type=float, default=0.01, metavar="S",
-                   help="real time through a router: refuse to engage if this host's clock is more than S seconds "
-                        "off the router's (default 0.01; 0: do not check)")
-    p.add_argument("--start-timeout", dest="start_timeout_s", type=float, default=60.0, metavar="S",
-                   help="wall seconds to wait for the neighbours' first messages (they may run on other hosts)")
+    p.add_argument("--clock-offset", dest="clock_offset_s", type=float, default=AgentNodeConfig.clock_offset_s,
+                   metavar="S", help="real time: add S seconds to this host's wall clock (emulates unsynchronised "
+                                     "hosts)")
+    p.add_argument("--max-clock-skew", dest="max_clock_skew_s", type=float, default=AgentNodeConfig.max_clock_skew_s,
+                   metavar="S", help="real time through a router: refuse to engage if this host's clock is more "
+                                     "than S seconds off the router's (default 0.01; 0: do not check)")
+    p.add_argument("--start-timeout", dest="start_timeout_s", type=float, default=AgentNodeConfig.start_timeout_s,
+                   metavar="S", help="wall seconds to wait for the neighbours' first messages (they may run on "
+                                     "other hosts)")
     p.add_argument("--go-stdin", action="store_true", help="wait for 'GO <epoch>' on stdin after READY")
     p.add_argument("--control-stdin", action="store_true",
                    help="after GO, read commands on stdin: 'UNTIL STEP|end' (lockstep: take only the steps before "
@@ -100,12 +103,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --control-stdin, lockstep: start held before STEP (until an UNTIL line)")
     p.add_argument("--epoch", dest="epoch_unix_s", type=float, default=None,
                    help="real time: the swarm's t = 0 (unix seconds)")
-    p.add_argument("--link-timeout", dest="link_timeout_s", type=float, default=10.0,
+    p.add_argument("--link-timeout", dest="link_timeout_s", type=float, default=AgentNodeConfig.link_timeout_s,
                    help="wall seconds before a silent peer is an error")
-    p.add_argument("--autopilot-timeout", dest="autopilot_timeout_s", type=float, default=30.0,
+    p.add_argument("--autopilot-timeout", dest="autopilot_timeout_s", type=float,
+                   default=AgentNodeConfig.autopilot_timeout_s,
                    help="wall seconds to keep retrying (with back-off) an autopilot that does not answer")
     p.add_argument("--outer-rate", type=float, default=None, metavar="HZ", help="override time.outer_rate_hz")
-    p.add_argument("--exchange", choices=("jacobi", "pipelined"), default=None, help="override observer.exchange")
+    p.add_argument("--exchange", choices=EXCHANGES, default=None, help="override observer.exchange")
     add_network_arguments(p, link=True)
     add_fault_arguments(p)
     add_controller_arguments(p)
@@ -118,7 +122,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> AgentNodeConfig:
     """The configuration the flags give (ConfigError, ScenarioError naming what is wrong)."""
-    named = {"profile": args.profile or "realistic", "duration_s": args.duration, "leader_kind": args.leader,
+    named = {"profile": args.profile or DEFAULT_PROFILE, "duration_s": args.duration, "leader_kind": args.leader,
              "outer_rate_hz": args.outer_rate, "exchange": args.exchange}
     overrides = {**{k: v for k, v in named.items() if v is not None}, **network_options(args),
                  **controller_options(args), **disturbance_overrides(args)}

@@ -5,6 +5,8 @@ station, shows progress, and at the end or on Ctrl-C stops every child by PID. W
 directory (bridge/runs/run_dir.py) and prints the same Table 5 / Table 6 report as `formation
 simulate`, built from what the agents logged, plus the largest position difference from the
 in-process reference simulator run on the same scenario (``max_deviation_from_reference_m``).
+The flags make one RunConfig (bridge/swarm/config.py: every flag's dest is a field), which the
+launcher is handed whole.
 """
 from __future__ import annotations
 

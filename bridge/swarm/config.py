@@ -14,7 +14,7 @@ import dataclasses
 import typing
 from pathlib import Path
 
-from bridge.nodes.config import ConfigError, check_at_least
+from bridge.nodes.config import AgentNodeConfig, ConfigError, check_at_least
 from bridge.scenario.controller_loader import canonical_ref
 from bridge.swarm.fork_server import SPAWN_MODES
 from sim.scenario import ScenarioError
@@ -22,7 +22,7 @@ from sim.scenario import ScenarioError
 LEADER_KINDS = ("virtual", "vehicle")
 EXCHANGES = ("jacobi", "pipelined")
 DEFAULT_PROFILE = "realistic"  # MAVLink's normalized thrust cannot carry the ideal profile
-DEFAULT_LINK_TIMEOUT_S = 10.0
+DEFAULT_LINK_TIMEOUT_S = AgentNodeConfig.link_timeout_s
 # The keyword names start_swarm takes besides the fields' own (bridge/api.py)
 ALIASES = {"leader": "leader_kind", "out": "out_dir", "faults": "fault", "partitions": "partition",
            "controller_params": "controller_param", "epoch": "epoch_unix_s"}

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from bridge.nodes.config import AgentNodeConfig, AutopilotNodeConfig, from_document, read_document, to_document, write_document
+from bridge.nodes.config import (AgentNodeConfig, AutopilotNodeConfig, from_document, read_document, to_document,
+                                 write_document)
 from bridge.scenario.reader import apply_overrides, load_scenario
 from bridge.swarm.config import RunConfig
 from bridge.swarm.plan import (ChildSpec, gcs_argument, host_labels, plan_agents, plan_autopilots, run_meta,
@@ -118,4 +119,27 @@ def test_a_scenario_file_is_named_by_its_absolute_path(tmp_path, monkeypatch):
     (tmp_path / "mine.toml").write_text("")
     spec = plan_autopilots(RunConfig("mine.toml"), [1], out_dir=OUT, gcs="off", signing_keys={}, offboard_ports={})[0]
     assert spec.config.scenario == str(tmp_path / "mine.toml")
-    assert isinstance(spec, ChildSpec) and spec.argv(Path("x"))[:3] == ["autopilot", "--scenario", str(tmp_path / "mine.toml")]
+    assert isinstance(spec, ChildSpec)
+    assert spec.argv(Path("x"))[:3] == ["autopilot", "--scenario", str(tmp_path / "mine.toml")]
+
+
+def test_the_launcher_keeps_what_a_childs_lines_say(paper):
+    """bridge/swarm/children.py handle_line reads the words of bridge/nodes/protocol.py."""
+    from bridge.nodes.protocol import FAILED_CONTROLLER, go_line, ready_fields, until_line
+    from bridge.swarm.children import Child, handle_line
+
+    spec = plan_agents(_config(), paper, [1], out_dir=OUT, signing_keys={}, autopilot_ports={}, mesh_ports=[5])[0]
+    child = Child("agent1", None, OUT / "agent1.stderr", spec)
+    assert (child.role, child.is_agent) == ("agent1", True)
+    for line in ("PROGRESS 10 500", "PAUSED 250", 'STATE {"step": 249}', "ENGAGED"):
+        handle_line(child, line)
+    assert (child.last_progress, child.paused_at, child.state, child.done) == ((10, 500), 250, {"step": 249}, False)
+    assert child.state_event.is_set()
+    handle_line(child, FAILED_CONTROLLER)
+    assert child.controller_failed and not child.done
+    handle_line(child, "DONE")
+    assert child.done
+    assert go_line(1.5e9 + 0.25) == "GO 1500000000.25"
+    assert (until_line(250), until_line(None)) == ("UNTIL 250", "UNTIL end")
+    assert ready_fields("READY sysid=2 offboard_port=14541 gcs_port=off") == \
+        {"sysid": "2", "offboard_port": "14541", "gcs_port": "off"}
