@@ -22,10 +22,10 @@ import numpy as np
 
 from agents.controller import ControllerError
 from bridge.cli.disturbance_args import add_disturbance_arguments, disturbance_overrides
-from bridge.nodes.config import ConfigError
+from bridge.nodes.config import DEFAULT_PROFILE, EXCHANGES, LEADER_KINDS, ConfigError
 from bridge.runs.json_file import write_json
 from bridge.swarm.children import LaunchError
-from bridge.swarm.config import DEFAULT_LINK_TIMEOUT_S, DEFAULT_PROFILE, EXCHANGES, LEADER_KINDS, RunConfig
+from bridge.swarm.config import DEFAULT_LINK_TIMEOUT_S, RunConfig
 from bridge.swarm.fork_server import SPAWN_MODES
 from bridge.runs.host_load import cpu_ticks, shares_pct
 from bridge.swarm.launcher import Swarm

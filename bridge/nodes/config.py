@@ -19,6 +19,9 @@ from pathlib import Path
 from bridge.mavlink.link import TELEMETRY_IDS
 from bridge.mavlink.telemetry import GCS_RATES_HZ, OFFBOARD_RATES_HZ
 
+LEADER_KINDS = ("virtual", "vehicle")  # the leader: the trajectory alone, or flown on a vehicle
+EXCHANGES = ("jacobi", "pipelined")  # how followers exchange the observer's rates
+DEFAULT_PROFILE = "realistic"  # MAVLink's normalized thrust cannot carry the ideal actuator profile
 MAX_PORT_BASE = 50000  # the highest --port-base: PX4's ports (14540..14560 + 2 per vehicle) stay below 65536
 MAX_RATE_HZ = 1000.0  # the highest telemetry rate an autopilot streams a message at
 

@@ -14,14 +14,12 @@ import dataclasses
 import typing
 from pathlib import Path
 
-from bridge.nodes.config import AgentNodeConfig, ConfigError, check_at_least
+from bridge.nodes.config import (DEFAULT_PROFILE, EXCHANGES, LEADER_KINDS, AgentNodeConfig, ConfigError,
+                                 check_at_least)
 from bridge.scenario.controller_loader import canonical_ref
 from bridge.swarm.fork_server import SPAWN_MODES
 from sim.scenario import ScenarioError
 
-LEADER_KINDS = ("virtual", "vehicle")
-EXCHANGES = ("jacobi", "pipelined")
-DEFAULT_PROFILE = "realistic"  # MAVLink's normalized thrust cannot carry the ideal profile
 DEFAULT_LINK_TIMEOUT_S = AgentNodeConfig.link_timeout_s
 # The keyword names start_swarm takes besides the fields' own (bridge/api.py)
 ALIASES = {"leader": "leader_kind", "out": "out_dir", "faults": "fault", "partitions": "partition",
