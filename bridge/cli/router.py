@@ -17,6 +17,8 @@ import signal
 import sys
 import threading
 
+from bridge.nodes.protocol import Said
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
@@ -67,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        print(f"READY listen={','.join(args.listen)} tls={'on' if args.tls_dir else 'off'} "
+        print(f"{Said.READY.value} listen={','.join(args.listen)} tls={'on' if args.tls_dir else 'off'} "
               f"auth={'on' if args.auth else 'off'} acl={'on' if args.acl else 'off'}", file=ready_out, flush=True)
         stop.wait(args.duration)
     finally:
