@@ -35,20 +35,16 @@ from pathlib import Path
 import numpy as np
 
 from agents.messages import FIELDS_3, EstimateMessage
-from bridge.cli.disturbance_args import OPTIONS as DISTURBANCE_OPTIONS
 from bridge.cli.run import RunRefused, finish_run, plan_run, preflight
 from bridge.runs.series import read_series
 from bridge.swarm.children import LaunchError
 from bridge.swarm.config import RunConfig
 from sim.faults import Fault, FaultError
 
-DISTURBANCE_TYPES = {key: kind for _, key, kind, _, _ in DISTURBANCE_OPTIONS}
-
-
 def run_config(scenario: str, lockstep: bool, options: dict) -> RunConfig:
     """The configuration of `formation run SCENARIO --lockstep|--realtime ...options`; keyword
     names map to the command's options (the module docstring). ValueError naming a bad one."""
-    return RunConfig.from_options(scenario, lockstep, options, DISTURBANCE_TYPES)
+    return RunConfig.from_options(scenario, lockstep, options)
 
 
 class SwarmRun:

@@ -1,11 +1,10 @@
 """Command-line options that several `formation` commands share, and how they become the
-overrides ``bridge.scenario.reader.apply_overrides`` applies (the same dict run.json records)."""
+overrides ``bridge.scenario.reader.apply_overrides`` applies (the same dict run.json records;
+back to flags: bridge/scenario/flags.py)."""
 from __future__ import annotations
 
 import argparse
 
-from bridge.cli.disturbance_args import KEYWORDS as DISTURBANCE_KEYWORDS
-from bridge.cli.disturbance_args import disturbance_flags
 
 
 def add_network_arguments(p: argparse.ArgumentParser, *, link: bool = False) -> None:
@@ -61,22 +60,3 @@ def network_options(args: argparse.Namespace) -> dict:
     if getattr(args, "fault", None):
         out["fault"] = list(args.fault)
     return out
-
-
-def option_argv(overrides: dict) -> list[str]:
-    """The command-line flags that give these overrides (a campaign's conditions to `formation run`,
-    bridge/runs/conditions.py)."""
-    flags = {"profile": "--profile", "duration_s": "--duration", "leader_kind": "--leader",
-             "outer_rate_hz": "--outer-rate", "exchange": "--exchange", "net": "--net", "link_net": "--link-net",
-             "controller": "--controller"}
-    repeated = {"partition": "--partition", "fault": "--fault", "controller_param": "--controller-param"}
-    argv: list[str] = []
-    for name, value in overrides.items():
-        if name in repeated:
-            for item in value:
-                argv += [repeated[name], str(item)]
-        elif name in flags:
-            argv += [flags[name], str(value)]
-        elif name not in DISTURBANCE_KEYWORDS:
-            raise ValueError(f"option {name!r} has no command-line flag")
-    return argv + disturbance_flags(overrides)

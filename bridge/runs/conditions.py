@@ -4,7 +4,7 @@ sweeps that find where the formation stops forming.
 
 A ``Condition`` is a name, the text of its table row and options on top of the scenario: the
 keys bridge/scenario/reader.py ``apply_overrides`` takes (the command line's options: ``net``,
-``partition``, ``fault``, ``link_net``, the disturbances of bridge/cli/disturbance_args.py, ...;
+``partition``, ``fault``, ``link_net``, the disturbances of bridge/scenario/flags.py, ...;
 ``flags()`` gives them as flags). ``FAULT_MATRIX`` is the campaign's default;
 ``ROBUSTNESS_TABLE`` is the README table (benchmarks/robustness_table.py runs it); ``SWEEPS``
 holds one list of conditions per disturbance or impairment, ordered by strength. ``verdict``
@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from bridge.cli.options import option_argv
+from bridge.scenario.flags import override_flags
 from bridge.scenario.reader import OPTION_KEYS, apply_overrides
 from sim.scenario import Scenario
 
@@ -42,7 +42,7 @@ class Condition:
 
     def flags(self) -> list[str]:
         """The command-line options that give it (`formation run paper --lockstep ...`)."""
-        return option_argv(self.overrides)
+        return override_flags(self.overrides)
 
     @property
     def has_process_faults(self) -> bool:

@@ -17,6 +17,7 @@ from pathlib import Path
 from bridge.nodes.config import (DEFAULT_PROFILE, EXCHANGES, LEADER_KINDS, AgentNodeConfig, ConfigError,
                                  check_at_least)
 from bridge.scenario.controller_loader import canonical_ref
+from bridge.scenario.flags import DISTURBANCE_OPTIONS
 from bridge.swarm.fork_server import SPAWN_MODES
 from sim.scenario import ScenarioError
 
@@ -120,9 +121,10 @@ class RunConfig:
                       for f in dataclasses.fields(cls) if f.name in values})
 
     @classmethod
-    def from_options(cls, scenario: str, lockstep: bool, options: dict, disturbance_types: dict) -> "RunConfig":
-        """From start_swarm's keywords: a field's name, or with its unit suffix left on or off, or an
-        alias (ALIASES); ``disturbance_types``: the disturbance keywords and their types."""
+    def from_options(cls, scenario: str, lockstep: bool, options: dict) -> "RunConfig":
+        """From start_swarm's keywords: a field's name or a disturbance keyword (bridge/scenario/flags.py),
+        with its unit suffix left on or off, or an alias (ALIASES)."""
+        disturbance_types = {key: kind for _, key, kind, _, _ in DISTURBANCE_OPTIONS}
         fields = {f.name: f for f in dataclasses.fields(cls) if f.name not in NOT_OPTIONS}
         hints = typing.get_type_hints(cls)
         values, disturbances = {}, {}

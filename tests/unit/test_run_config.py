@@ -109,3 +109,16 @@ def test_the_autopilot_commands_flags_make_its_configuration():
     assert autopilot_cli.node_config(args) == AutopilotNodeConfig(
         "paper", 3, lockstep=True, overrides={"wind_mps": 2.0, "outer_rate_hz": 100.0}, port_base=0, gcs="off",
         rates=("gcs:ATTITUDE=5",), stop_after_wall_s=4.0)
+
+
+def test_a_runs_overrides_given_back_as_flags_make_the_same_run():
+    """bridge/scenario/flags.py override_flags: what a campaign hands `formation run`."""
+    from bridge.scenario.flags import override_flags
+
+    cfg = run_config("paper", True, {"duration_s": 2.5, "leader": "vehicle", "exchange": "pipelined",
+                                     "net": "loss=0.2,burst=5", "link_net": "loss=0.1", "partition": ["6:8:3"],
+                                     "fault": ["t=1 kill agent 2"], "turbulence": "light", "wind_mps": 0.1,
+                                     "seed": 3, "controller": "pkg.mod:Cls", "controller_param": ["kp=2"]})
+    assert _parsed(["paper", "--lockstep", *override_flags(cfg.overrides())]) == cfg
+    with pytest.raises(ValueError, match="'inner_rate_hz' has no command-line flag"):
+        override_flags({"inner_rate_hz": 1000.0})
