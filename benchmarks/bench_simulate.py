@@ -14,7 +14,7 @@ import timeit
 
 import numpy as np
 
-from agents.follower import outer_step_kernel
+from agents.follower_kernel import outer_step_kernel
 from bridge.scenario.reader import load_scenario
 from sim.generator import SwarmRequest, generate
 from sim.reference import ReferenceSimulator

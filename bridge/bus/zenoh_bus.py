@@ -18,8 +18,8 @@ from collections import Counter
 from typing import Callable, Iterable
 
 from agents.messages import EstimateMessage
-from bridge.bus.admission import DROP_REASONS, Refused, admit
-from bridge.bus.config import BusConfig, peer_mesh_configs
+from bridge.bus.admission import Refused, admit
+from bridge.bus.config import BusConfig
 from bridge.bus.counters import BusCounters
 from bridge.bus.emulation import RealtimeNetwork
 from bridge.bus.inbox import HISTORY_STEPS, BusTimeout, LockstepInbox, Mailbox
@@ -28,7 +28,6 @@ from bridge.bus.session import BusSession
 from bridge.bus.wire import check_label, encode_estimate
 from sim.network import NetworkModel
 
-__all__ = ["BusConfig", "BusTimeout", "DROP_REASONS", "EstimateBus", "peer_mesh_configs"]
 
 log = logging.getLogger(__name__)
 

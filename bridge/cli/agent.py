@@ -26,20 +26,27 @@ from pathlib import Path
 
 from agents.controller import ControllerError
 from agents.messages import FIELDS_3
-from bridge.nodes.agent import Agent, AgentError, AgentOptions, StepGate, absent_windows, bus_neighbours, rejoin_holds
+from bridge.nodes.agent import Agent
+from bridge.nodes.agent_options import AgentError, AgentOptions
+from bridge.nodes.lockstep_loop import StepGate
+from bridge.nodes.agent_schedule import absent_windows, bus_neighbours, rejoin_holds
 from bridge.nodes.config import (DEFAULT_PROFILE, EXCHANGES, LEADER_KINDS, AgentNodeConfig, ConfigError,
                                  check_host_port, read_node_document)
 from bridge.nodes.protocol import FAILED_CONTROLLER, UNTIL_END, ExitCode, Order, Said
 from bridge.cli.disturbance_args import add_disturbance_arguments, disturbance_overrides
 from bridge.nodes.heap import freeze_startup_heap
 from bridge.mavlink.link_emulation import AGENT_LINK_ID, Impairment
-from bridge.mavlink.offboard import LinkError, OffboardLink
+from bridge.mavlink.offboard_endpoint import LinkError
+from bridge.mavlink.offboard import OffboardLink
 from bridge.mavlink.signing import load_signing_key, readable_by_others
 from bridge.cli.options import (add_controller_arguments, add_fault_arguments, add_network_arguments, controller_options,
                             network_options)
 from bridge.swarm.ports import offboard_api_port
-from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario
-from bridge.bus.zenoh_bus import BusConfig, EstimateBus
+from sim.scenario import ScenarioError
+from bridge.scenario.overrides import apply_overrides
+from bridge.scenario.reader import load_scenario
+from bridge.bus.config import BusConfig
+from bridge.bus.zenoh_bus import EstimateBus
 from bridge.bus.security import agent_username, read_password
 from sim.faults import NEVER
 from sim.reference import load_kernels

@@ -34,7 +34,9 @@ from bridge.nodes.protocol import ExitCode, Said
 from bridge.mavlink.link_emulation import AGENT_LINK_ID, Impairment
 from bridge.cli.options import add_fault_arguments, add_network_arguments, network_options
 from bridge.swarm.ports import PortPlan
-from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario
+from sim.scenario import ScenarioError
+from bridge.scenario.overrides import apply_overrides
+from bridge.scenario.reader import load_scenario
 from bridge.runs.series import TruthWriter
 from sim.autopilot import Autopilot, AutopilotConfig
 

@@ -68,7 +68,9 @@ def _checked_controller(args: argparse.Namespace) -> dict:
     params parse); raises ValueError naming what is wrong."""
     options = controller_options(args)
     if options or args.controller_param:
-        from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario
+        from sim.scenario import ScenarioError
+        from bridge.scenario.overrides import apply_overrides
+        from bridge.scenario.reader import load_scenario
 
         try:
             apply_overrides(load_scenario(args.scenario), {"controller_param": [], **options})

@@ -49,7 +49,7 @@ def build_config(args):
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from bridge.scenario.reader import ScenarioError
+    from sim.scenario import ScenarioError
 
     try:
         cfg = build_config(args)

@@ -33,7 +33,9 @@ from bridge.runs.report import format_report, summarize
 from bridge.runs.run_dir import fault_summary, load_record, scenario_of, step_timings
 from bridge.swarm.run_lock import RunDirInUse, RunDirLock
 from bridge.cli.options import add_controller_arguments, add_fault_arguments, add_network_arguments
-from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario
+from sim.scenario import ScenarioError
+from bridge.scenario.overrides import apply_overrides
+from bridge.scenario.reader import load_scenario
 from sim.reference import ReferenceSimulator, load_swarm_kernels
 from sim.scenario import Scenario
 

@@ -19,7 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.scenario.reader import ScenarioError, load_scenario, scenario_toml
+from sim.scenario import ScenarioError
+from bridge.scenario.reader import load_scenario
+from bridge.scenario.writer import scenario_toml
 from sim.generator import SHAPES, SwarmRequest, generate, graph_figures
 
 

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from bridge.scenario.reader import builtin_names, load_scenario
+from bridge.scenario.catalogue import builtin_names
+from bridge.scenario.reader import load_scenario
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -12,7 +12,9 @@ from agents.controller import ControllerError
 from bridge.cli.disturbance_args import add_disturbance_arguments, disturbance_overrides
 from bridge.runs.report import format_report, summarize
 from bridge.cli.options import add_controller_arguments, add_network_arguments, controller_options, network_options
-from bridge.scenario.reader import ScenarioError, apply_overrides, load_scenario
+from sim.scenario import ScenarioError
+from bridge.scenario.overrides import apply_overrides
+from bridge.scenario.reader import load_scenario
 from sim.reference import ReferenceSimulator
 
 

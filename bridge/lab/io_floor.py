@@ -34,7 +34,8 @@ import zenoh
 
 from agents.messages import EstimateMessage
 from bridge.mavlink import frames as mf
-from bridge.nodes.agent import LEADER_AHEAD_STEPS, bus_neighbours
+from bridge.nodes.virtual_leader import LEADER_AHEAD_STEPS
+from bridge.nodes.agent_schedule import bus_neighbours
 from bridge.bus.wire import decode_estimate, encode_estimate, publish_key
 from bridge.runs.host_load import cpu_ticks, shares_pct
 from bridge.scenario.reader import load_scenario

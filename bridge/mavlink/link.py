@@ -31,8 +31,8 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.mavlink.frames import count_sent, next_frame, parse_whole_datagram
-from bridge.mavlink.signing import (SIGNING_EPOCH_UNIX_S, UNSIGNED, SignatureCheck,  # noqa: F401 - re-exported
-                                    load_signing_key, signing_timestamp_now)
+from bridge.mavlink.signing import (UNSIGNED, SignatureCheck,
+                                    signing_timestamp_now)
 
 COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
 LOOPBACK = "127.0.0.1"  # where a vehicle's links listen, and its agent

@@ -17,7 +17,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.mavlink.link import COMP_ID
 from bridge.mavlink.telemetry import TelemetryBuilder
-from sim.autopilot import Autopilot, Mode
+from sim.autopilot import Autopilot
+from sim.modes import Mode
 from sim.modes import px4_mode_fields
 from sim.params import PARAM_TYPE_INT32
 

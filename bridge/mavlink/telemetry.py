@@ -21,7 +21,8 @@ from agents.frames import (euler_ned_from_paper, frd_from_flu_xyz, geodetic_from
                            quaternion_ned_frd_from_euler_wxyz, rates_frd_from_flu, vector_ned_from_enu)
 from bridge.mavlink.attitude_target import IGNORE_BODY_RATES
 from bridge.mavlink.link import TELEMETRY_IDS
-from sim.autopilot import Autopilot, Mode
+from sim.autopilot import Autopilot
+from sim.modes import Mode
 from sim.scenario import GeodeticOrigin
 
 PX4_VERSION = (1, 15, 0)  # the PX4 release whose MAVLink behaviour this mimics

@@ -35,28 +35,21 @@ from agents.controller import ControllerError
 from agents.follower import OuterOutput
 from agents.messages import EstimateMessage
 from agents.trust import NeighbourTrust, formation_error_m
-from bridge.bus.zenoh_bus import BusTimeout
-from bridge.mavlink.offboard import Telemetry
+from bridge.bus.inbox import BusTimeout
+from bridge.mavlink.offboard_telemetry import Telemetry
 from bridge.nodes.agent_options import AgentError, AgentOptions
-from bridge.nodes.agent_schedule import (absent_windows, bus_neighbours, leader_children, own_faults,
-                                         rejoin_holds)
+from bridge.nodes.agent_schedule import (own_faults)
 from bridge.nodes.engagement import Engagement
 from bridge.nodes.lockstep_loop import LockstepLoop, StepGate
 from bridge.nodes.logs import AgentLogs
-from bridge.nodes.protocol import ExitCode
 from bridge.nodes.realtime_loop import RealtimeLoop
-from bridge.nodes.virtual_leader import LEADER_AHEAD_STEPS, VirtualLeader
+from bridge.nodes.virtual_leader import VirtualLeader
 from sim.controllers import build_controller
 from sim.reference import step_error
 from sim.scenario import Scenario
 
-# The names bridge/cli/agent.py, bridge/swarm/launcher.py and benchmarks/ import from here.
-__all__ = ["CONTROLLER_EXIT_CODE", "LEADER_AHEAD_STEPS", "Agent", "AgentError", "AgentOptions", "StampClock",
-           "StepGate", "absent_windows", "build_core", "bus_neighbours", "leader_children", "rejoin_holds"]
-
 log = logging.getLogger("formation.agent")
 
-CONTROLLER_EXIT_CODE = ExitCode.CONTROLLER_FAILED  # the launcher's and the agent command's name for it
 # Lockstep, after step 0: how many link timeouts a neighbour may be silent before it is a hang.
 NEIGHBOUR_WAIT_LINK_TIMEOUTS = 2.0
 THRUST_NORM_ROUNDING = 1e-9  # a normalised thrust over 1 by at most this is rounding, not a setpoint too strong

@@ -64,7 +64,8 @@ from bridge.mavlink.telemetry import GCS_RATES_HZ, OFFBOARD_RATES_HZ, TelemetryB
 from bridge.nodes.autopilot_lockstep import NOW, LockstepHandshake
 from bridge.nodes.autopilot_realtime import RealTimePacer
 from bridge.runs.series import TruthWriter
-from sim.autopilot import Autopilot, Mode
+from sim.autopilot import Autopilot
+from sim.modes import Mode
 from sim.scenario import GeodeticOrigin
 
 # Messages an unkeyed ground station may send to a signed vehicle (read-only, or the link's

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 from bridge.mavlink.link import STATE_IDS
-from sim.autopilot import Mode
+from sim.modes import Mode
 
 
 def late_periods(first_j: int, end_j: int, done_s: float, period_s: float) -> int:

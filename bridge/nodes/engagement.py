@@ -16,9 +16,10 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.mavlink.offboard import CommandRefused, LinkError
+from bridge.mavlink.offboard import CommandRefused
+from bridge.mavlink.offboard_endpoint import LinkError
 from bridge.nodes.agent_options import AgentError, AgentOptions
-from sim.autopilot import Mode
+from sim.modes import Mode
 
 log = logging.getLogger("formation.agent")
 

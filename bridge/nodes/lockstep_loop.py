@@ -18,7 +18,8 @@ import time
 import numpy as np
 
 from agents.follower import OuterOutput
-from bridge.mavlink.offboard import LinkError, Telemetry
+from bridge.mavlink.offboard_endpoint import LinkError
+from bridge.mavlink.offboard_telemetry import Telemetry
 from bridge.nodes.agent_options import AgentError
 from bridge.nodes.agent_schedule import bus_neighbours
 from bridge.nodes.protocol import ExitCode

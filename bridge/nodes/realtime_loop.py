@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from bridge.mavlink.offboard import LinkError
+from bridge.mavlink.offboard_endpoint import LinkError
 from bridge.nodes.agent_options import AgentError, AgentOptions
 from bridge.nodes.engagement import OFFBOARD_STREAM_S, SETPOINT_PERIOD_S, check_clock_skew
 

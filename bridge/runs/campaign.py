@@ -152,7 +152,8 @@ def run_swarm_condition(spec: CampaignSpec, condition: Condition) -> dict:
 def run_reference_condition(spec: CampaignSpec, condition: Condition) -> dict:
     """One condition in the reference simulator (in a worker process)."""
     from bridge.runs.report import summarize
-    from bridge.scenario.reader import apply_overrides, load_scenario
+    from bridge.scenario.overrides import apply_overrides
+    from bridge.scenario.reader import load_scenario
     from sim.reference import ReferenceSimulator
 
     if condition.has_process_faults:

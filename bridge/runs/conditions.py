@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 from bridge.scenario.flags import override_flags
-from bridge.scenario.reader import OPTION_KEYS, apply_overrides
+from bridge.scenario.overrides import OPTION_KEYS, apply_overrides
 from sim.scenario import Scenario
 
 # "Forms": every follower's steady error below this fraction of its smallest offset |d_i0|.

@@ -84,7 +84,7 @@ def write_campaign_plot(rows: list[dict], conditions, path) -> Path | None:
     """The campaign's figure: the largest formation error after settling against the estimate
     loss rate and against the network delay, from the conditions that vary only those (and a
     bar per condition when there are none); None if no row has a figure to plot."""
-    from bridge.scenario.reader import parse_channel_spec
+    from bridge.scenario.overrides import parse_channel_spec
 
     import matplotlib
     matplotlib.use("Agg")

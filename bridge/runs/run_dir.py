@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.scenario.reader import apply_overrides, load_scenario
+from bridge.scenario.overrides import apply_overrides
+from bridge.scenario.reader import load_scenario
 from bridge.runs.series import CSV_COLUMNS, EmptySeries, read_series, read_truth
 from sim.reference import RunRecord
 from sim.scenario import Scenario

@@ -3,7 +3,7 @@ applied (``apply_overrides``), and the parsing of their text forms (``--net SPEC
 ``--partition T1:T2:LABELS``)."""
 from __future__ import annotations
 
-from bridge.cli.disturbance_args import KEYWORDS as DISTURBANCE_KEYWORDS
+from bridge.scenario.flags import DISTURBANCE_KEYWORDS
 from bridge.scenario.controller_loader import load_entry, parse_param
 from sim.faults import Fault, FaultError
 from sim.network import CHANNEL_KEYS, ChannelSpec, Partition

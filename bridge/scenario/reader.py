@@ -32,10 +32,8 @@ from agents.position import PositionGains
 from agents.thrust_attitude import IDEAL, REALISTIC, ActuatorProfile
 from bridge.scenario.catalogue import SUFFIX, builtin_names, builtin_text
 from bridge.scenario.controller_loader import parse_controller_table
-from bridge.scenario.overrides import OPTION_KEYS, apply_overrides, parse_channel_spec  # noqa: F401 (callers' names)
 from bridge.scenario.table import Table
 from bridge.scenario.vehicles import plant_truth, plant_values, sensor_noise, sensor_values, vehicle_params
-from bridge.scenario.writer import scenario_toml  # noqa: F401 (callers' name)
 from sim.dryden import ALTITUDE_RANGE_M, TURBULENCE_LEVELS
 from sim.faults import TARGETS, VERBS, Fault, FaultError
 from sim.network import CHANNEL_KEYS, ChannelSpec, NetworkModel, Partition

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from bridge.bus.zenoh_bus import peer_mesh_configs
+from bridge.bus.config import peer_mesh_configs
 from bridge.nodes.config import AgentNodeConfig, AutopilotNodeConfig
 from bridge.swarm.config import RunConfig
 from sim.scenario import Scenario

@@ -8,8 +8,9 @@ import threading
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.mavlink.offboard import CommandRefused, LinkError
-from bridge.nodes.agent import CONTROLLER_EXIT_CODE, StampClock
+from bridge.mavlink.offboard import CommandRefused
+from bridge.mavlink.offboard_endpoint import LinkError
+from bridge.nodes.agent import StampClock
 from bridge.nodes.agent_options import AgentError, AgentOptions
 from bridge.nodes.agent_schedule import OwnFaults, own_faults
 from bridge.nodes.engagement import LOCKSTEP_OFFBOARD_ATTEMPTS, OFFBOARD_ATTEMPTS, Engagement, check_clock_skew
@@ -17,13 +18,14 @@ from bridge.nodes.lockstep_loop import StepGate
 from bridge.nodes.protocol import ExitCode
 from bridge.nodes.realtime_loop import JOIN_AFTER_S, joins_late, step_index
 from bridge.runs.series import TIMING_COLUMNS, TRUST_COLUMNS, append_counters, write_table
-from bridge.scenario.reader import apply_overrides, load_scenario
-from sim.autopilot import Mode
+from bridge.scenario.overrides import apply_overrides
+from bridge.scenario.reader import load_scenario
+from sim.modes import Mode
 from sim.faults import NEVER
 
 
-def test_the_controller_exit_code_is_the_protocols():
-    assert CONTROLLER_EXIT_CODE is ExitCode.CONTROLLER_FAILED and CONTROLLER_EXIT_CODE == 4
+def test_the_exit_codes_the_launcher_reads_keep_their_numbers():
+    assert (ExitCode.CONTROLLER_FAILED, ExitCode.KILLED, ExitCode.USAGE) == (4, 137, 2)
 
 
 def test_an_agents_own_faults_in_steps():

@@ -10,7 +10,8 @@ from agents.attitude import AttitudeGains
 from agents.differentiator import DifferentiatorParams
 from agents.frames import quaternion_ned_frd_from_euler
 from bridge.mavlink.services import decode_param_value, encode_param_value
-from sim.autopilot import Autopilot, AutopilotConfig, Mode
+from sim.autopilot import Autopilot, AutopilotConfig
+from sim.modes import Mode
 from sim.inner_loop import InnerLoop
 from sim.params import PARAM_TYPE_INT32, PARAM_TYPE_REAL32
 from sim.vehicle import VehicleParams, VehicleState

@@ -9,7 +9,7 @@ import pytest
 from bridge.bus.certs import make_certs
 from bridge.bus.security import acl_config, agent_reads, parse_credentials, read_password, router_config
 from bridge.bus.wire import alive_key, estimate_key, leader_key
-from bridge.bus.zenoh_bus import BusConfig
+from bridge.bus.config import BusConfig
 from bridge.scenario.reader import load_scenario
 
 

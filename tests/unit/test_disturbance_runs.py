@@ -12,8 +12,9 @@ from agents.frames import quaternion_ned_frd_from_euler
 from bridge.cli import main as formation
 from bridge.cli.autopilot import build_core
 from bridge.runs.report import summarize
-from bridge.scenario.reader import ScenarioError, load_scenario
-from sim.autopilot import Mode
+from sim.scenario import ScenarioError
+from bridge.scenario.reader import load_scenario
+from sim.modes import Mode
 from sim.reference import ReferenceSimulator
 from disturbance_samples import ALL_ON
 from test_scenario import _refused, paper_doc, write

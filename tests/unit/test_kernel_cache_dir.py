@@ -10,8 +10,8 @@ def test_the_cache_directory_follows_every_kernel_source(tmp_path):
     import numba
 
     from agents import jit
-    from agents.follower import outer_step_kernel
-    from sim.inner_loop import advance_kernel
+    from agents.follower_kernel import outer_step_kernel
+    from sim.inner_kernel import advance_kernel
 
     laws, pkg = tmp_path / "laws", tmp_path / "pkg"
     laws.mkdir(), pkg.mkdir()

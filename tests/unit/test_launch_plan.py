@@ -9,7 +9,8 @@ import pytest
 
 from bridge.nodes.config import (AgentNodeConfig, AutopilotNodeConfig, from_document, read_document, to_document,
                                  write_document)
-from bridge.scenario.reader import apply_overrides, load_scenario
+from bridge.scenario.overrides import apply_overrides
+from bridge.scenario.reader import load_scenario
 from bridge.swarm.config import RunConfig
 from bridge.swarm.plan import (ChildSpec, gcs_argument, host_labels, plan_agents, plan_autopilots, run_meta,
                                vehicle_labels)

@@ -149,8 +149,6 @@ BRIDGE_FORBIDDEN = {"mavlink": {"zenoh"}, "bus": {"pymavlink"}}
 # same program either way), and preloads the agent's and autopilot's commands before forking;
 # importing them at the top would make the launcher's module load the whole command line.
 LAZY_UPWARD = {"bridge.swarm.fork_server": {"bridge.cli", "bridge.cli.agent", "bridge.cli.autopilot"}}
-# Imports that break a rule today and are being moved by the other parts of the layout issue.
-MOVING = {"bridge.runs.conditions", "bridge.scenario.overrides", "bridge.swarm.launcher"}
 
 
 def bridge_part(name: str) -> str | None:
@@ -178,18 +176,12 @@ def bridge_violations(name: str, path: Path) -> list[str]:
     return bad
 
 
-def _bridge_param(name: str):
-    if name in MOVING:
-        return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason="being moved by the layout issue"))
-    return name
-
-
 def test_every_part_of_bridge_has_a_layer():
     parts = {bridge_part(m) for m in modules()} - {None}
     assert parts == set(BRIDGE_LAYERS), parts ^ set(BRIDGE_LAYERS)
 
 
-@pytest.mark.parametrize("name", [_bridge_param(m) for m in sorted(modules()) if bridge_part(m)])
+@pytest.mark.parametrize("name", [m for m in sorted(modules()) if bridge_part(m)])
 def test_no_import_inside_bridge_runs_upward(name):
     assert bridge_violations(name, modules()[name]) == []
 
