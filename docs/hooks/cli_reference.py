@@ -72,39 +72,48 @@ def _default(action: argparse.Action) -> str:
     return _code(repr(default) if isinstance(default, str) and default == "" else default)
 
 
+def _sentence(text: str) -> str:
+    text = text.strip()
+    if not text:
+        return ""
+    text = text[0].upper() + text[1:]
+    return text if text.endswith((".", ")", "!", "?")) and not text.endswith("e.g.)") else text + "."
+
+
 def _rows(parser: argparse.ArgumentParser) -> list[str]:
     rows = []
     for action in parser._actions:
         if isinstance(action, (argparse._HelpAction, argparse._SubParsersAction)):
             continue
-        name = ", ".join(action.option_strings) if action.option_strings else action.dest
-        argument = _argument(action)
-        flag = _code(name + (" " + argument if argument and action.option_strings else ""))
-        if not action.option_strings:
-            flag = _code(argument) + " (positional)"
-        notes = []
-        if action.choices is not None:
-            notes.append("one of " + ", ".join(_code(c) for c in action.choices))
-        if isinstance(action, argparse._AppendAction):
-            notes.append("*repeatable*")
-        help_text = _cell(_help_text(parser, action))
+        if action.option_strings:
+            argument = "" if action.choices is not None else _argument(action)
+            flag = _code(", ".join(action.option_strings) + (" " + argument if argument else ""))
+        else:
+            flag = _code(_argument(action)) + " (positional)"
+        help_text = _help_text(parser, action)
+        parts = [_sentence(_cell(help_text))] if help_text else []
         if action.help == argparse.SUPPRESS:
-            help_text = "*(hidden from --help)*"
-        if notes:
-            help_text = (help_text + ". " if help_text else "") + "; ".join(notes)
-        rows.append(f"| {flag} | {_default(action)} | {help_text} |")
+            parts.append("*(Hidden from --help.)*")
+        if action.choices is not None:
+            parts.append("One of " + ", ".join(_code(c) for c in action.choices) + ".")
+        default = _default(action)
+        if default:
+            parts.append(f"Default: {default}.")
+        if isinstance(action, argparse._AppendAction) and "repeatable" not in help_text:
+            parts.append("*Repeatable.*")
+        rows.append(f"| {flag} | {' '.join(parts)} |")
     return rows
 
 
 def _section(parser: argparse.ArgumentParser, name: str, help_text: str, level: int) -> list[str]:
     out = [f"{'#' * level} {parser.prog}", ""]
     if help_text:
-        out += [_cell(help_text)[0].upper() + _cell(help_text)[1:] + ".", ""]
+        out += [_sentence(_cell(help_text)), ""]
     usage = parser.format_usage().removeprefix("usage: ").strip()
     out += ["```text", usage, "```", ""]
     rows = _rows(parser)
     if rows:
-        out += ["| Option | Default | What it does |", "| --- | --- | --- |", *rows, ""]
+        out += ["| Option | What it does |", "| --- | --- |", *rows, ""]
     sub = _subparsers(parser)
     if sub is not None:
         helps = {a.dest: a.help for a in sub._choices_actions}

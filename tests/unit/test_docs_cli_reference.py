@@ -66,7 +66,7 @@ def test_every_option_of_a_subcommand_is_in_its_section(parser):
             assert "(positional)" in section
         if action.help and action.help != argparse.SUPPRESS:
             first_words = " ".join(HOOK._cell(parser._get_formatter()._expand_help(action)).split()[:4])
-            assert first_words in section, f"{parser.prog}: help of {action.dest} missing"
+            assert first_words.lower() in section.lower(), f"{parser.prog}: help of {action.dest} missing"
         if action.choices is not None:
             for choice in action.choices:
                 assert f"<code>{choice}</code>" in section, f"{parser.prog}: choice {choice} missing"
