@@ -7,8 +7,7 @@ period, between the vehicle's autopilot and the neighbours on the bus. The paper
 ``LeaderVehicleCore``) implement it; so does a user's class, given with ``formation run|simulate
 --controller MODULE:CLASS`` or a scenario's ``[controller]`` entry (examples/linear_consensus.py).
 
-Construction, once per agent process (and once per follower in the reference simulator)
------------------------------------------------------------------------------------------
+Construction, once per agent process (and once per follower in the reference simulator):
 ``Class(context)`` with a ``ControllerContext``: the vehicle's label, its neighbours and their
 weights a_ij of (6) (the leader, label 0, among them if it is one), every label's offset d_i0
 (m, ENU), the outer step dt_s, the laws' model of the vehicle (mass, g, drag), the actuator
@@ -16,9 +15,7 @@ profile, the yaw it is to hold, the ``params`` of its ``[controller]`` entry, th
 initial leader estimate for it (Table 4), and the whole scenario model. An exception here
 refuses the run before anything starts.
 
-Each outer step k (at t_s = k dt_s)
-----------------------------------
-``outer_step(k, t_s, p_m, v_mps, att_rad, inbox)``:
+Each outer step k (at t_s = k dt_s): ``outer_step(k, t_s, p_m, v_mps, att_rad, inbox)``, where
 
 - ``p_m``, ``v_mps``: the vehicle's position [m] and velocity [m/s], (3,) float arrays in the
   paper's inertial frame (x East, y North, z Up); ``att_rad``: its attitude (theta, psi, phi)
@@ -45,9 +42,7 @@ It returns one of:
 Both first forms take ``payload=(...)`` (what it publishes, below) and ``leader_estimate=(p_est,
 p_est_rate, v_est, v_est_rate)``, four 3-vectors of its estimate of the leader, if it keeps one.
 
-What it publishes
------------------
-After each step the shell publishes one message for it on the bus, in the bus's versioned
+What it publishes: after each step the shell publishes one message for it on the bus, in the bus's versioned
 envelope (bridge/bus/wire.py): label, step k, t_s, its leader estimate (without one: the
 leader where its own position puts it, p - d_i0, moving with v), the vehicle's position and
 velocity as read, the acceleration commanded (after the limits, from (17)), and its
@@ -59,9 +54,7 @@ length as ``payload_size`` (default 0); every step's payload must have that leng
 Optional attributes: ``neighbour_labels`` (whose messages it reads: a subset of its graph
 neighbours; default all of them), ``payload_size``, ``initial_payload``.
 
-Errors
-------
-A class without ``outer_step``, or whose constructor or method signatures do not fit, is
+Errors: a class without ``outer_step``, or whose constructor or method signatures do not fit, is
 refused before the run starts (``check_controller_class``). A step that raises, or returns
 something else than the above (a vector not of 3 finite numbers, a payload of another length),
 raises ``ControllerError`` naming the vehicle, the step and the traceback; the agent process
@@ -92,7 +85,33 @@ PAYLOAD_VALUE_MAX = 1e7  # |value|: the envelope's limit (bridge/bus/wire.py VAL
 
 @dataclass(frozen=True)
 class ControllerContext:
-    """What a controller is built with (the module docstring). Units SI, frames the paper's."""
+    """What a controller is built with (the module docstring). Units SI, frames the paper's.
+
+    Attributes
+    ----------
+    label : int
+        This vehicle's label (1..N for a follower; 0 is the leader).
+    neighbours : Mapping[int, float]
+        Label -> a_ij of (6), the weight of each neighbour (the leader, 0, among them if it is one).
+    offsets_m : Mapping[int, numpy.ndarray]
+        Label -> d_i0, every label's offset from the leader (ENU, m); the leader's is zero.
+    dt_s : float
+        The outer step, s.
+    model : NominalVehicle
+        The laws' model of this vehicle: mass, g, drag (not the plant's truth).
+    profile : ActuatorProfile
+        The actuator limits the shell applies to an ``Acceleration``.
+    yaw_d_rad : float
+        psi_d, the yaw to hold, rad.
+    position : PositionGains
+        The scenario's ``[position_control]``: the paper's law, and the shell's hold.
+    params : Mapping[str, Any]
+        The ``params`` of the vehicle's ``[controller]`` entry (and ``--controller-param``).
+    leader_estimate0 : tuple of numpy.ndarray
+        The scenario's initial leader estimate (p, v) for this vehicle (Table 4).
+    scenario : Any
+        The whole scenario model (sim/scenario.py), for what the fields above leave out.
+    """
 
     label: int
     neighbours: Mapping[int, float]  # label -> a_ij of (6); 0 is the leader
@@ -114,7 +133,18 @@ class ControllerContext:
 
 @dataclass(frozen=True)
 class Acceleration:
-    """The acceleration a controller wants (ENU, m/s^2, without gravity); see the module docstring."""
+    """The acceleration a controller wants (ENU, m/s^2, without gravity); see the module docstring.
+
+    Attributes
+    ----------
+    a_mps2 : array_like
+        3 finite numbers: the acceleration wanted of the vehicle, gravity not included.
+    payload : tuple of float
+        What the neighbours read as ``msg.payload`` (``payload_size`` long).
+    leader_estimate : tuple or None
+        ``(p_est_m, p_est_rate_mps, v_est_mps, v_est_rate_mps2)``, four 3-vectors, if the
+        controller keeps an estimate of the leader.
+    """
 
     a_mps2: Any
     payload: tuple = ()
@@ -123,7 +153,19 @@ class Acceleration:
 
 @dataclass(frozen=True)
 class AttitudeThrust:
-    """An attitude and thrust setpoint: (theta_d, psi_d, phi_d) [rad], thrust [N]."""
+    """An attitude and thrust setpoint, sent to the autopilot as is.
+
+    Attributes
+    ----------
+    att_d_rad : array_like
+        (theta_d, psi_d, phi_d), rad.
+    thrust_n : float
+        The thrust, N (over MAVLink it must stay within the profile's maximum).
+    payload : tuple of float
+        As for ``Acceleration``.
+    leader_estimate : tuple or None
+        As for ``Acceleration``.
+    """
 
     att_d_rad: Any
     thrust_n: float
@@ -132,19 +174,41 @@ class AttitudeThrust:
 
 
 class Controller(Protocol):
-    """What the agent process and the reference simulator step (the module docstring)."""
+    """What the agent process and the reference simulator step (the module docstring).
+
+    A user's class needs only ``outer_step``; ``HostedController`` wraps it into this.
+    """
 
     label: int
     neighbour_labels: tuple[int, ...]
 
-    def initial_message(self, t_s: float, p_m, v_mps) -> EstimateMessage: ...
+    def initial_message(self, t_s: float, p_m, v_mps) -> EstimateMessage:
+        """The message published before step 0."""
+        ...
 
-    def outer_step(self, k: int, t_s: float, p_m, v_mps, att_rad, inbox: dict) -> OuterOutput: ...
+    def outer_step(self, k: int, t_s: float, p_m, v_mps, att_rad, inbox: dict) -> OuterOutput:
+        """One outer step: the setpoint for the autopilot and the message for the neighbours."""
+        ...
 
 
 class ControllerError(RuntimeError):
-    """A controller failed: the message names the vehicle, the step and what went wrong; the
-    traceback of the controller's own code is in ``details``."""
+    """A controller failed: the message names the vehicle, the step and what went wrong.
+
+    Attributes
+    ----------
+    label : int
+        The vehicle.
+    step : int or None
+        The outer step (None: before the first, e.g. in the constructor).
+    t_s : float or None
+        The step's sim time, s.
+    controller : str
+        The class, as MODULE:CLASS.
+    what : str
+        What went wrong, in one line.
+    details : str
+        The traceback of the controller's own code.
+    """
 
     def __init__(self, label: int, step: int | None, t_s: float | None, controller: str, what: str,
                  details: str = "") -> None:
@@ -154,9 +218,22 @@ class ControllerError(RuntimeError):
 
 
 def check_controller_class(cls, name: str = "") -> list[str]:
-    """What keeps ``cls`` from being a controller (empty if nothing): not a class, no callable
-    ``outer_step(k, t_s, p_m, v_mps, att_rad, inbox)``, a constructor that does not take one
-    context, a ``payload_size`` that is not an integer in 0..PAYLOAD_MAX."""
+    """What keeps ``cls`` from being a controller.
+
+    Parameters
+    ----------
+    cls : type
+        The class to check.
+    name : str, optional
+        How the problems name it (default: its qualified name).
+
+    Returns
+    -------
+    list of str
+        One line per problem, empty if there is none: not a class, no callable
+        ``outer_step(k, t_s, p_m, v_mps, att_rad, inbox)``, a constructor that does not take one
+        context, a ``payload_size`` that is not an integer in 0..PAYLOAD_MAX.
+    """
     name = name or getattr(cls, "__qualname__", repr(cls))
     if not inspect.isclass(cls):
         return [f"{name} is not a class (got {type(cls).__name__})"]

@@ -26,7 +26,17 @@ LOG_LINES = 15  # per process, in a failed test's report
 
 @pytest.fixture
 def formation_swarm(request, tmp_path):
-    """A factory of swarms (the module docstring), torn down after the test."""
+    """A factory of swarms, torn down after the test (the module docstring).
+
+    Yields
+    ------
+    callable
+        ``start(scenario="paper", *, lockstep=True, **options) -> SwarmRun``: starts a swarm as
+        ``bridge.api.start_swarm`` does, with ``out_dir`` under the test's ``tmp_path`` unless
+        given. Every swarm it started is stopped after the test, whatever happened; when the
+        test fails, its report gets each run's summary and the last ``LOG_LINES`` lines of each
+        process's log.
+    """
     runs = []
     request.node.stash[_RUNS] = runs
 
@@ -46,7 +56,18 @@ def formation_swarm(request, tmp_path):
 
 
 def summary_text(summary: dict) -> str:
-    """A run's summary, one key per line (values as compact JSON)."""
+    """A run's summary as text, one key per line.
+
+    Parameters
+    ----------
+    summary : dict
+        A run's summary (``SwarmRun.summary``: the keys of ``formation run --json``).
+
+    Returns
+    -------
+    str
+        ``key: value`` lines, each value as compact JSON.
+    """
     return "\n".join(f"{key}: {json.dumps(value, separators=(', ', ': '))}" for key, value in summary.items())
 
 
