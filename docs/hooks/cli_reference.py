@@ -4,7 +4,9 @@
 rendered by :func:`render` from ``bridge.cli.build_parser()``: every subcommand (nested ones
 too, such as ``formation scenario new``) with its help and usage, and every option with its
 argument, default, choices and help. Nothing of it is written by hand, so it cannot drift from
-the parsers; ``tests/unit/test_docs_cli_reference.py`` checks that it lists everything.
+the parsers; ``tests/unit/test_docs_cli_reference.py`` checks that it lists everything. The
+committed ``docs/reference/cli.md`` is only a stub for readers of the repository (it says where
+the page comes from); the generated page replaces it.
 """
 from __future__ import annotations
 
