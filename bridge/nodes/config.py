@@ -6,7 +6,7 @@ starts the child with a short command line (``python -m bridge.cli agent --scena
 --config FILE``: the title ``pgrep -f`` finds); the child reads the document back. Standalone,
 ``formation agent`` and ``formation autopilot`` build the same dataclass from their flags
 (bridge/cli/agent.py, bridge/cli/autopilot.py). ``overrides`` holds the scenario options with
-the keys run.json records (bridge/scenario/reader.py ``apply_overrides``). Errors name the field.
+the keys run.json records (bridge/scenario/overrides.py ``apply_overrides``). Errors name the field.
 """
 from __future__ import annotations
 

@@ -47,7 +47,7 @@ class CampaignSpec:
     controller_params: tuple[str, ...] = ()  # its KEY=VALUE params (--controller-param)
 
     def controller_overrides(self) -> dict:
-        """The controller as scenario overrides (bridge/scenario/reader.py apply_overrides)."""
+        """The controller as scenario overrides (bridge/scenario/overrides.py apply_overrides)."""
         if self.controller is None:
             return {}
         return {"controller": self.controller, "controller_param": list(self.controller_params)}

@@ -1,13 +1,13 @@
 """Named conditions a campaign runs (`formation campaign`, bridge/runs/campaign.py): the default
-matrix of a degraded network and scheduled faults, the README's robustness table, and the
-sweeps that find where the formation stops forming.
+matrix of a degraded network and scheduled faults, the robustness table of
+docs/results/robustness.md, and the sweeps that find where the formation stops forming.
 
 A ``Condition`` is a name, the text of its table row and options on top of the scenario: the
-keys bridge/scenario/reader.py ``apply_overrides`` takes (the command line's options: ``net``,
+keys bridge/scenario/overrides.py ``apply_overrides`` takes (the command line's options: ``net``,
 ``partition``, ``fault``, ``link_net``, the disturbances of bridge/scenario/flags.py, ...;
 ``flags()`` gives them as flags). ``FAULT_MATRIX`` is the campaign's default;
-``ROBUSTNESS_TABLE`` is the README table (benchmarks/robustness_table.py runs it); ``SWEEPS``
-holds one list of conditions per disturbance or impairment, ordered by strength. ``verdict``
+``ROBUSTNESS_TABLE`` is that robustness table (benchmarks/robustness_table.py runs it);
+``SWEEPS`` holds one list of conditions per disturbance or impairment, ordered by strength. ``verdict``
 says what a run's summary (bridge/runs/report.py ``summarize``) shows.
 
 A campaign runs a condition as ``condition.apply(scenario)`` in the reference simulator, or
@@ -71,7 +71,7 @@ FAULT_MATRIX: tuple[Condition, ...] = (
 )
 
 
-# The README table: paper, realistic profile. Turbulence grows with the wind (MIL-F-8785C's
+# The robustness table (docs/results/robustness.md): paper, realistic profile. Turbulence grows with the wind (MIL-F-8785C's
 # light / moderate / severe are W20 = 15 / 30 / 45 kt); "calm, light turbulence" is gusts alone.
 ROBUSTNESS_TABLE: tuple[Condition, ...] = (
     Condition("nominal", "the model (no disturbance)"),

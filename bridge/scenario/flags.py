@@ -1,4 +1,4 @@
-"""The command-line forms of the scenario overrides (bridge/scenario/reader.py ``apply_overrides``):
+"""The command-line forms of the scenario overrides (bridge/scenario/overrides.py ``apply_overrides``):
 the disturbance options every command takes (flag, keyword, type, metavar, help) and the flag of
 every other override key, so that a dict of overrides can be given back as flags (a campaign's
 conditions to `formation run`, bridge/runs/conditions.py). The parsers are built from the same

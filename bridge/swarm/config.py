@@ -4,7 +4,7 @@
 dest is a field) or from bridge/api.py ``start_swarm``'s keywords (``RunConfig.from_options``),
 and handed whole to the launcher, which plans each child's own configuration from it
 (bridge/swarm/plan.py, bridge/nodes/config.py). ``overrides()`` is the dict of scenario options
-run.json records (bridge/scenario/reader.py ``apply_overrides`` takes it). What needs the
+run.json records (bridge/scenario/overrides.py ``apply_overrides`` takes it). What needs the
 scenario (the labels of ``vehicles``, the profile it resolves to) is checked when the run is
 planned; everything else here, with errors that name the field.
 """

@@ -15,7 +15,7 @@ per role, away from PX4's ports and below Linux's ephemeral range (32768 and up)
 - 25000 + k: the autopilot's end of the offboard link;
 - 26000 + k: the autopilot's end of its ground-station link.
 So no two ports of a plan are equal for any swarm of up to 1000 vehicles
-(``check_port_plan``, run by the launcher before anything starts; tests/test_ports.py
+(``check_port_plan``, run by the launcher before anything starts; tests/unit/test_port_plan.py
 checks every size up to 250). A port base b shifts every port by b (the plan must then stay
 below 65536); base 0 means free ports, picked now (``free_udp_ports``: distinct, held
 together while picked, from 27000 up, outside the ephemeral range, none that a process of this
