@@ -1,0 +1,69 @@
+"""How settling grows with loss and delay: the campaign sweeps, as docs/results/security-and-faults.md shows them.
+
+    python benchmarks/campaign_table.py [--matrix sweep-loss,sweep-burst,sweep-delay] [--engine reference]
+                                        [--duration S] [--json FILE]
+
+Runs `formation campaign paper --engine ENGINE --matrix M --json` for each matrix M (the reference
+simulator by default: the same network model as a lockstep swarm, which reproduces it, in
+seconds rather than minutes; deterministic) and prints, per condition, when the observer and
+the formation settle, the largest error after settling and the neighbour drops. --json FILE
+also writes the tables and the campaigns' rows, with the command, date, commit and machine
+(benchmarks/results_data.py).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+
+from results_data import Provenance
+
+COLUMNS = ["condition", "observer settles, s", "formation settles (1 cm), s", "largest error after settling, m",
+           "neighbour drops + re-admissions", "estimates lost", "wall s"]
+FORMATS = {"observer settles, s": ".3g", "formation settles (1 cm), s": ".3g",
+           "largest error after settling, m": ".2g", "wall s": ".2f"}
+
+
+def campaign(matrix: str, engine: str, duration: float | None) -> tuple[str, list[dict]]:
+    """`formation campaign paper --engine E --matrix M --json`: the command, and its rows."""
+    argv = ["campaign", "paper", "--engine", engine, "--matrix", matrix, "--json"]
+    if duration is not None:
+        argv += ["--duration", f"{duration:g}"]
+    with tempfile.TemporaryDirectory(prefix="campaign-table-") as out:
+        run = subprocess.run([sys.executable, "-m", "bridge.cli", *argv, "--out", out], capture_output=True,
+                             text=True, check=True)
+    return "formation " + " ".join(argv), json.loads(run.stdout)
+
+
+def table(matrix: str, rows: list[dict]) -> dict:
+    return {"name": matrix, "title": f"`--matrix {matrix}`", "columns": COLUMNS, "formats": FORMATS, "null": "never",
+            "rows": [[r.get("label", r.get("condition")), r.get("observer_s"), r.get("formation_s"),
+                      r.get("steady_max_m"), r.get("neighbour_changes"), r.get("messages_lost"), r.get("wall_s")]
+                     for r in rows]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--matrix", default="sweep-loss,sweep-burst,sweep-delay", help="comma-separated matrices")
+    ap.add_argument("--engine", default="reference", choices=("reference", "swarm"))
+    ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's 20 s)")
+    ap.add_argument("--json", metavar="FILE", help="also write the tables to FILE (JSON, for docs/results/)")
+    args = ap.parse_args()
+    prov = Provenance()
+    tables, commands, campaigns = [], {}, {}
+    for m in args.matrix.split(","):
+        commands[m], campaigns[m] = campaign(m, args.engine, args.duration)
+        t = table(m, campaigns[m])
+        tables.append(t)
+        print(f"\n{commands[m]}")
+        print(" | ".join(t["columns"]))
+        for r in t["rows"]:
+            print(" | ".join("never" if v is None else f"{v:.3g}" if isinstance(v, float) else str(v) for v in r))
+    if args.json:
+        prov.write(args.json, tables, runs_by=commands, campaigns=campaigns)
+
+
+if __name__ == "__main__":
+    main()
