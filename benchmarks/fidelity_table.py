@@ -20,7 +20,6 @@ from bridge.runs.report import PAPER_TABLE5, PAPER_TABLE6, TABLE5_COLUMNS, TABLE
 from results_data import Provenance
 
 PROFILES = ("ideal", "realistic")
-AXES5 = ("x", "y", "z")
 ERRORS6 = ("e_x (position)", "e_y (position)", "e_z (position)", "e_theta (attitude)", "e_psi (attitude)",
            "e_phi (attitude)")
 
@@ -36,8 +35,8 @@ def tables(runs: dict[str, dict]) -> list[dict]:
     labels = list(runs[PROFILES[0]]["observer_settling_s"])
     t5 = []
     for key in labels:
-        for a, axis in enumerate(AXES5):
-            t5.append([int(key), f"{axis}0 - {axis}^ ({TABLE5_COLUMNS[a]})",
+        for a in range(3):
+            t5.append([int(key), TABLE5_COLUMNS[a],
                        *(runs[p]["observer_settling_s"][key][a] for p in PROFILES),
                        PAPER_TABLE5.get(int(key), (None,) * 3)[a],
                        runs["ideal"].get("bounds", {}).get("observer_s", {}).get(key)])
