@@ -92,8 +92,7 @@ def sweeps(base) -> list[dict]:
         rows = [row(c, base) for c in conditions]
         first = next((r["label"] for r in rows if r["verdict"] == "does not form"), None)
         print_table(rows, f"{name}: stops forming at {first or 'none of these'}")
-        out.append(table_json(f"sweep-{name.replace(', ', '-').replace(' ', '-')}", rows,
-                              f"Sweep: {name}; stops forming at {first or 'none of these'}"))
+        out.append(table_json(f"sweep-{name.replace(', ', '-').replace(' ', '-')}", rows, f"Sweep: {name}"))
     return out
 
 

@@ -99,8 +99,9 @@ def provenance(data: dict) -> str:
     return (f"*Printed by `{data['command']}` on {data['date']}, commit `{commit}`; machine: {machine}.*")
 
 
-def render(data: dict, table: str | None = None, source: str = "") -> str:
-    """A results file (or one of its tables) as Markdown, provenance line first."""
+def render(data: dict, table: str | None = None, source: str = "", first: bool = True) -> str:
+    """A results file (or one of its tables) as Markdown, its provenance line first (or, if the
+    page has already shown it, a short line naming the same run)."""
     missing = [k for k in PROVENANCE_KEYS if k not in data]
     if missing:
         raise PluginError(f"{source}: not a results file (no {', '.join(missing)})")
@@ -110,12 +111,15 @@ def render(data: dict, table: str | None = None, source: str = "") -> str:
         if not tables:
             names = ", ".join(str(t.get("name")) for t in data["tables"])
             raise PluginError(f"{source}: no table {table!r} (it has: {names})")
-    return "\n\n".join([provenance(data), *(render_table(t) for t in tables)])
+    head = provenance(data) if first else f"*From the same run of `{data['command']}`.*"
+    return "\n\n".join([head, *(render_table(t) for t in tables)])
 
 
 def replace_markers(markdown: str, page_dir: Path) -> str:
     """Every results marker of a page's Markdown replaced by its tables; paths relative to
-    page_dir."""
+    page_dir. The first marker of a file on the page says where its figures come from in full."""
+    seen: set[Path] = set()
+
     def sub(match: re.Match) -> str:
         path = page_dir / match["path"]
         if not path.is_file():
@@ -124,7 +128,9 @@ def replace_markers(markdown: str, page_dir: Path) -> str:
             data = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
             raise PluginError(f"{path}: not JSON: {exc}") from None
-        return render(data, match["table"], str(path))
+        first = path.resolve() not in seen
+        seen.add(path.resolve())
+        return render(data, match["table"], str(path), first)
     return MARKER.sub(sub, markdown)
 
 

@@ -69,6 +69,14 @@ def test_a_marker_without_a_name_renders_every_table(tmp_path):
     assert out.count("*Printed by") == 1
 
 
+def test_a_second_marker_of_the_same_file_names_the_run_in_short(tmp_path):
+    text, page = _page(tmp_path, "<!-- results: data/small.json#table5 -->\n\n<!--results: data/small.json#other-->\n")
+    out = hook.on_page_markdown(text, page, None, None)
+    assert out.count("*Printed by") == 1
+    assert "*From the same run of `python benchmarks/fidelity_table.py --json" in out
+    assert out.index("| follower |") < out.index("*From the same run") < out.index("| a | b |")
+
+
 def test_a_page_without_markers_is_left_alone(tmp_path):
     text, page = _page(tmp_path, "# Plain\n\n<!-- a comment -->\n")
     assert hook.on_page_markdown(text, page, None, None) == text
