@@ -22,7 +22,7 @@ The JSON file, as the benchmarks write it (benchmarks/results_data.py)::
 
 Numbers are formatted with the column's format in ``formats`` (default: 4 significant
 digits), ``null`` cells with the table's ``null`` text (default "-"); a column of numbers is
-right-aligned.
+right-aligned, as is a column with a format.
 
 mkdocs.yml: ``hooks: [docs/hooks/results_tables.py]``.
 """
@@ -72,7 +72,7 @@ def render_table(table: dict) -> str:
             raise PluginError(f"table {table.get('name')!r}: row {k} has {len(r)} cells for {len(columns)} columns")
     formats = table.get("formats", {})
     null = table.get("null", "-")
-    right = [_numeric(rows, i) for i in range(len(columns))]
+    right = [_numeric(rows, i) or columns[i] in formats for i in range(len(columns))]
     lines = []
     if table.get("title"):
         lines += [f"**{table['title']}**", ""]
@@ -85,8 +85,8 @@ def render_table(table: dict) -> str:
     return "\n".join(lines)
 
 
-def provenance(data: dict) -> str:
-    """Where a results file's figures come from, in one line."""
+def provenance(data: dict, link: str | None = None) -> str:
+    """Where a results file's figures come from, in one line; link: the file, as the page links it."""
     m = data["machine"]
     machine = f"{m.get('cores', '?')} cores, Python {m.get('python', '?')}, {m.get('platform', '?')}"
     load = m.get("load")
@@ -96,10 +96,12 @@ def provenance(data: dict) -> str:
     if m.get("loadavg"):
         machine += f"; load average {' / '.join(f'{x:.2f}' for x in m['loadavg'])} at the start"
     commit = str(data["commit"])[:12]
-    return (f"*Printed by `{data['command']}` on {data['date']}, commit `{commit}`; machine: {machine}.*")
+    raw = f" ([the figures as JSON]({link}))" if link else ""
+    return f"*Printed by `{data['command']}` on {data['date']}, commit `{commit}`; machine: {machine}.*{raw}"
 
 
-def render(data: dict, table: str | None = None, source: str = "", first: bool = True) -> str:
+def render(data: dict, table: str | None = None, source: str = "", first: bool = True,
+           link: str | None = None) -> str:
     """A results file (or one of its tables) as Markdown, its provenance line first (or, if the
     page has already shown it, a short line naming the same run)."""
     missing = [k for k in PROVENANCE_KEYS if k not in data]
@@ -111,7 +113,7 @@ def render(data: dict, table: str | None = None, source: str = "", first: bool =
         if not tables:
             names = ", ".join(str(t.get("name")) for t in data["tables"])
             raise PluginError(f"{source}: no table {table!r} (it has: {names})")
-    head = provenance(data) if first else f"*From the same run of `{data['command']}`.*"
+    head = provenance(data, link) if first else f"*From the same run of `{data['command']}`.*"
     return "\n\n".join([head, *(render_table(t) for t in tables)])
 
 
@@ -130,7 +132,7 @@ def replace_markers(markdown: str, page_dir: Path) -> str:
             raise PluginError(f"{path}: not JSON: {exc}") from None
         first = path.resolve() not in seen
         seen.add(path.resolve())
-        return render(data, match["table"], str(path), first)
+        return render(data, match["table"], str(path), first, match["path"])
     return MARKER.sub(sub, markdown)
 
 

@@ -53,6 +53,7 @@ def test_a_marker_becomes_the_named_table_with_its_provenance(tmp_path):
     assert out.startswith("# Fidelity\n\n*Printed by `python benchmarks/fidelity_table.py --json")
     assert "on 2026-12-23T15:40:00Z, commit `0123456789ab`" in out
     assert "2 cores, Python 3.11.7, Linux-6.1-x86_64" in out and "4.5% taken by the host (steal)" in out
+    assert "([the figures as JSON](data/small.json))" in out  # the raw file, linked as the page names it
     lines = out.splitlines()
     head = lines.index("| follower | axis | ours | paper |")
     assert lines[head + 1] == "| ---: | --- | ---: | ---: |"  # numbers right-aligned
