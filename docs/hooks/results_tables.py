@@ -88,16 +88,19 @@ def render_table(table: dict) -> str:
 def provenance(data: dict, link: str | None = None) -> str:
     """Where a results file's figures come from, in one line; link: the file, as the page links it."""
     m = data["machine"]
-    machine = f"{m.get('cores', '?')} cores, Python {m.get('python', '?')}, {m.get('platform', '?')}"
+    platform = str(m.get("platform", "?")).split("-with-")[0]
+    machine = f"{m.get('cores', '?')} cores, Python {m.get('python', '?')}, {platform}"
     load = m.get("load")
     if load:
-        machine += (f"; during the run the cores were {load.get('busy_pct', '?')}% busy, "
-                    f"{load.get('idle_pct', '?')}% idle, {load.get('steal_pct', '?')}% taken by the host (steal)")
+        machine += (f"; its CPU {load.get('busy_pct', '?')}% busy during the run, "
+                    f"{load.get('steal_pct', '?')}% stolen by the host")
     if m.get("loadavg"):
-        machine += f"; load average {' / '.join(f'{x:.2f}' for x in m['loadavg'])} at the start"
-    commit = str(data["commit"])[:12]
-    raw = f" ([the figures as JSON]({link}))" if link else ""
-    return f"*Printed by `{data['command']}` on {data['date']}, commit `{commit}`; machine: {machine}.*{raw}"
+        machine += f", load average {m['loadavg'][0]:.1f} at the start"
+    date = str(data["date"]).replace("T", " ").replace("Z", " UTC")
+    dirty = " (with uncommitted changes)" if str(data["commit"]).endswith("-dirty") else ""
+    raw = f" ([JSON]({link}))" if link else ""
+    return (f"*Printed by `{data['command']}` on {date} at commit `{str(data['commit'])[:7]}`{dirty}; "
+            f"machine: {machine}.*{raw}")
 
 
 def render(data: dict, table: str | None = None, source: str = "", first: bool = True,

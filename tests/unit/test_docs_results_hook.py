@@ -51,9 +51,10 @@ def test_a_marker_becomes_the_named_table_with_its_provenance(tmp_path):
     out = hook.on_page_markdown(text, page, None, None)
     assert "<!--" not in out
     assert out.startswith("# Fidelity\n\n*Printed by `python benchmarks/fidelity_table.py --json")
-    assert "on 2026-12-23T15:40:00Z, commit `0123456789ab`" in out
-    assert "2 cores, Python 3.11.7, Linux-6.1-x86_64" in out and "4.5% taken by the host (steal)" in out
-    assert "([the figures as JSON](data/small.json))" in out  # the raw file, linked as the page names it
+    assert "on 2026-12-23 15:40:00 UTC at commit `0123456`;" in out
+    assert "2 cores, Python 3.11.7, Linux-6.1-x86_64" in out
+    assert "its CPU 71.5% busy during the run, 4.5% stolen by the host, load average 3.0 at the start" in out
+    assert out.count("([JSON](data/small.json))") == 1  # the raw file, linked as the page names it
     lines = out.splitlines()
     head = lines.index("| follower | axis | ours | paper |")
     assert lines[head + 1] == "| ---: | --- | ---: | ---: |"  # numbers right-aligned
@@ -76,6 +77,11 @@ def test_a_second_marker_of_the_same_file_names_the_run_in_short(tmp_path):
     assert out.count("*Printed by") == 1
     assert "*From the same run of `python benchmarks/fidelity_table.py --json" in out
     assert out.index("| follower |") < out.index("*From the same run") < out.index("| a | b |")
+
+
+def test_a_file_written_from_a_changed_tree_says_so(tmp_path):
+    text, page = _page(tmp_path, "<!-- results: data/small.json#other -->", {**SMALL, "commit": SMALL["commit"] + "-dirty"})
+    assert "at commit `0123456` (with uncommitted changes);" in hook.on_page_markdown(text, page, None, None)
 
 
 def test_a_page_without_markers_is_left_alone(tmp_path):
@@ -111,7 +117,7 @@ def test_every_data_file_says_where_it_comes_from():
     assert files
     for f in files:
         data = json.loads(f.read_text())
-        assert re.fullmatch(r"[0-9a-f]{40}(-dirty)?", data["commit"]), f.name
+        assert re.fullmatch(r"[0-9a-f]{40}", data["commit"]), f"{f.name}: written from a work tree with changes"
         assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ", data["date"]), f.name
         assert data["command"].startswith("python benchmarks/") and "--json" in data["command"], f.name
         assert {"cores", "python", "platform"} <= set(data["machine"]), f.name
