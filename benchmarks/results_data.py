@@ -5,7 +5,8 @@ The Results pages (docs/results/*.md) render these files at build time
 
 - ``command``: the command line that wrote it, as typed from the repository's top;
 - ``date``: when it finished (UTC, ISO 8601);
-- ``commit``: ``git rev-parse HEAD`` (with ``-dirty`` if the work tree had changes);
+- ``commit``: ``git rev-parse HEAD`` (with ``-dirty`` if tracked files other than
+  docs/results/data/ had changes);
 - ``machine``: ``cores``, ``python``, ``platform``, the ``loadavg`` at the start and the
   ``load`` over the run (bridge/runs/host_load.py: busy, idle and steal shares of the CPU);
 - ``tables``: a list of ``{name, title, columns, rows, null, formats, note}``, what the page shows;
@@ -26,6 +27,7 @@ from pathlib import Path
 from bridge.runs.host_load import cpu_ticks, shares_pct
 
 ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT / "docs" / "results" / "data"
 
 
 def git_commit() -> str:
@@ -33,7 +35,9 @@ def git_commit() -> str:
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
                               check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+        # the results files themselves are outputs: a benchmark rewriting one is no change to the code
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                f":(exclude){DATA.relative_to(ROOT)}"], cwd=ROOT,
                                capture_output=True, text=True, check=True).stdout.strip()
         return head + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
