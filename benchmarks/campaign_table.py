@@ -20,10 +20,8 @@ import tempfile
 
 from results_data import Provenance
 
-COLUMNS = ["condition", "observer settles, s", "formation settles (1 cm), s", "largest error after settling, m",
-           "neighbour drops + re-admissions", "estimates lost", "wall s"]
-FORMATS = {"observer settles, s": ".3g", "formation settles (1 cm), s": ".3g",
-           "largest error after settling, m": ".2g", "wall s": ".2f"}
+COLUMNS = ["condition", "observer s", "formation s", "max error after, m", "neighbour drops", "estimates lost"]
+FORMATS = {"observer s": ".3g", "formation s": ".3g", "max error after, m": ".2g"}
 
 
 def campaign(matrix: str, engine: str, duration: float | None) -> tuple[str, list[dict]]:
@@ -40,7 +38,7 @@ def campaign(matrix: str, engine: str, duration: float | None) -> tuple[str, lis
 def table(matrix: str, rows: list[dict]) -> dict:
     return {"name": matrix, "title": f"`--matrix {matrix}`", "columns": COLUMNS, "formats": FORMATS, "null": "never",
             "rows": [[r.get("label", r.get("condition")), r.get("observer_s"), r.get("formation_s"),
-                      r.get("steady_max_m"), r.get("neighbour_changes"), r.get("messages_lost"), r.get("wall_s")]
+                      r.get("steady_max_m"), r.get("neighbour_changes"), r.get("messages_lost")]
                      for r in rows]}
 
 

@@ -34,10 +34,10 @@ from bridge.scenario.reader import load_scenario
 from sim.reference import ReferenceSimulator
 from results_data import Provenance, finite
 
-COLUMNS = ["condition", "band, m", "formation settles, s", "attitude settles, s", "steady RMS, m", "steady max, m",
-           "saturated, s", "verdict"]
-FORMATS = {"band, m": ".3g", "formation settles, s": ".2f", "attitude settles, s": ".2f", "steady RMS, m": ".3g",
-           "steady max, m": ".3g", "saturated, s": ".2f"}
+# print_table's columns, in short (the page explains them): a table narrow enough for the page
+COLUMNS = ["condition", "band m", "formation s", "attitude s", "RMS m", "max m", "saturated s", "verdict"]
+FORMATS = {"band m": ".3g", "formation s": ".2f", "attitude s": ".2f", "RMS m": ".3g", "max m": ".3g",
+           "saturated s": ".2f"}
 
 
 def table_json(name: str, rows: list[dict], title: str) -> dict:
