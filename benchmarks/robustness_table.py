@@ -34,16 +34,18 @@ from bridge.scenario.reader import load_scenario
 from sim.reference import ReferenceSimulator
 from results_data import Provenance, finite
 
-# print_table's columns, in short (the page explains them): a table narrow enough for the page
-COLUMNS = ["condition", "band m", "formation s", "attitude s", "RMS m", "max m", "saturated s", "verdict"]
-FORMATS = {"band m": ".3g", "formation s": ".2f", "attitude s": ".2f", "RMS m": ".3g", "max m": ".3g",
-           "saturated s": ".2f"}
+# print_table's columns, in short (the page explains them), the band in the condition where it is not
+# the tolerance: a table narrow enough for the page
+COLUMNS = ["condition", "formation s", "attitude s", "RMS m", "max m", "saturated s", "verdict"]
+FORMATS = {"formation s": ".2f", "attitude s": ".2f", "RMS m": ".3g", "max m": ".3g", "saturated s": ".2f"}
 
 
-def table_json(name: str, rows: list[dict], title: str) -> dict:
+def table_json(name: str, rows: list[dict], title: str, tolerance_m: float) -> dict:
     """The rows of print_table as a table of docs/hooks/results_tables.py ('never': null)."""
+    def label(r: dict) -> str:
+        return r["label"] if r["band_m"] <= tolerance_m else f"{r['label']} (band {r['band_m']:.3g} m)"
     return {"name": name, "title": title, "columns": COLUMNS, "formats": FORMATS, "null": "never",
-            "rows": [[r["label"], r["band_m"], finite(r["settle_s"]), finite(r["attitude_s"]), finite(r["rms_m"]),
+            "rows": [[label(r), finite(r["settle_s"]), finite(r["attitude_s"]), finite(r["rms_m"]),
                       finite(r["max_m"]), r["saturated_s"], r["verdict"]] for r in rows]}
 
 
@@ -92,7 +94,8 @@ def sweeps(base) -> list[dict]:
         rows = [row(c, base) for c in conditions]
         first = next((r["label"] for r in rows if r["verdict"] == "does not form"), None)
         print_table(rows, f"{name}: stops forming at {first or 'none of these'}")
-        out.append(table_json(f"sweep-{name.replace(', ', '-').replace(' ', '-')}", rows, f"Sweep: {name}"))
+        out.append(table_json(f"sweep-{name.replace(', ', '-').replace(' ', '-')}", rows, f"Sweep: {name}",
+                              base.tolerance_m))
     return out
 
 
@@ -158,7 +161,8 @@ def main() -> None:
           f"in each column; 'never': not inside the band at the end of the run")
     rows = [row(c, base) for c in ROBUSTNESS_TABLE]
     print_table(rows, "The robustness table")
-    tables = [table_json("table", rows, f"paper, realistic profile, {base.duration_s:g} s, seed {args.seed}")]
+    tables = [table_json("table", rows, f"paper, realistic profile, {base.duration_s:g} s, seed {args.seed}",
+                         base.tolerance_m)]
     if not args.no_sweeps:
         tables += sweeps(base)
     if not args.no_scaling:
