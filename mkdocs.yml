@@ -15,6 +15,7 @@ theme:
     primary: indigo
 hooks:
   - docs/hooks/cli_reference.py  # writes reference/cli.md from bridge.cli.build_parser()
+  - docs/hooks/results_tables.py  # renders docs/results/data/*.json into the Results pages
 plugins:
   - search
   - mkdocstrings:

@@ -14,7 +14,7 @@ steal out of a thread's CPU time), the share of the machine's time its host took
 and a small arithmetic loop's beside it (little code, little data: how much of the rise is the clock of
 the core rather than the state the piece left in caches and predictors).
 
-Why it matters (docs/results/step-cost.md): a real-time swarm's processes sleep between their
+Why it matters (docs/results/performance.md): a real-time swarm's processes sleep between their
 steps, and `bench_io_floor.py --paced` shows a step's cost rising with no work in it at all. A
 rise here, in one process, is the machine's, not the swarm's.
 """

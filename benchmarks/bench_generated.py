@@ -1,4 +1,4 @@
-"""Settling of generated swarms in the reference simulator (against the targets of docs/results/generated-swarms.md), and what
+"""Settling of generated swarms in the reference simulator (against the targets of docs/results/performance.md), and what
 the gain rule, the exchange and the leader links change. Deterministic: the figures do not
 depend on the machine.
 

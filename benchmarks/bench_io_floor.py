@@ -15,7 +15,7 @@ process per step (getrusage: every thread of it) over --steps steps after --warm
 idle the machine was and how much of its CPU time its host took (/proc/stat "steal": on a
 shared virtual machine the figures move with it). Set beside `bench_step_anatomy.py`'s
 figures of the real swarm it says how much of a step is the shape of the system (processes,
-sockets, Zenoh) and how much is the work in it (docs/results/scale.md).
+sockets, Zenoh) and how much is the work in it (docs/results/performance.md).
 """
 from __future__ import annotations
 

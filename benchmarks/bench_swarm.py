@@ -1,5 +1,5 @@
 """The swarm as processes (`formation run`), by size: lockstep speed, real-time timing, CPU per
-vehicle-step, memory and settling, in one table (docs/results/scale.md).
+vehicle-step, memory and settling, in one table (docs/results/performance.md).
 
     python benchmarks/bench_swarm.py [--sizes 3,10,16,32,50] [--lockstep-duration 12]
                                      [--realtime-duration 8] [--outer-rate 100] [--repeat 1]
@@ -27,7 +27,7 @@ each, one lockstep run and one real-time run, every process real (Zenoh bus, MAV
   vehicle-step [us]), and the real swarm's agent+AP over it: the work our code adds, measured
   in the same stretch of the machine's load.
 On this machine's 2 cores, real time with every process is CPU-bound beyond a few followers;
-the figures say how far. They vary between runs of the same code (docs/results/scale.md): with --repeat N each size runs N times and every figure is the median,
+the figures say how far. They vary between runs of the same code (docs/results/performance.md): with --repeat N each size runs N times and every figure is the median,
 with the range of lockstep speed and late steps beside it.
 """
 from __future__ import annotations
