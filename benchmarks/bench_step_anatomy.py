@@ -13,7 +13,7 @@ time the window times the outer rate).
 Threads that switch less than once in 20 steps (timers, the GC, idle pools) are left out of the
 per-thread lines but counted in the totals.
 
-Why it matters (docs/results/step-cost.md): in the swarm each piece of a step costs several times what
+Why it matters (docs/results/performance.md): in the swarm each piece of a step costs several times what
 it costs in a warm loop of one process, because the swarm's processes outnumber the cores, switch
 often and run cold. The number of wake-ups per step is the lever.
 """

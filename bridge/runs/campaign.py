@@ -47,7 +47,7 @@ class CampaignSpec:
     controller_params: tuple[str, ...] = ()  # its KEY=VALUE params (--controller-param)
 
     def controller_overrides(self) -> dict:
-        """The controller as scenario overrides (bridge/scenario/reader.py apply_overrides)."""
+        """The controller as scenario overrides (bridge/scenario/overrides.py apply_overrides)."""
         if self.controller is None:
             return {}
         return {"controller": self.controller, "controller_param": list(self.controller_params)}
@@ -152,7 +152,8 @@ def run_swarm_condition(spec: CampaignSpec, condition: Condition) -> dict:
 def run_reference_condition(spec: CampaignSpec, condition: Condition) -> dict:
     """One condition in the reference simulator (in a worker process)."""
     from bridge.runs.report import summarize
-    from bridge.scenario.reader import apply_overrides, load_scenario
+    from bridge.scenario.overrides import apply_overrides
+    from bridge.scenario.reader import load_scenario
     from sim.reference import ReferenceSimulator
 
     if condition.has_process_faults:

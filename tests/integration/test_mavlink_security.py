@@ -1,7 +1,7 @@
 """MAVLink 2 signing and peer pinning (docs/design/security.md), against real autopilot processes
 over UDP on 127.0.0.1: each attack as a test with 0 accepted (the signature check alone is
 tests/unit/test_mavlink_signing.py). Each attack test prints one row (``ATTACK <name> | attempts | accepted |
-what the victim logged``; run with ``-s`` to see them): the attack table of docs/results/attacks.md."""
+what the victim logged``; run with ``-s`` to see them): the attack table of docs/results/security-and-faults.md."""
 from __future__ import annotations
 
 import ast
