@@ -30,10 +30,6 @@ FAULTS = ["t=0.4 kill agent 2", "t=0.6 restart agent 2"]
 RUN_HAS = {"every run", "always", "`formation run`", "`--fault`", "a restart", "`--plot`", "`--signing`"}
 SIMULATE_HAS = {"always"}
 SIMULATE_MAY_HAVE = {"always", "`--plot`"}  # a key of `simulate --json` documented as run-only is an error
-# Files the page documents that this tree may not write yet: the children's configuration
-# documents come with the typed run configuration (bridge/swarm/children.py). Tolerated only while
-# no run writes any *.config.json; once one does, they are checked as every other file.
-PENDING = {"agent<k>.config.json", "autopilot<k>.config.json", "agent<k>-<n>.config.json"}
 
 
 def tables() -> dict[str, list[list[str]]]:
@@ -128,9 +124,8 @@ def test_every_file_is_documented_and_every_documented_file_is_written(run):
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
     undocumented = [f for f in files if not any(pattern(d).fullmatch(f) for d in documented)]
     assert not undocumented, f"files of a run missing from {PAGE.name}: {undocumented}"
-    configs_written = any(f.endswith(".config.json") for f in files)
     absent = [d for d, when in documented.items() if when in RUN_HAS
-              and not any(pattern(d).fullmatch(f) for f in files) and not (d in PENDING and not configs_written)]
+              and not any(pattern(d).fullmatch(f) for f in files)]
     assert not absent, f"files {PAGE.name} says this run writes that are not there: {absent}"
 
 
