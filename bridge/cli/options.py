@@ -1,5 +1,5 @@
 """Command-line options that several `formation` commands share, and how they become the
-overrides ``bridge.scenario.reader.apply_overrides`` applies (the same dict run.json records;
+overrides ``bridge.scenario.overrides.apply_overrides`` applies (the same dict run.json records;
 back to flags: bridge/scenario/flags.py)."""
 from __future__ import annotations
 
