@@ -41,7 +41,7 @@ def simulate(scenario_name: str, profile: str | None = None, duration_s: float |
              disturbances: dict | None = None, **options):
     """Run the reference simulator; returns (record, summary dict). disturbances: keywords of
     ``Scenario.with_overrides`` (wind_mps, turbulence, mass_ratio, thrust_lag_ms, pos_noise_m, seed,
-    ...); options: the other options of the command line, as bridge.scenario.reader.apply_overrides
+    ...); options: the other options of the command line, as bridge.scenario.overrides.apply_overrides
     takes them (net, partition, controller: MODULE:CLASS, controller_param: ["KEY=VALUE", ...]).
     A controller that fails raises agents.controller.ControllerError."""
     named = dict(profile=profile, duration_s=duration_s, leader_kind=leader_kind, outer_rate_hz=outer_rate_hz,
