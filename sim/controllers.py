@@ -6,13 +6,14 @@ leader's trajectory (``VirtualLeader``, no vehicle, not a controller), the paper
 (``PaperLeader``), and for each follower the class the scenario's ``controllers`` choose for it
 (``[controller]``, ``--controller``), else the paper's follower (``PaperFollower``). A class that
 makes its own messages (it defines ``initial_message``, as the paper's do) is stepped directly;
-any other is hosted by ``agents.controller.HostedController``.
+any other is hosted by ``agents.hosted_controller.HostedController``.
 """
 from __future__ import annotations
 
 import traceback
 
-from agents.controller import ControllerContext, ControllerError, HostedController, check_controller_class
+from agents.controller import ControllerContext, ControllerError, check_controller_class
+from agents.hosted_controller import HostedController
 from agents.follower import FollowerCore
 from agents.leader import LeaderVehicleCore, VirtualLeader
 from sim.scenario import Scenario, ScenarioError

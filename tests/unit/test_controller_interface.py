@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.controller import (Acceleration, AttitudeThrust, ControllerContext, ControllerError, HostedController,
+from agents.controller import (Acceleration, AttitudeThrust, ControllerContext, ControllerError,
                                check_controller_class)
+from agents.hosted_controller import HostedController
 from agents.follower import FollowerCore
 from agents.frames import rotation_from_euler
 from agents.messages import EstimateMessage
