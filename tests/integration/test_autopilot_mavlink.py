@@ -284,10 +284,20 @@ def test_fuzz_thousands_of_bad_packets_change_nothing(autopilot):
     sock = conn.port  # the client's own socket: the autopilot's peer stays this client
     dest = (("127.0.0.1", int(ap.ports["offboard_local_port"])))
     texts = []
+
+    def drain() -> None:
+        """Read what the autopilot sent meanwhile. Its telemetry keeps coming during the burst: left
+        unread, it fills this socket's receive buffer (a loaded machine sends the burst slowly), and
+        a rejection announced then (once a second per reason) would be dropped by the kernel."""
+        while (m := conn.recv_match(blocking=False)) is not None:
+            if m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+
     for i, pkt in enumerate(packets):
         sock.sendto(pkt, dest)
         if i % 200 == 0:
             time.sleep(0.005)
+            drain()
     deadline = time.monotonic() + 2.0
     while time.monotonic() < deadline:
         m = conn.recv_match(blocking=True, timeout=0.05)
