@@ -24,8 +24,8 @@ Life cycle (docs/design/processes.md):
 - OFFBOARD: the agent's latest accepted setpoint is applied at each outer tick. Armed in
   OFFBOARD (selected while disarmed once setpoints stream), offboard engages at once, with no
   hold transient: the first outer tick after arming applies the agent's setpoint, exactly as
-  the reference simulator's step 0 does. Lockstep uses min_stream_s = 0, since its clock is
-  frozen until engagement. The stream and loss rules: sim/modes.py.
+  the reference simulator's step 0 does. One setpoint younger than COM_OF_LOSS_T allows OFFBOARD
+  (PX4's rule); the stream and loss rules: sim/modes.py.
 """
 from __future__ import annotations
 
@@ -64,8 +64,6 @@ class AutopilotConfig:
     thrust_full_scale_n: float  # thrust in N of normalized thrust 1.0 (T_max)
     sys_id: int = 1
     ground_z_enu_m: float | None = None  # optional ground plane (None: no ground)
-    min_stream_setpoints: int = 10  # setpoints streamed before OFFBOARD is allowed ...
-    min_stream_s: float = 1.0  # ... for at least this long in sim time (PX4: > 1 s); lockstep: 0
     initial_mode: Mode = Mode.HOLD
     model: NominalVehicle | None = None  # the controllers' nominal vehicle (None: exactly the plant's)
     plant: PlantSpec = PlantSpec()  # the truth beyond (4)-(5): thrust-constant ratio, rotor lag, quadratic drag
@@ -83,10 +81,6 @@ class AutopilotConfig:
                              f"{self.outer_rate_hz} Hz")
         if not (self.thrust_full_scale_n > 0 and math.isfinite(self.thrust_full_scale_n)):
             raise ValueError(f"thrust full scale must be positive, got {self.thrust_full_scale_n}")
-        if self.min_stream_setpoints < 1:
-            raise ValueError("min_stream_setpoints must be at least 1")
-        if not (self.min_stream_s >= 0.0 and math.isfinite(self.min_stream_s)):
-            raise ValueError(f"min_stream_s must be >= 0, got {self.min_stream_s}")
 
 
 class Autopilot:
@@ -115,7 +109,6 @@ class Autopilot:
         self.setpoints = SetpointStream(c.thrust_full_scale_n, self.params["MPC_THR_HOVER"])
         self.hold = HoldLandControl(c.initial.p_enu_m, c.initial.att_rad[1])
         self.modes = FlightModes(c.initial_mode, self.setpoints, self.params,
-                                 min_stream_setpoints=c.min_stream_setpoints, min_stream_s=c.min_stream_s,
                                  clock=lambda: self.t_s, on_enter=self._enter_mode, on_disarm=self._disarmed)
 
     # --- clock and state ---------------------------------------------------------------

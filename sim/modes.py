@@ -7,10 +7,13 @@ of sim/hold_land.py) is the autopilot core's (sim/autopilot.py), which it tells 
 change of mode or arming (``on_enter``) so that the mode's controller takes its references.
 
 The rules:
-- OFFBOARD may be selected, and the vehicle armed in it, only while setpoints stream: at least
-  ``min_stream_setpoints``, for ``min_stream_s`` of sim time (PX4 v1.14+: > 1 s), the latest
-  no older than COM_OF_LOSS_T. As PX4 does, OFFBOARD may be selected while disarmed; arming
-  then engages offboard at once. The sim time of every engagement is recorded.
+- OFFBOARD may be selected, and the vehicle armed in it, while the last offboard setpoint (any
+  supported kind: SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT) is no older
+  than COM_OF_LOSS_T: one fresh setpoint is enough, as in PX4's code (v1.14+:
+  HealthAndArmingChecks/checks/offboardCheck.cpp, offboard_control_mode younger than
+  COM_OF_LOSS_T; before: the commander's ``_offboard_available``). As PX4 does, OFFBOARD may be
+  selected while disarmed; arming then engages offboard at once. The sim time of every
+  engagement is recorded.
 - Offboard loss (no setpoint for COM_OF_LOSS_T of sim time): disarmed, back to HOLD; armed,
   failsafe: hold at once, then after COM_FAIL_ACT_T the COM_OBL_RC_ACT action (default land).
   Selecting a mode during the delay cancels the pending action, as PX4 lets a pilot do.
@@ -33,7 +36,6 @@ PX4_SUB_AUTO_READY, PX4_SUB_AUTO_TAKEOFF, PX4_SUB_AUTO_LOITER = 1, 2, 3
 PX4_SUB_AUTO_MISSION, PX4_SUB_AUTO_RTL, PX4_SUB_AUTO_LAND = 4, 5, 6
 MAIN_MODE_SHIFT, SUB_MODE_SHIFT, MODE_FIELD_MASK = 16, 24, 0xFF  # custom_mode's two bytes
 
-STREAM_TIME_TOLERANCE_S = 1e-9  # a stream exactly min_stream_s long is long enough
 EVENTS_KEPT = 1000  # undrained events beyond these are dropped, oldest first
 
 
@@ -94,7 +96,7 @@ class FlightModes:
     """
 
     def __init__(self, initial_mode: Mode, stream: SetpointStream, params: ParamTable, *,
-                 min_stream_setpoints: int, min_stream_s: float, clock: Callable[[], float],
+                 clock: Callable[[], float],
                  on_enter: Callable[[Mode], None], on_disarm: Callable[[], None]) -> None:
         self.mode = initial_mode
         self.armed = False
@@ -107,8 +109,6 @@ class FlightModes:
         self.events: deque[tuple[float, str]] = deque(maxlen=EVENTS_KEPT)
         self._stream = stream
         self._params = params
-        self._min_setpoints = min_stream_setpoints
-        self._min_s = min_stream_s
         self._clock = clock
         self._on_enter = on_enter
         self._on_disarm = on_disarm
@@ -118,19 +118,16 @@ class FlightModes:
 
     # --- the engagement rule ---------------------------------------------------------------
     def stream_ok(self) -> bool:
-        """Setpoints have streamed long enough and the latest is fresh (PX4's offboard signal)."""
-        st, t = self._stream, self._clock()
-        return (st.count >= self._min_setpoints
-                and t - st.since_s >= self._min_s - STREAM_TIME_TOLERANCE_S
-                and not st.lost(t, self._params["COM_OF_LOSS_T"]))
+        """The last offboard setpoint is no older than COM_OF_LOSS_T (PX4's offboard signal)."""
+        st = self._stream
+        return st.count >= 1 and not st.lost(self._clock(), self._params["COM_OF_LOSS_T"])
 
     def _offboard_refusal(self) -> str:
         st = self._stream
         if st.count == 0:
             return "offboard refused: no setpoint stream"
-        return (f"offboard refused: stream of {st.count} setpoint(s) over "
-                f"{max(0.0, self._clock() - st.since_s):.2f} s, need "
-                f"{self._min_setpoints} over {self._min_s:g} s")
+        return (f"offboard refused: last setpoint {self._clock() - st.last_s:.2f} s old, "
+                f"over COM_OF_LOSS_T {self._params['COM_OF_LOSS_T']:g} s")
 
     # --- commands --------------------------------------------------------------------------
     def request_mode(self, mode: Mode) -> str | None:

@@ -100,7 +100,7 @@ def build_core(scenario, label: int, lockstep: bool = False) -> Autopilot:
                           outer_rate_hz=scenario.outer_rate_hz,
                           thrust_full_scale_n=scenario.mavlink_thrust_full_scale_n(label),
                           sys_id=label + 1, ground_z_enu_m=scenario.ground_z_m, model=spec.nominal,
-                          min_stream_s=0.0 if lockstep else 1.0, plant=spec.plant,
+                          plant=spec.plant,
                           wind=scenario.disturbance.wind, sensor=spec.sensor, seed=scenario.disturbance.seed,
                           label=label)
     return Autopilot(cfg)

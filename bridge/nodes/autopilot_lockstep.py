@@ -15,7 +15,7 @@
    counted and dropped, and does not advance anything (no reply either). So is an invalid one
    (NaN, bad quaternion, thrust outside 0..1: sim/setpoints.py). A setpoint (or tick) stamped
    with the step already applied (its reply was lost) gets the same reply again.
-6. Engagement without a hold transient: stream >= min_stream_setpoints setpoints at t = 0
+6. Engagement without a hold transient: send one setpoint (or more) at t = 0
    (disarmed), select OFFBOARD (MAV_CMD_DO_SET_MODE), arm (MAV_CMD_COMPONENT_ARM_DISARM), then
    send the setpoint for t = 0: the first outer period integrates it, as the reference
    simulator's step 0 does. The sim time of the engagement is recorded (state log,

@@ -76,17 +76,15 @@ def test_offboard_refused_without_stream_and_allowed_after():
     ap = make()
     assert ap.request_mode(Mode.OFFBOARD) is not None
     assert ap.mode is Mode.HOLD
-    stream(ap, 30)
-    assert ap.request_mode(Mode.OFFBOARD) is not None  # 30 setpoints, but only 0.3 s
-    stream(ap, 70)
-    assert ap.request_mode(Mode.OFFBOARD) is None  # 1 s of stream (PX4)
+    stream(ap, 1)
+    assert ap.request_mode(Mode.OFFBOARD) is None  # one fresh setpoint is enough (PX4's offboardCheck)
     assert ap.mode is Mode.OFFBOARD
 
 
 def test_offboard_while_disarmed_then_arm_engages_at_once_and_matches_a_bare_inner_loop():
     """Lockstep engagement: no hold transient, the plant follows the setpoints exactly."""
     init = VehicleState(p_enu_m=np.array([0.0, 0.0, -5.0]))
-    ap = make(initial=init, min_stream_s=0.0)  # lockstep: the clock is frozen before engagement
+    ap = make(initial=init)
     att_d = np.array([0.05, 0.0, -0.1])  # paper triple
     q = tuple(quaternion_ned_frd_from_euler(att_d))
     for _ in range(10):  # lockstep pre-engagement: sim time frozen, setpoints at t = 0

@@ -23,7 +23,7 @@ class Clock:
     t_s = 0.0
 
 
-def modes_with(stream_from_s=None, n=10, **kw):
+def modes_with(stream_from_s=None, n=10):
     """FlightModes over a stream of n setpoints 0.1 s apart from stream_from_s (None: none)."""
     clock, st = Clock(), SetpointStream(20.0, 0.3)
     params = ParamTable(default_param_specs(PARAMS, AttitudeGains(), 20.0, 1000.0, 100.0, 1))
@@ -32,17 +32,18 @@ def modes_with(stream_from_s=None, n=10, **kw):
         for k in range(n):
             st.offer(LEVEL_Q, 0.5, None, stream_from_s + 0.1 * k, 1.0, (0.0, 0.0, 0.0))
         clock.t_s = st.last_s
-    fm = FlightModes(Mode.HOLD, st, params, min_stream_setpoints=kw.get("min_n", 10), min_stream_s=kw.get("min_s", 0.5),
-                     clock=lambda: clock.t_s, on_enter=entered.append, on_disarm=lambda: disarmed.append(clock.t_s))
+    fm = FlightModes(Mode.HOLD, st, params, clock=lambda: clock.t_s, on_enter=entered.append, on_disarm=lambda: disarmed.append(clock.t_s))
     return fm, clock, params, entered, disarmed
 
 
-def test_offboard_needs_enough_setpoints_for_long_enough():
+def test_offboard_needs_one_setpoint_younger_than_com_of_loss_t():
+    """PX4's offboardCheck.cpp: offboard is available while the last setpoint is fresh."""
     assert modes_with()[0].request_mode(Mode.OFFBOARD) == "offboard refused: no setpoint stream"
-    fm = modes_with(0.0, n=5)[0]
-    assert fm.request_mode(Mode.OFFBOARD) == "offboard refused: stream of 5 setpoint(s) over 0.40 s, need 10 over 0.5 s"
-    assert modes_with(0.0, n=5, min_n=5, min_s=0.41)[0].request_mode(Mode.OFFBOARD) is not None
-    fm, clock, _, entered, _ = modes_with(0.0, n=5, min_n=5, min_s=0.4)
+    fm, clock, *_ = modes_with(0.0, n=1)
+    clock.t_s = 1.01  # older than COM_OF_LOSS_T = 1 s
+    assert fm.request_mode(Mode.OFFBOARD) == "offboard refused: last setpoint 1.01 s old, over COM_OF_LOSS_T 1 s"
+    fm, clock, _, entered, _ = modes_with(0.0, n=1)
+    clock.t_s = 1.0  # exactly COM_OF_LOSS_T old: still fresh
     assert fm.request_mode(Mode.OFFBOARD) is None and fm.mode is Mode.OFFBOARD and entered == [Mode.OFFBOARD]
     assert fm.engaged_at_s is None  # selected while disarmed: not engaged yet
     clock.t_s += 0.05
