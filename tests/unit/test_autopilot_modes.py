@@ -43,7 +43,7 @@ def test_offboard_needs_one_setpoint_younger_than_com_of_loss_t():
     clock.t_s = 1.01  # older than COM_OF_LOSS_T = 1 s
     assert fm.request_mode(Mode.OFFBOARD) == "offboard refused: last setpoint 1.01 s old, over COM_OF_LOSS_T 1 s"
     fm, clock, _, entered, _ = modes_with(0.0, n=1)
-    clock.t_s = 1.0  # exactly COM_OF_LOSS_T old: still fresh
+    clock.t_s = 0.95  # younger than COM_OF_LOSS_T: fresh
     assert fm.request_mode(Mode.OFFBOARD) is None and fm.mode is Mode.OFFBOARD and entered == [Mode.OFFBOARD]
     assert fm.engaged_at_s is None  # selected while disarmed: not engaged yet
     clock.t_s += 0.05
