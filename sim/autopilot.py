@@ -21,7 +21,10 @@ Life cycle (docs/design/processes.md):
 - Disarmed: the plant is frozen at its state (not integrated); sim time still counts.
 - Armed in AUTO.LOITER (hold) / AUTO.TAKEOFF / AUTO.LAND / MANUAL: the position law of
   sim/hold_land.py computes the attitude target at the outer rate.
-- OFFBOARD: the agent's latest accepted setpoint is applied at each outer tick. Armed in
+- OFFBOARD: the agent's latest accepted setpoint is applied at each outer tick: an attitude
+  setpoint to the inner loop as it is, a position / velocity / acceleration one
+  (SET_POSITION_TARGET_*) through the PX4-like position controller of sim/position_control.py
+  (whichever kind came last is flown, as PX4's offboard_control_mode says). Armed in
   OFFBOARD (selected while disarmed once setpoints stream), offboard engages at once, with no
   hold transient: the first outer tick after arming applies the agent's setpoint, exactly as
   the reference simulator's step 0 does. One setpoint younger than COM_OF_LOSS_T allows OFFBOARD
@@ -43,6 +46,7 @@ from sim.hold_land import HoldLandControl
 from sim.modes import FlightModes, Mode
 from sim.params import ParamTable, default_param_specs
 from sim.plant import build_inner_loop, build_sensor
+from sim.position_control import PositionController, PositionGains, PositionSetpoint, attitude_of_thrust
 from sim.sensors import SensorNoise
 from sim.setpoints import AttitudeTarget, SetpointStream
 from sim.vehicle import PlantSpec, VehicleParams, VehicleState
@@ -108,6 +112,9 @@ class Autopilot:
         self.target: AttitudeTarget | None = None  # what the inner loop holds while armed
         self.setpoints = SetpointStream(c.thrust_full_scale_n, self.params["MPC_THR_HOVER"])
         self.hold = HoldLandControl(c.initial.p_enu_m, c.initial.att_rad[1])
+        self.position_control = PositionController(self.inner.model.gravity_mps2)
+        self.position_target: PositionSetpoint | None = None  # the last accepted position target
+        self.offboard_kind: str | None = None  # "attitude" or "position": the last accepted kind
         self.modes = FlightModes(c.initial_mode, self.setpoints, self.params,
                                  clock=lambda: self.t_s, on_enter=self._enter_mode, on_disarm=self._disarmed)
 
@@ -225,7 +232,25 @@ class Autopilot:
                                    self.params["COM_OF_LOSS_T"], self.inner.controller.target)
         if why is not None:
             self.reject(why)
+        else:
+            self.offboard_kind = "attitude"
         return why
+
+    def offer_position_setpoint(self, sp: PositionSetpoint) -> str | None:
+        """Check (PX4's _inputValid) and keep a position / velocity / acceleration setpoint
+        (ENU; the MAVLink frames are resolved by bridge/mavlink/position_target.py). None if
+        accepted, else the reason (counted; nothing else changes)."""
+        why = sp.refusal()
+        if why is not None:
+            why = f"position target: {why}"
+            self.reject(why)
+            return why
+        if self.offboard_kind != "position":
+            self.position_control.reset(float(self.measured_state.att_rad[1]))
+        self.position_target = sp
+        self.offboard_kind = "position"
+        self.setpoints.note(self.t_s, self.params["COM_OF_LOSS_T"])
+        return None
 
     def request_mode(self, mode: Mode) -> str | None:
         """Select a mode; None if done, else why refused (state unchanged)."""
@@ -238,7 +263,10 @@ class Autopilot:
         self.modes.disarm(reason)
 
     def _enter_mode(self, mode: Mode) -> None:
-        self.hold.enter(mode, self.measured_state, self.params["MIS_TAKEOFF_ALT"])
+        s = self.measured_state
+        self.hold.enter(mode, s, self.params["MIS_TAKEOFF_ALT"])
+        if mode is Mode.OFFBOARD:
+            self.position_control.reset(float(s.att_rad[1]))
 
     def _disarmed(self) -> None:
         self.target = None
@@ -272,12 +300,26 @@ class Autopilot:
         modes.outer_tick(self.t_s)
         if not modes.armed:
             return
-        if modes.mode is Mode.OFFBOARD:
+        if modes.mode is Mode.OFFBOARD and self.offboard_kind == "position":
+            self._fly_position(self.position_target)
+        elif modes.mode is Mode.OFFBOARD:
             sp = self.setpoints.target
             self.target = sp
             self.inner.set_attitude_target(sp.att_rad, sp.thrust_n, sp.rate_ff_radps)
         else:
             self._fly_hold_land()
+
+    def _fly_position(self, sp: PositionSetpoint) -> None:
+        """An offboard position / velocity / acceleration setpoint, by the position controller
+        (sim/position_control.py, PX4's MPC_* parameters), flown by the reported state."""
+        m = self.measured_state
+        dt = 1.0 / self.config.outer_rate_hz
+        pc = self.position_control
+        thr = pc.thrust_vector(sp, m.p_enu_m.tolist(), m.v_enu_mps.tolist(), PositionGains.from_params(self.params), dt)
+        att_cmd, thrust = attitude_of_thrust(thr, pc.yaw(sp, dt), self.config.thrust_full_scale_n,
+                                             self.inner.model.mass_kg)
+        att = self.inner.set_attitude_target(att_cmd, thrust)
+        self.target = AttitudeTarget((float(att[0]), float(att[1]), float(att[2])), thrust, None)
 
     def _fly_hold_land(self) -> None:
         """Hold / takeoff / land / manual (sim/hold_land.py), flown by the reported state."""

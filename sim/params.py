@@ -85,6 +85,29 @@ class ParamTable:
         return None
 
 
+def position_control_param_specs() -> list[ParamSpec]:
+    """PX4's multicopter position controller parameters (mc_pos_control_params.c, v1.14: names,
+    defaults, ranges and units), read by sim/position_control.py at every outer tick."""
+    f = PARAM_TYPE_REAL32
+    return [
+        ParamSpec("MPC_XY_P", f, 0.95, 0.0, 2.0, "1/s", "horizontal position gain"),
+        ParamSpec("MPC_Z_P", f, 1.0, 0.1, 1.5, "1/s", "vertical position gain"),
+        ParamSpec("MPC_XY_VEL_P_ACC", f, 1.8, 1.2, 5.0, "m/s^2/(m/s)", "horizontal velocity P gain"),
+        ParamSpec("MPC_XY_VEL_I_ACC", f, 0.4, 0.0, 60.0, "1/s^2", "horizontal velocity I gain"),
+        ParamSpec("MPC_XY_VEL_D_ACC", f, 0.2, 0.1, 2.0, "m/s^2/(m/s^2)", "horizontal velocity D gain"),
+        ParamSpec("MPC_Z_VEL_P_ACC", f, 4.0, 2.0, 15.0, "m/s^2/(m/s)", "vertical velocity P gain"),
+        ParamSpec("MPC_Z_VEL_I_ACC", f, 2.0, 0.2, 3.0, "1/s^2", "vertical velocity I gain"),
+        ParamSpec("MPC_Z_VEL_D_ACC", f, 0.0, 0.0, 2.0, "m/s^2/(m/s^2)", "vertical velocity D gain"),
+        ParamSpec("MPC_XY_VEL_MAX", f, 12.0, 0.0, 20.0, "m/s", "horizontal speed limit"),
+        ParamSpec("MPC_Z_VEL_MAX_UP", f, 3.0, 0.5, 8.0, "m/s", "climb speed limit"),
+        ParamSpec("MPC_Z_VEL_MAX_DN", f, 1.5, 0.5, 4.0, "m/s", "descent speed limit"),
+        ParamSpec("MPC_ACC_HOR", f, 3.0, 2.0, 15.0, "m/s^2",
+                  "horizontal acceleration of PX4's auto trajectories (offboard setpoints bypass them)"),
+        ParamSpec("MPC_THR_MIN", f, 0.12, 0.05, 1.0, "norm", "minimum collective thrust in flight"),
+        ParamSpec("MPC_THR_MAX", f, 1.0, 0.0, 1.0, "norm", "maximum collective thrust"),
+    ]
+
+
 def default_param_specs(params: VehicleParams, gains: AttitudeGains, thrust_full_scale_n: float,
                         inner_rate_hz: float, outer_rate_hz: float, sys_id: int,
                         model: NominalVehicle | None = None) -> list[ParamSpec]:
@@ -101,7 +124,8 @@ def default_param_specs(params: VehicleParams, gains: AttitudeGains, thrust_full
         ParamSpec("COM_FAIL_ACT_T", f, 5.0, 0.0, 25.0, "s", "hold this long before the failsafe action"),
         ParamSpec("MPC_THR_HOVER", f, hover, 0.0, 1.0, "norm", "hover thrust = m g / T_max (derived)", **ro),
         ParamSpec("MPC_LAND_SPEED", f, 0.7, 0.1, 5.0, "m/s", "descent speed in AUTO.LAND"),
-        ParamSpec("MPC_TILTMAX_AIR", f, 35.0, 5.0, 80.0, "deg", "tilt limit of the hold/land law"),
+        ParamSpec("MPC_TILTMAX_AIR", f, 35.0, 20.0, 89.0, "deg", "tilt limit of the hold/land law and the position controller"),
+        *position_control_param_specs(),
         ParamSpec("MIS_TAKEOFF_ALT", f, 2.5, 0.0, 100.0, "m", "takeoff climb above the arming altitude"),
         ParamSpec("MAV_SYS_ID", i, sys_id, 1, 255, "", "MAVLink system id", **ro),
         ParamSpec("MAV_TYPE", i, MAV_TYPE_QUADROTOR, 0, 255, "", "MAV_TYPE_QUADROTOR", **ro),

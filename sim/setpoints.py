@@ -84,8 +84,8 @@ def check_attitude_setpoint(q_ned_frd, thrust_norm: float | None, body_rate_frd_
 
 
 class SetpointStream:
-    """The accepted attitude setpoints: the last one, and the stream they make (a gap over
-    the loss timeout starts a new stream).
+    """The accepted offboard setpoints: the last attitude one, and the stream all kinds make
+    (``note``; a gap over the loss timeout starts a new stream).
 
     thrust_full_scale_n: thrust in N of normalized thrust 1.0; hover_thrust_norm: the thrust
     a setpoint without one starts from (MPC_THR_HOVER, read-only).
@@ -113,13 +113,17 @@ class SetpointStream:
         att, q, tn, ff = checked
         self.target = AttitudeTarget(att, tn * self._full_scale_n, ff)
         self.q_ned_frd, self.thrust_norm = q, tn
+        self.note(t_s, loss_t_s)
+        return None
+
+    def note(self, t_s: float, loss_t_s: float) -> None:
+        """An offboard setpoint of any kind (attitude, position target) was accepted at t_s."""
         if t_s - self.last_s <= loss_t_s:
             self.count += 1
         else:  # a new stream starts
             self.count, self.since_s = 1, t_s
         self.last_s = t_s
         self.accepted += 1
-        return None
 
     def lost(self, t_s: float, loss_t_s: float) -> bool:
         """No setpoint for longer than loss_t_s (COM_OF_LOSS_T) at sim time t_s."""
