@@ -53,6 +53,8 @@ TELEMETRY_IDS = {
     "HOME_POSITION": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
     "SYSTEM_TIME": mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
     "ATTITUDE_TARGET": mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    "POSITION_TARGET_LOCAL_NED": mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    "POSITION_TARGET_GLOBAL_INT": mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT,
 }
 # The state as one datagram carries it (the lockstep reply, the real-time push in OFFBOARD):
 # all an offboard program needs of the streams.

@@ -169,7 +169,10 @@ class GcsServices:
         elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             link.send(tel.heartbeat(link))
         elif msg_id in tel.BY_ID:
-            link.send(tel.build(msg_id, link))
+            msg = tel.build(msg_id, link)
+            if msg is None:  # a position target before any: nothing to report
+                return mavlink.MAV_RESULT_DENIED
+            link.send(msg)
         else:
             self.reject("unsupported message request", str(msg_id))
             return mavlink.MAV_RESULT_UNSUPPORTED

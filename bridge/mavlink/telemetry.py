@@ -21,6 +21,7 @@ from agents.frames import (euler_ned_from_paper, frd_from_flu_xyz, geodetic_from
                            quaternion_ned_frd_from_euler_wxyz, rates_frd_from_flu, vector_ned_from_enu)
 from bridge.mavlink.attitude_target import IGNORE_BODY_RATES
 from bridge.mavlink.link import TELEMETRY_IDS
+from bridge.mavlink.position_target import echo_fields
 from sim.autopilot import Autopilot
 from sim.modes import Mode
 from sim.scenario import GeodeticOrigin
@@ -42,11 +43,11 @@ UID_PREFIX = 0x46524D0000000000  # "FRM": with the sysid, a stable uid per vehic
 OFFBOARD_RATES_HZ = {"ATTITUDE": 20.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 50.0,
                      "GLOBAL_POSITION_INT": 10.0, "GPS_RAW_INT": 5.0, "SYS_STATUS": 2.0,
                      "EXTENDED_SYS_STATE": 2.0, "HOME_POSITION": 0.5, "SYSTEM_TIME": 1.0,
-                     "ATTITUDE_TARGET": 10.0}
+                     "ATTITUDE_TARGET": 10.0, "POSITION_TARGET_LOCAL_NED": 10.0, "POSITION_TARGET_GLOBAL_INT": 10.0}
 GCS_RATES_HZ = {"ATTITUDE": 10.0, "ATTITUDE_QUATERNION": 5.0, "LOCAL_POSITION_NED": 5.0,
                 "GLOBAL_POSITION_INT": 5.0, "GPS_RAW_INT": 2.0, "SYS_STATUS": 1.0,
                 "EXTENDED_SYS_STATE": 1.0, "HOME_POSITION": 0.5, "SYSTEM_TIME": 1.0,
-                "ATTITUDE_TARGET": 2.0}
+                "ATTITUDE_TARGET": 2.0, "POSITION_TARGET_LOCAL_NED": 2.0, "POSITION_TARGET_GLOBAL_INT": 2.0}
 
 # SYS_STATUS bits of a healthy multicopter: present = enabled = healthy.
 _S = mavlink
@@ -130,6 +131,11 @@ class TelemetryBuilder:
         self.core = core
         self.origin = origin
         self._home_enu = tuple(float(v) for v in core.state.p_enu_m)
+
+    @property
+    def home_up_m(self) -> float:
+        """Home's ENU up (m): what MAV_FRAME_GLOBAL_RELATIVE_ALT_INT altitudes are relative to."""
+        return self._home_enu[2]
 
     def base_mode(self) -> int:
         M, mode = mavlink, self.core.mode
@@ -241,6 +247,30 @@ class TelemetryBuilder:
         q, thrust = sp if sp is not None else ((1.0, 0.0, 0.0, 0.0), 0.0)
         return link.mav.attitude_target_encode(core.time_boot_ms, IGNORE_BODY_RATES, list(q), 0.0, 0.0, 0.0, thrust)
 
+    # --- the position target echo (PX4: streamed while a position setpoint is flown) -----------
+    def position_target_local_ned(self, link):
+        """The position target flown, NED, ignore bits where not commanded; None without one."""
+        sp = self.core.position_target
+        if sp is None or self.core.offboard_kind != "position":
+            return None
+        mask, f = echo_fields(sp)
+        return link.mav.position_target_local_ned_encode(self.core.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, mask, *f)
+
+    def position_target_global_int(self, link):
+        """The same target in MAV_FRAME_GLOBAL_INT (lat, lon degE7, alt AMSL m); None without one."""
+        sp = self.core.position_target
+        if sp is None or self.core.offboard_kind != "position":
+            return None
+        mask, f = echo_fields(sp)
+        lat = lon = 0
+        alt = 0.0
+        if math.isfinite(sp.p_enu_m[0]) and math.isfinite(sp.p_enu_m[2]):
+            o = self.origin
+            la, lo, alt = geodetic_from_enu(sp.p_enu_m, o.lat_deg, o.lon_deg, o.alt_m)
+            lat, lon = int(round(la * DEG_E7)), int(round(lo * DEG_E7))
+        return link.mav.position_target_global_int_encode(self.core.time_boot_ms, mavlink.MAV_FRAME_GLOBAL_INT, mask,
+                                                          lat, lon, alt, *f[3:])
+
     def autopilot_version(self, link):
         major, minor, patch = PX4_VERSION
         sw = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
@@ -259,10 +289,16 @@ class TelemetryBuilder:
         mavlink.MAVLINK_MSG_ID_HOME_POSITION: home_position,
         mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
         mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: attitude_target,
+        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: position_target_local_ned,
+        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT: position_target_global_int,
     }
 
+    # Streamed only in OFFBOARD (the position targets: while a position setpoint is flown).
+    OFFBOARD_ONLY = frozenset({mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+                               mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT})
+
     def build(self, msg_id: int, link):
-        """The message of a streamed id (TELEMETRY_IDS), for this link."""
+        """The message of a streamed id (TELEMETRY_IDS), for this link (None: nothing to say)."""
         return self.BY_ID[msg_id](self, link)
 
 

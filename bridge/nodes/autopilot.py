@@ -1,14 +1,15 @@
 """The MAVLink 2 node of one simulated autopilot: it looks like a PX4 SITL vehicle.
 
 Reads (UDP, 127.0.0.1): HEARTBEAT, COMMAND_LONG / COMMAND_INT, SET_MODE, SET_ATTITUDE_TARGET,
+SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT (bridge/mavlink/position_target.py),
 PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, MISSION_REQUEST_LIST / MISSION_COUNT /
 MISSION_CLEAR_ALL / MISSION_REQUEST(_INT), FILE_TRANSFER_PROTOCOL, PING, TIMESYNC,
 REQUEST_DATA_STREAM (ignored, as PX4 does).
 Publishes (position, velocity and attitude as the core reports them: with sensor noise, its
 estimate, not the truth; the truth goes to the truth log): HEARTBEAT (1 Hz and on every
 mode/arm change), ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
-GPS_RAW_INT, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, SYSTEM_TIME, ATTITUDE_TARGET (in
-OFFBOARD) at per-link rates (MAV_CMD_SET_MESSAGE_INTERVAL changes them on the link the command
+GPS_RAW_INT, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, SYSTEM_TIME, ATTITUDE_TARGET and
+POSITION_TARGET_LOCAL_NED / _GLOBAL_INT (in OFFBOARD, the latter while a position target is flown) at per-link rates (MAV_CMD_SET_MESSAGE_INTERVAL changes them on the link the command
 came from), COMMAND_ACK, PARAM_VALUE, MISSION_COUNT / MISSION_ACK, AUTOPILOT_VERSION, FTP NAKs,
 PING, TIMESYNC, STATUSTEXT (mode changes, failsafes, rejected input).
 
@@ -57,6 +58,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.mavlink.attitude_target import setpoint_fields
 from bridge.mavlink.frames import attitude_quaternion_payload, local_position_ned_payload
+from bridge.mavlink.position_target import parse_position_target, vehicle_now
 from bridge.mavlink.link import (LOCKSTEP_TICK, LOOPBACK, PEER_FIRST_SIGNED, PEER_FIXED, PEER_LATEST, PEER_LATEST_SIGNED,
                                  Link, Tlog, open_udp)
 from bridge.mavlink.services import GcsServices
@@ -123,7 +125,9 @@ class AutopilotNode:
         self.telemetry = TelemetryBuilder(core, origin)
         self.services = GcsServices(core, self.telemetry, self.reject, self.log)
         self._handlers = {**self.services.handlers, "HEARTBEAT": lambda link, m: None,
-                          "SET_ATTITUDE_TARGET": self._on_set_attitude_target, "COMMAND_LONG": self._on_command_long}
+                          "SET_ATTITUDE_TARGET": self._on_set_attitude_target, "COMMAND_LONG": self._on_command_long,
+                          "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target,
+                          "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target}
         self.offboard_link = next((l for l in links if l.name == "offboard"), None)
         self.impairments = impairments or {}
         self.exit_at_step = exit_at_step
@@ -226,6 +230,26 @@ class AutopilotNode:
         if self.handshake is not None:
             self.handshake.setpoint_accepted(link)
 
+    def _on_set_position_target(self, link, m) -> None:
+        """SET_POSITION_TARGET_*: resolved against the reported state (bridge/mavlink/position_target.py),
+        offered to the core; a refusal is counted by reason, never flown. Lockstep: stamped as a setpoint."""
+        if not self.services.for_us(m, allow_broadcast=False):
+            return
+        if self.handshake is not None and self.handshake.stamp(link, int(m.time_boot_ms), "setpoint") != NOW:
+            return
+        o, s = self.origin, self.core.measured_state
+        sp = parse_position_target(m, vehicle_now(s.p_enu_m, s.att_rad, (o.lat_deg, o.lon_deg, o.alt_m),
+                                                  self.telemetry.home_up_m))
+        if isinstance(sp, str):
+            self.reject(sp, m.get_type())
+            return
+        why = self.core.offer_position_setpoint(sp)
+        if why is not None:
+            self.reject(why, counted=True)
+            return
+        if self.handshake is not None:
+            self.handshake.setpoint_accepted(link)
+
     def _on_command_long(self, link, m) -> None:
         """COMMAND_LONG: the lockstep clock tick (LOCKSTEP_TICK, bridge/nodes/autopilot_lockstep.py),
         or any other command (bridge/mavlink/services.py)."""
@@ -262,8 +286,10 @@ class AutopilotNode:
             # only what it asked for (its 1 Hz heartbeat stays: an agent connects on it).
             due_ids, link_next = link.schedule.take_due(now, commanded_only=self.lockstep and link is self.offboard_link)
             for msg_id in due_ids:
-                if msg_id != mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET or offboard:
-                    link.send(self.telemetry.build(msg_id, link))
+                if msg_id not in TelemetryBuilder.OFFBOARD_ONLY or offboard:
+                    msg = self.telemetry.build(msg_id, link)
+                    if msg is not None:
+                        link.send(msg)
             nxt = min(nxt, link_next)
         return nxt
 
