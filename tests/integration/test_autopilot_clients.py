@@ -61,7 +61,7 @@ def test_mavsdk_ground_station_reads_telemetry_arms_and_flies_offboard_attitude(
         assert until(tel.armed)
         off = Offboard(system)
         off.set_attitude(Attitude(10.0, 0.0, yaw, hover))
-        time.sleep(1.3)  # MAVSDK streams the setpoint; PX4 (and we) need > 1 s of stream first
+        # no pause: MAVSDK's set_attitude sent one setpoint, which is enough (PX4's rule)
         off.start()
         roll = None
         deadline = time.monotonic() + 4
