@@ -71,6 +71,7 @@ nav:
       - Scenario file: reference/scenario-file.md
       - Run directory: reference/run-directory.md
       - Python API: reference/api.md
+      - PX4 surface: reference/px4-surface.md
   - Results:
       - Overview: results/index.md
       - Performance and scale: results/performance.md
