@@ -40,7 +40,7 @@ import numpy as np
 
 from agents.attitude import AttitudeGains
 from agents.differentiator import DifferentiatorParams
-from agents.frames import body_rates_flu_from_euler_rates
+from agents.frames import body_rates_flu_from_euler_rates, quaternion_ned_frd_from_euler_wxyz
 from agents.nominal import NominalVehicle
 from sim.hold_land import HoldLandControl
 from sim.modes import FlightModes, Mode
@@ -216,7 +216,12 @@ class Autopilot:
 
     @property
     def offboard_setpoint(self) -> tuple[tuple[float, float, float, float], float] | None:
-        """The last accepted wire setpoint (q_ned_frd, normalized thrust), for ATTITUDE_TARGET."""
+        """The last accepted wire setpoint (q_ned_frd, normalized thrust), for ATTITUDE_TARGET;
+        flying a position target, the position controller's attitude target (as PX4 reports its
+        vehicle_attitude_setpoint)."""
+        if self.offboard_kind == "position" and self.target is not None:
+            t = self.target
+            return quaternion_ned_frd_from_euler_wxyz(t.att_rad), t.thrust_n / self.config.thrust_full_scale_n
         sp = self.setpoints
         return None if sp.q_ned_frd is None else (sp.q_ned_frd, sp.thrust_norm)
 

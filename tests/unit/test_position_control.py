@@ -125,3 +125,14 @@ def test_core_flies_a_velocity_target_and_counts_refusals():
     ap.step(10)
     assert ap.position_target == sp  # the refused one is never flown
     assert ap.state.p_enu_m[0] > before[0]
+
+
+def test_attitude_target_echo_flying_a_position_target_is_the_controllers():
+    ap = make()
+    sp = PositionSetpoint(p_enu_m=(1.0, 2.0, 10.0))
+    ap.offer_position_setpoint(sp)
+    ap.request_mode(Mode.OFFBOARD)
+    ap.arm()
+    fly(ap, sp, 0.5)
+    q, thrust = ap.offboard_setpoint
+    assert thrust == pytest.approx(ap.target.thrust_n / T_MAX) and abs(sum(c * c for c in q) - 1.0) < 1e-9
