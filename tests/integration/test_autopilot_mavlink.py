@@ -469,7 +469,8 @@ def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_on
             return types
 
         seen = received(1.0)
-        assert seen["COMMAND_ACK"] == 8 and seen["LOCAL_POSITION_NED"] > 0, seen
+        from bridge.mavlink.link import STATE_IDS, TELEMETRY_IDS
+        assert seen["COMMAND_ACK"] == len(TELEMETRY_IDS) - len(STATE_IDS) and seen["LOCAL_POSITION_NED"] > 0, seen
         late = received(1.0)
         assert set(late) <= {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"}, late
         assert 40 <= late["LOCAL_POSITION_NED"] <= 60, late  # its 50 Hz stream, disarmed in HOLD
@@ -500,11 +501,11 @@ def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_on
     assert len(stamps) == len(set(stamps)), sorted(stamps)  # and no stream copy of a pushed state
 
 
-def test_an_agent_refused_offboard_for_too_short_a_stream_streams_on_and_asks_again(autopilot, caplog):
-    """Real time: an agent that starts after the swarm's t = 0 has streamed its setpoints for
-    less than PX4's second when it asks for OFFBOARD. Refused "temporarily", it keeps the stream
-    going and asks again until the autopilot takes it (bridge/nodes/engagement.py), against the
-    real autopilot process."""
+def test_an_agent_refused_offboard_without_a_fresh_setpoint_streams_on_and_asks_again(autopilot, caplog):
+    """Real time: an agent that asks for OFFBOARD before any setpoint reached its autopilot is
+    refused "temporarily" (PX4's rule: no setpoint younger than COM_OF_LOSS_T); it keeps the
+    stream going and asks again until the autopilot takes it (bridge/nodes/engagement.py),
+    against the real autopilot process."""
     from bridge.mavlink.offboard import OffboardLink
     from bridge.nodes.agent_options import AgentOptions
     from bridge.nodes.engagement import Engagement
@@ -516,9 +517,6 @@ def test_an_agent_refused_offboard_for_too_short_a_stream_streams_on_and_asks_ag
         link.wait_telemetry(None, 5.0)
         yaw = link.telemetry.att_rad[1]
         link.keepalive = lambda: link.send_attitude_target(0, (0.0, yaw, 0.0), 1.0 / 2.5)
-        for _ in range(10):  # 0.2 s of setpoints: too short
-            link.keepalive()
-            time.sleep(0.02)
         with caplog.at_level("WARNING", logger="formation.agent"):
             Engagement(link, ap.sysid - 1, AgentOptions(lockstep=False, duration_s=1.0), reengage=True,
                        hover_norm=1.0 / 2.5).request_offboard_streaming()
