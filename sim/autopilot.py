@@ -270,8 +270,7 @@ class Autopilot:
     def _enter_mode(self, mode: Mode) -> None:
         s = self.measured_state
         self.hold.enter(mode, s, self.params["MIS_TAKEOFF_ALT"])
-        if mode is Mode.OFFBOARD:
-            self.position_control.reset(float(s.att_rad[1]))
+        self.position_control.reset(float(s.att_rad[1]))
 
     def _disarmed(self) -> None:
         self.target = None
@@ -327,7 +326,15 @@ class Autopilot:
         self.target = AttitudeTarget((float(att[0]), float(att[1]), float(att[2])), thrust, None)
 
     def _fly_hold_land(self) -> None:
-        """Hold / takeoff / land / manual (sim/hold_land.py), flown by the reported state."""
+        """Hold / takeoff / land on the position controller, manual by its level law
+        (sim/hold_land.py), flown by the reported state."""
+        p = self.params
+        sp = self.hold.position_setpoint(self.mode, p["MPC_LAND_SPEED"])
+        if sp is not None:
+            self._fly_position(sp)
+            if self.mode is Mode.TAKEOFF and self.hold.takeoff_reached(self.measured_state.p_enu_m[2]):
+                self.modes.set_mode(Mode.HOLD, "takeoff altitude reached")
+            return
         if self.sensor is None:
             px, py, pz, vx, vy, vz = self.inner.x[0:6]
         else:

@@ -1,5 +1,7 @@
-"""The hold, takeoff, landing and manual flight of the autopilot: a position law that gives
-the attitude target of the inner loop at the outer rate when no offboard setpoint does.
+"""The hold, takeoff, landing and manual flight of the autopilot: the references that the
+position controller (sim/position_control.py, the one OFFBOARD position setpoints fly on, as
+PX4's flight tasks feed its PositionControl) flies when no offboard setpoint does
+(``position_setpoint``), and the earlier PD law (``attitude_command``: MANUAL's level hover).
 
 Pure. It flies by the state the autopilot reports (the truth plus its sensor errors), as a real
 autopilot flies by its estimator: an acceleration command from a PD law on the position
@@ -15,6 +17,7 @@ import numpy as np
 from agents.nominal import NominalVehicle
 from agents.thrust_attitude import desired_thrust_attitude_xyz, limit_command_xyz
 from sim.modes import Mode
+from sim.position_control import PositionSetpoint
 from sim.vehicle import VehicleState
 
 # Position-law gains (1/s^2 and 1/s); the attitude loop (36)-(38) settles in a fraction of a
@@ -40,6 +43,18 @@ class HoldLandControl:
         self.yaw_ref_rad = float(s.att_rad[1])
         if mode is Mode.TAKEOFF:
             self.p_ref_enu_m[2] = s.p_enu_m[2] + takeoff_alt_m
+
+    def position_setpoint(self, mode: Mode, land_speed_mps: float) -> PositionSetpoint | None:
+        """The setpoint of HOLD / TAKEOFF (the reference position: PX4's AUTO.LOITER, and its
+        takeoff climb, limited by MPC_Z_VEL_MAX_UP) and LAND (the reference's horizontal
+        position, down at land_speed_mps: MPC_LAND_SPEED) at the reference yaw; None for MANUAL."""
+        if mode is Mode.MANUAL:
+            return None
+        x, y, z = (float(c) for c in self.p_ref_enu_m)
+        if mode is Mode.LAND:
+            return PositionSetpoint(p_enu_m=(x, y, math.nan), v_enu_mps=(math.nan, math.nan, -land_speed_mps),
+                                    yaw_rad=self.yaw_ref_rad)
+        return PositionSetpoint(p_enu_m=(x, y, z), yaw_rad=self.yaw_ref_rad)
 
     def attitude_command(self, mode: Mode, px, py, pz, vx, vy, vz, model: NominalVehicle,
                          land_speed_mps: float, tilt_max_deg: float, thrust_max_n: float):

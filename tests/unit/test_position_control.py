@@ -136,3 +136,19 @@ def test_attitude_target_echo_flying_a_position_target_is_the_controllers():
     fly(ap, sp, 0.5)
     q, thrust = ap.offboard_setpoint
     assert thrust == pytest.approx(ap.target.thrust_n / T_MAX) and abs(sum(c * c for c in q) - 1.0) < 1e-9
+
+
+def test_hold_takeoff_and_land_fly_on_the_position_controller():
+    """TAKEOFF climbs MIS_TAKEOFF_ALT then holds; LAND descends at MPC_LAND_SPEED, level."""
+    ap = make()
+    assert ap.request_mode(Mode.TAKEOFF) is None and ap.arm() is None
+    for _ in range(1000):
+        ap.step(10)
+    assert ap.mode is Mode.HOLD
+    np.testing.assert_allclose(ap.state.p_enu_m, [1.0, 2.0, 10.0 + ap.params["MIS_TAKEOFF_ALT"]], atol=0.15)
+    assert ap.params.set("MPC_LAND_SPEED", 0.5) is None
+    ap.request_mode(Mode.LAND)
+    for _ in range(400):
+        ap.step(10)
+    assert ap.state.v_enu_mps[2] == pytest.approx(-0.5, abs=0.02)
+    assert ap.state.p_enu_m[:2] == pytest.approx([1.0, 2.0], abs=0.05)
