@@ -19,8 +19,9 @@ outer tick the transitions run first, then the mode's controller sets the inner 
 
 Life cycle (docs/design/processes.md):
 - Disarmed: the plant is frozen at its state (not integrated); sim time still counts.
-- Armed in AUTO.LOITER (hold) / AUTO.TAKEOFF / AUTO.LAND / MANUAL: the position law of
-  sim/hold_land.py computes the attitude target at the outer rate.
+- Armed in AUTO.LOITER (hold) / AUTO.TAKEOFF / AUTO.LAND: sim/hold_land.py's setpoint, flown
+  by the position controller (sim/position_control.py) at the outer rate, as offboard position
+  setpoints are; MANUAL: hold_land.py's level law.
 - OFFBOARD: the agent's latest accepted setpoint is applied at each outer tick: an attitude
   setpoint to the inner loop as it is, a position / velocity / acceleration one
   (SET_POSITION_TARGET_*) through the PX4-like position controller of sim/position_control.py
