@@ -138,10 +138,7 @@ def test_offboard_refused_then_roll_10_deg_then_failsafe_and_logs(autopilot, tmp
         if state["on"]:
             conn.mav.set_attitude_target_send(0, sysid, 1, 7, state["q"], 0, 0, 0, hover)
 
-    wait_msg(conn, "NONE", timeout=0.5, on_idle=send_sp)  # 0.5 s of stream: not yet "a while"
-    ack = command(conn, sysid, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0, on_idle=send_sp)
-    assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
-    wait_msg(conn, "NONE", timeout=0.7, on_idle=send_sp)  # > 1 s (PX4 v1.14+)
+    send_sp()  # one fresh setpoint is enough (PX4's offboardCheck: younger than COM_OF_LOSS_T)
     ack = command(conn, sysid, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0, on_idle=send_sp)
     assert ack.result == M.MAV_RESULT_ACCEPTED
     ack = command(conn, sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, on_idle=send_sp)
@@ -482,7 +479,8 @@ def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_on
             return types
 
         seen = received(1.0)
-        assert seen["COMMAND_ACK"] == 8 and seen["LOCAL_POSITION_NED"] > 0, seen
+        from bridge.mavlink.link import STATE_IDS, TELEMETRY_IDS
+        assert seen["COMMAND_ACK"] == len(TELEMETRY_IDS) - len(STATE_IDS) and seen["LOCAL_POSITION_NED"] > 0, seen
         late = received(1.0)
         assert set(late) <= {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"}, late
         assert 40 <= late["LOCAL_POSITION_NED"] <= 60, late  # its 50 Hz stream, disarmed in HOLD
@@ -513,11 +511,11 @@ def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_on
     assert len(stamps) == len(set(stamps)), sorted(stamps)  # and no stream copy of a pushed state
 
 
-def test_an_agent_refused_offboard_for_too_short_a_stream_streams_on_and_asks_again(autopilot, caplog):
-    """Real time: an agent that starts after the swarm's t = 0 has streamed its setpoints for
-    less than PX4's second when it asks for OFFBOARD. Refused "temporarily", it keeps the stream
-    going and asks again until the autopilot takes it (bridge/nodes/engagement.py), against the
-    real autopilot process."""
+def test_an_agent_refused_offboard_without_a_fresh_setpoint_streams_on_and_asks_again(autopilot, caplog):
+    """Real time: an agent that asks for OFFBOARD before any setpoint reached its autopilot is
+    refused "temporarily" (PX4's rule: no setpoint younger than COM_OF_LOSS_T); it keeps the
+    stream going and asks again until the autopilot takes it (bridge/nodes/engagement.py),
+    against the real autopilot process."""
     from bridge.mavlink.offboard import OffboardLink
     from bridge.nodes.agent_options import AgentOptions
     from bridge.nodes.engagement import Engagement
@@ -529,9 +527,6 @@ def test_an_agent_refused_offboard_for_too_short_a_stream_streams_on_and_asks_ag
         link.wait_telemetry(None, 5.0)
         yaw = link.telemetry.att_rad[1]
         link.keepalive = lambda: link.send_attitude_target(0, (0.0, yaw, 0.0), 1.0 / 2.5)
-        for _ in range(10):  # 0.2 s of setpoints: too short
-            link.keepalive()
-            time.sleep(0.02)
         with caplog.at_level("WARNING", logger="formation.agent"):
             Engagement(link, ap.sysid - 1, AgentOptions(lockstep=False, duration_s=1.0), reengage=True,
                        hover_norm=1.0 / 2.5).request_offboard_streaming()
