@@ -21,6 +21,10 @@ Initial states come from ``numpy.random.default_rng(seed)``: each follower withi
 ``start_spread_m`` (per axis) of its slot, velocity within 0.5 m/s of zero per axis, a random
 yaw, and an observer estimate within 0.3 m of the leader's initial position (velocity estimate
 zero, as the paper's followers 2-3).
+
+The ground: a plane ``GROUND_MARGIN_M`` below the lowest start (``ground_z_m``, ENU z), so every
+vehicle starts above it and LAND ends on it (sim/land_detector.py). The leader's trajectory and
+the shapes stay in the start's horizontal plane or climb, so the formation never reaches it.
 """
 from __future__ import annotations
 
@@ -47,6 +51,7 @@ from sim.vehicle import VehicleState
 
 SHAPES = ("circle", "grid", "line", "wedge")
 TOPOLOGY_FAMILIES = ("knn:K", "ring", "tree", "random", "complete")
+GROUND_MARGIN_M = 5.0  # the generated ground plane lies this far below the lowest start (m)
 MAX_FOLLOWERS = 999  # labels 0..999: what the port plan serves (bridge/swarm/ports.py MAX_LABEL)
 
 
@@ -202,8 +207,15 @@ def generate(base: Scenario, req: SwarmRequest) -> tuple[Scenario, str]:
     desc = (f"generated: {n} followers, {shape}, topology {req.topology}, {n_leader} hearing the leader, "
             f"seed {req.seed}, {kind} exchange")
     out = dataclasses.replace(s, name=name, description=desc, swarm_id=name, followers=tuple(followers), graph=graph,
-                              exchange=exchange, profile_name="realistic")
+                              exchange=exchange, profile_name="realistic", ground_z_m=ground_below(followers, p0))
     return out, why
+
+
+def ground_below(followers, leader_start_enu_m) -> float:
+    """The ground plane's ENU z: GROUND_MARGIN_M below the lowest start (the followers' and the
+    leader's), rounded down to a centimetre so the written file reads back the same."""
+    lowest = min([float(f.initial.p_enu_m[2]) for f in followers] + [float(leader_start_enu_m[2])])
+    return math.floor((lowest - GROUND_MARGIN_M) * 100.0) / 100.0
 
 
 def graph_figures(s: Scenario) -> dict:
