@@ -40,15 +40,17 @@ from agents.differentiator import DifferentiatorParams
 from agents.frames import body_rates_flu_from_euler_rates
 from agents.nominal import NominalVehicle
 from sim.hold_land import HoldLandControl
+from sim.land_detector import LandDetector, LandedState, LandInputs
 from sim.modes import FlightModes, Mode
 from sim.params import ParamTable, default_param_specs
-from sim.plant import build_inner_loop, build_sensor
+from sim.plant import build_inner_loop, build_sensor, rest_on_ground
 from sim.sensors import SensorNoise
 from sim.setpoints import AttitudeTarget, SetpointStream
 from sim.vehicle import PlantSpec, VehicleParams, VehicleState
 from sim.wind import WindSpec
 
 RATE_RATIO_TOLERANCE = 1e-9  # inner/outer rate ratios this close to a whole number are one
+MPC_THR_MIN_DEFAULT = 0.12  # PX4's minimum collective thrust in auto modes, read from MPC_THR_MIN when the table has it
 
 
 @dataclass(frozen=True)
@@ -114,6 +116,9 @@ class Autopilot:
         self.target: AttitudeTarget | None = None  # what the inner loop holds while armed
         self.setpoints = SetpointStream(c.thrust_full_scale_n, self.params["MPC_THR_HOVER"])
         self.hold = HoldLandControl(c.initial.p_enu_m, c.initial.att_rad[1])
+        self.land = LandDetector()  # sim/land_detector.py: the landed state from the motion
+        self.home_z_enu_m = float(c.initial.p_enu_m[2])  # where it started: its home
+        self._land_level_z_enu_m: float | None = None  # without a ground plane: where AUTO.LAND ends
         self.modes = FlightModes(c.initial_mode, self.setpoints, self.params,
                                  min_stream_setpoints=c.min_stream_setpoints, min_stream_s=c.min_stream_s,
                                  clock=lambda: self.t_s, on_enter=self._enter_mode, on_disarm=self._disarmed)
@@ -174,7 +179,15 @@ class Autopilot:
 
     @property
     def landed(self) -> bool:
-        return self.modes.landed
+        """The land detector's verdict (disarmed: landed)."""
+        return self.land.landed
+
+    @property
+    def landed_state(self) -> LandedState:
+        """MAV_LANDED_STATE for EXTENDED_SYS_STATE (sim/land_detector.py)."""
+        if not self.armed:
+            return LandedState.ON_GROUND
+        return self.land.state_in(self.mode is Mode.LAND, self.mode is Mode.TAKEOFF)
 
     @property
     def failsafe(self) -> bool:
@@ -246,6 +259,8 @@ class Autopilot:
 
     def _enter_mode(self, mode: Mode) -> None:
         self.hold.enter(mode, self.measured_state, self.params["MIS_TAKEOFF_ALT"])
+        if mode is Mode.LAND:  # without a ground plane it lands at home, or where LAND began if lower
+            self._land_level_z_enu_m = min(self.home_z_enu_m, float(self.inner.x[2]))
 
     def _disarmed(self) -> None:
         self.target = None
@@ -268,8 +283,7 @@ class Autopilot:
             n = min(remaining, n_out - phase)
             if self.armed:
                 self.inner.advance(n)
-                if self.config.ground_z_enu_m is not None:
-                    self._ground_contact()
+                self._ground_contact()
             self.steps += n
             remaining -= n
 
@@ -277,6 +291,7 @@ class Autopilot:
         """The transitions, then the controller of the mode the vehicle is left in."""
         modes = self.modes
         modes.outer_tick(self.t_s)
+        self._detect_landing()
         if not modes.armed:
             return
         if modes.mode is Mode.OFFBOARD:
@@ -297,20 +312,50 @@ class Autopilot:
         att_cmd, thrust = self.hold.attitude_command(self.mode, px, py, pz, vx, vy, vz, self.inner.model,
                                                      p["MPC_LAND_SPEED"], p["MPC_TILTMAX_AIR"],
                                                      self.config.thrust_full_scale_n)
+        if self.mode is Mode.LAND and (self.land.ground_contact or self.land.maybe_landed or self.land.landed):
+            thrust = min(thrust, self._min_thrust_norm() * self.config.thrust_full_scale_n)  # PX4: spool down on contact
         att = self.inner.set_attitude_target(att_cmd, thrust)
         self.target = AttitudeTarget((float(att[0]), float(att[1]), float(att[2])), thrust, None)
         if self.mode is Mode.TAKEOFF and self.hold.takeoff_reached(pz):
             self.modes.set_mode(Mode.HOLD, "takeoff altitude reached")
 
+    # --- the ground and the land detector -----------------------------------------------------
+    @property
+    def ground_level_z_enu_m(self) -> float:
+        """The ground the autopilot knows (ENU z): the ground plane; without one, in AUTO.LAND,
+        the level the landing ends at (home, or where LAND began if lower), else home."""
+        if self.config.ground_z_enu_m is not None:
+            return self.config.ground_z_enu_m
+        if self.mode is Mode.LAND and self._land_level_z_enu_m is not None:
+            return self._land_level_z_enu_m
+        return self.home_z_enu_m
+
     def _ground_contact(self) -> None:
-        """Optional ground plane: the vehicle rests on it; landing on it disarms."""
-        gz = self.config.ground_z_enu_m
-        x = self.inner.x
-        if x[2] > gz:
+        """The plant on the ground (sim/plant.py rest_on_ground): the ground plane always;
+        without one, the landing level in AUTO.LAND only (so offboard flight is unchanged)."""
+        if self.config.ground_z_enu_m is None and self.mode is not Mode.LAND:
             return
-        x[2] = gz
-        x[5] = max(x[5], 0.0)
-        x[3] = x[4] = 0.0
-        self.inner.reset(VehicleState.from_array(np.array(x)))
-        self._resets += 1
-        self.modes.touched_ground()
+        x = self.inner.x
+        if rest_on_ground(x, self.ground_level_z_enu_m):
+            self.inner.reset(VehicleState.from_array(np.array(x)))
+            self._resets += 1
+
+    def _min_thrust_norm(self) -> float:
+        i = self.params.index_of("MPC_THR_MIN")
+        return MPC_THR_MIN_DEFAULT if i is None else self.params["MPC_THR_MIN"]
+
+    def _detect_landing(self) -> None:
+        """The land detector's outer tick, then the commander's hooks (auto-disarm)."""
+        if self.sensor is None:
+            _, _, pz, vx, vy, vz = self.inner.x[0:6]
+        else:
+            m = self.measured_state
+            pz, (vx, vy, vz) = float(m.p_enu_m[2]), m.v_enu_mps.tolist()
+        t_max = self.config.thrust_full_scale_n
+        thrust = self.target.thrust_n / t_max if self.target is not None else 0.0
+        self.land.update(self.t_s, LandInputs(
+            armed=self.armed, height_m=pz - self.ground_level_z_enu_m, vz_up_mps=vz, vxy_mps=math.hypot(vx, vy),
+            thrust_norm=thrust, hover_thrust_norm=self.params["MPC_THR_HOVER"],
+            min_thrust_norm=self._min_thrust_norm(), descending=self.mode is Mode.LAND,
+            taking_off=self.mode is Mode.TAKEOFF))
+        self.modes.land_detected(self.land.landed, self.land.landed_since_s, self.t_s)

@@ -98,7 +98,8 @@ class FlightModes:
                  on_enter: Callable[[Mode], None], on_disarm: Callable[[], None]) -> None:
         self.mode = initial_mode
         self.armed = False
-        self.landed = False
+        self.landed = True  # the land detector's verdict (land_detected); disarmed: on the ground
+        self._in_air_since_arming = False
         self.engaged_at_s: float | None = None
         self.engagements: list[float] = []
         self.failsafe = False
@@ -151,7 +152,7 @@ class FlightModes:
             self._event(why)
             return why
         self.armed = True
-        self.landed = False
+        self._in_air_since_arming = False  # the land detector's hook sets it (land_detected)
         self._on_enter(self.mode)
         self._event(f"armed in {self.mode.px4_name}")
         if self.mode is Mode.OFFBOARD:
@@ -162,6 +163,7 @@ class FlightModes:
         if not self.armed:
             return
         self.armed = False
+        self.landed = True  # PX4: a disarmed multicopter is landed
         self._on_disarm()
         self.cancel_failsafe()
         self._event(f"disarmed ({reason}), vehicle frozen")
@@ -191,12 +193,24 @@ class FlightModes:
         self.failsafe_since_s = None
         self._failsafe_action = None
 
-    def touched_ground(self) -> None:
-        """The vehicle rests on the ground plane: landing on it disarms."""
-        if self.mode is Mode.LAND and not self.landed:
-            self.landed = True
-            self._event("landed on the ground plane")
-            self.disarm("landed")
+    # --- the land detector's hooks (sim/land_detector.py) ------------------------------------
+    def land_detected(self, landed: bool, landed_since_s: float | None, t_s: float) -> None:
+        """The land detector's verdict at an outer tick. As PX4's commander: once the vehicle has
+        been in the air since arming, landed for COM_DISARM_LAND seconds disarms it (a negative
+        COM_DISARM_LAND: never); landing in AUTO.LAND is announced."""
+        if not self.armed:
+            return
+        if not landed:
+            self._in_air_since_arming = True
+            self.landed = False
+            return
+        if not self.landed and self._in_air_since_arming:
+            self._event("landed (land detector)")
+        self.landed = True
+        delay_s = self._params["COM_DISARM_LAND"]
+        if (self._in_air_since_arming and delay_s >= 0.0 and landed_since_s is not None
+                and t_s - landed_since_s >= delay_s - STREAM_TIME_TOLERANCE_S):
+            self.disarm(f"landed {delay_s:g} s (COM_DISARM_LAND)")
 
     # --- the outer tick ----------------------------------------------------------------------
     def outer_tick(self, t_s: float) -> None:

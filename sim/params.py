@@ -102,6 +102,9 @@ def default_param_specs(params: VehicleParams, gains: AttitudeGains, thrust_full
         ParamSpec("MPC_THR_HOVER", f, hover, 0.0, 1.0, "norm", "hover thrust = m g / T_max (derived)", **ro),
         ParamSpec("MPC_LAND_SPEED", f, 0.7, 0.1, 5.0, "m/s", "descent speed in AUTO.LAND"),
         ParamSpec("MPC_TILTMAX_AIR", f, 35.0, 5.0, 80.0, "deg", "tilt limit of the hold/land law"),
+        # The land detector and the commander's auto-disarm (sim/land_detector.py, sim/modes.py).
+        ParamSpec("COM_DISARM_LAND", f, 2.0, -1.0, 20.0, "s",
+                  "disarm this long after landing (PX4's COM_DISARM_LAND; negative: never)"),
         ParamSpec("MIS_TAKEOFF_ALT", f, 2.5, 0.0, 100.0, "m", "takeoff climb above the arming altitude"),
         ParamSpec("MAV_SYS_ID", i, sys_id, 1, 255, "", "MAVLink system id", **ro),
         ParamSpec("MAV_TYPE", i, MAV_TYPE_QUADROTOR, 0, 255, "", "MAV_TYPE_QUADROTOR", **ro),

@@ -30,3 +30,16 @@ def build_inner_loop(truth: VehicleParams, model: NominalVehicle, plant: PlantSp
 def build_sensor(noise: SensorNoise, seed: int, label: int, outer_rate_hz: float) -> SensorModel | None:
     """One vehicle's measurement errors, a sample per outer step (None: it reports the truth)."""
     return SensorModel(noise, seed, label, 1.0 / outer_rate_hz) if noise.enabled else None
+
+
+def rest_on_ground(x: list[float], ground_z_enu_m: float) -> bool:
+    """Contact with a ground plane at ENU z ``ground_z_enu_m``, on the state vector ``x``
+    (position, velocity ENU first, sim/vehicle.py): a vehicle at or below it is put on it, its
+    downward velocity stopped and its horizontal velocity held by friction (the plant cannot
+    sink through the ground). Returns whether it touched (x is changed only then)."""
+    if x[2] > ground_z_enu_m:
+        return False
+    x[2] = ground_z_enu_m
+    x[5] = max(x[5], 0.0)
+    x[3] = x[4] = 0.0
+    return True

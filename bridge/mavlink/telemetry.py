@@ -215,16 +215,9 @@ class TelemetryBuilder:
                                           BATTERY_MV, CURRENT_UNKNOWN, BATTERY_REMAINING_PCT, 0, 0, 0, 0, 0, 0)
 
     def extended_sys_state(self, link):
-        core = self.core
-        if not core.armed:
-            landed = mavlink.MAV_LANDED_STATE_ON_GROUND
-        elif core.mode is Mode.LAND:
-            landed = mavlink.MAV_LANDED_STATE_LANDING
-        elif core.mode is Mode.TAKEOFF:
-            landed = mavlink.MAV_LANDED_STATE_TAKEOFF
-        else:
-            landed = mavlink.MAV_LANDED_STATE_IN_AIR
-        return link.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+        """The landed state of the land detector (sim/land_detector.py; MAV_LANDED_STATE's
+        values), from the vehicle's motion, as PX4 reports it: not from the armed flag."""
+        return link.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, int(self.core.landed_state))
 
     def home_position(self, link):
         lat, lon, alt = self._geodetic(self._home_enu)

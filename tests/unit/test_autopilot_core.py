@@ -133,9 +133,9 @@ def test_offboard_loss_goes_to_hold_after_loss_timeout_then_lands():
         ap.step(ap.steps_per_outer)
     assert ap.mode is Mode.LAND
     assert ap.t_s - 0.01 - t_fs == pytest.approx(ap.params["COM_FAIL_ACT_T"], abs=0.0101)
-    z0 = ap.state.p_enu_m[2]
-    ap.step(3000)
-    assert ap.state.p_enu_m[2] < z0 - 1.0  # descending (no ground plane)
+    ap.step(5000)  # no ground plane: it lands where it started (its home), then disarms
+    assert not ap.armed and ap.landed
+    assert ap.state.p_enu_m[2] == pytest.approx(ap.home_z_enu_m, abs=0.05)
 
 
 def test_failsafe_action_hold_stays_in_hold_and_new_timeout_is_honoured():
@@ -160,6 +160,7 @@ def test_land_on_ground_plane_disarms():
     ap.step(6000)
     assert not ap.armed and ap.landed
     assert ap.state.p_enu_m[2] == pytest.approx(0.0)
+    assert any("COM_DISARM_LAND" in text for _, text in ap.events)
 
 
 def test_takeoff_climbs_then_holds():

@@ -93,11 +93,25 @@ def test_selecting_a_mode_cancels_the_pending_failsafe_action():
     assert [text for _, text in fm.events][-1] == "failsafe cleared"
 
 
-def test_touching_ground_disarms_only_when_landing():
-    fm, *_ = modes_with()
+def test_landed_disarms_com_disarm_land_after_touchdown_only_after_being_in_the_air():
+    fm, clock, params, *_ = modes_with()
     fm.arm()
-    fm.touched_ground()
-    assert fm.armed and not fm.landed
-    fm.request_mode(Mode.LAND)
-    fm.touched_ground()
+    fm.land_detected(True, 0.0, 10.0)  # armed on the ground, never in the air: stays armed
+    assert fm.armed and fm.landed
+    fm.land_detected(False, None, 11.0)  # took off
+    assert not fm.landed
+    delay = params["COM_DISARM_LAND"]
+    fm.land_detected(True, 20.0, 20.0 + delay - 0.01)
+    assert fm.armed and fm.landed
+    fm.land_detected(True, 20.0, 20.0 + delay)
     assert not fm.armed and fm.landed
+    assert any("COM_DISARM_LAND" in text for _, text in fm.events)
+
+
+def test_a_negative_com_disarm_land_never_disarms():
+    fm, clock, params, *_ = modes_with()
+    assert params.set("COM_DISARM_LAND", -1.0) is None
+    fm.arm()
+    fm.land_detected(False, None, 1.0)
+    fm.land_detected(True, 2.0, 1000.0)
+    assert fm.armed and fm.landed
