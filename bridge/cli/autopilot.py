@@ -18,6 +18,7 @@ SIGINT/SIGTERM stop it gracefully (tlog flushed and closed, exit code 0).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import signal
 import sys
@@ -68,6 +69,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override time.outer_rate_hz (lockstep: one setpoint advances one outer period)")
     p.add_argument("--offboard-port", type=int, default=None, metavar="PORT",
                    help="where to send offboard telemetry (the agent listens there; default: the port plan's)")
+    p.add_argument("--ground-z", dest="ground_z_m", type=float, default=None, metavar="M",
+                   help="a ground plane at ENU z = M (m; replaces the scenario's ground_z_m): the vehicle "
+                        "rests on it, lands on it and takes off from it (docs/design/processes.md)")
     add_network_arguments(p, link=True)
     add_fault_arguments(p)
     add_disturbance_arguments(p)
@@ -81,7 +85,8 @@ def config_from_args(args: argparse.Namespace) -> AutopilotNodeConfig:
     return AutopilotNodeConfig(scenario=args.scenario, vehicle=args.vehicle, lockstep=args.lockstep,
                                overrides=overrides, port_base=args.port_base, gcs=args.gcs,
                                signing_key=args.signing_key, log_dir=args.log_dir, rates=tuple(args.rates),
-                               stop_after_wall_s=args.stop_after_wall_s, offboard_port=args.offboard_port)
+                               stop_after_wall_s=args.stop_after_wall_s, offboard_port=args.offboard_port,
+                               ground_z_m=args.ground_z_m)
 
 
 def node_config(args: argparse.Namespace) -> AutopilotNodeConfig:
@@ -117,6 +122,8 @@ def serve(cfg: AutopilotNodeConfig, out=sys.stdout) -> int:
     label, lockstep, log_dir, signing_key_file = cfg.vehicle, cfg.lockstep, cfg.log_dir, cfg.signing_key
     offboard_rates, gcs_rates = parse_rates(cfg.rates)
     scenario = apply_overrides(load_scenario(cfg.scenario), cfg.overrides)
+    if cfg.ground_z_m is not None:
+        scenario = dataclasses.replace(scenario, ground_z_m=float(cfg.ground_z_m))
     core = build_core(scenario, label, lockstep)
     load_kernels(scenario)  # before the clock starts (sim/reference.py)
     key = load_signing_key(signing_key_file) if signing_key_file else None

@@ -152,8 +152,13 @@ class AutopilotNodeConfig:
     rates: tuple[str, ...] = ()  # [LINK:]MESSAGE=HZ telemetry rates at start
     stop_after_wall_s: float | None = None  # stop after this many wall seconds (None: when stopped)
     offboard_port: int | None = None  # where the agent listens (None: the port plan's)
+    ground_z_m: float | None = None  # a ground plane (ENU z, m) replacing the scenario's (None: the scenario's)
 
     def __post_init__(self) -> None:
+        if self.ground_z_m is not None and not (isinstance(self.ground_z_m, (int, float))
+                                                and not isinstance(self.ground_z_m, bool)
+                                                and math.isfinite(self.ground_z_m)):
+            raise ConfigError("ground_z_m", f"must be a finite height (m), got {self.ground_z_m!r}")
         if not isinstance(self.vehicle, int) or isinstance(self.vehicle, bool) or self.vehicle < 0:
             raise ConfigError("vehicle", f"must be a label >= 0, got {self.vehicle!r}")
         if self.gcs not in ("default", "off"):

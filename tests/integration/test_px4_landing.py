@@ -1,0 +1,62 @@
+"""MAVSDK's takeoff-and-land, as a PX4 user runs it against PX4 SITL, against the autopilot
+process: arm, take off to MIS_TAKEOFF_ALT (small for the test), land, and end on the ground
+(relative altitude near 0, ``in_air`` False) and disarmed COM_DISARM_LAND after touchdown."""
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from bridge.lab.autopilot_process import start_autopilot
+
+TAKEOFF_ALT_M = 1.0
+ON_GROUND_M = 0.1  # relative altitude on the ground
+
+
+def until(cond, timeout=3.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.parametrize("extra", [("--ground-z", "-5.0"), ()], ids=["ground-plane", "no-ground-home"])
+def test_mavsdk_takeoff_and_land_ends_on_the_ground_disarmed(tmp_path, extra):
+    """Paper's vehicle 1 starts at z = -5 m: on a ground plane there (--ground-z), or with none
+    (paper has no ground: LAND ends at its home, docs/design/processes.md)."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.param import Param
+    from mavsdk.plugins.telemetry import Telemetry
+
+    ap = start_autopilot(str(tmp_path), *extra)
+    try:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        with Mavsdk(cfg) as mavsdk:
+            assert int(mavsdk.add_any_connection(f"udpin://0.0.0.0:{int(ap.ports['gcs_port'])}")) == 0
+            system = mavsdk.first_autopilot(10.0)
+            assert system is not None
+            tel, action, param = Telemetry(system), Action(system), Param(system)
+            assert until(lambda: tel.health().is_armable, 5.0)
+            param.set_param_float("MIS_TAKEOFF_ALT", TAKEOFF_ALT_M)
+            assert until(lambda: not tel.in_air(), 3.0)  # disarmed on the ground
+            action.arm()
+            assert until(tel.armed)
+            action.takeoff()
+            assert until(lambda: tel.in_air() and tel.position().relative_altitude_m > TAKEOFF_ALT_M - 0.15, 8.0)
+            time.sleep(0.5)
+            assert tel.position().relative_altitude_m == pytest.approx(TAKEOFF_ALT_M, abs=0.15)
+            assert tel.armed()
+            action.land()
+            # 1 m at MPC_LAND_SPEED, the land detector's LNDMC_TRIG_TIME, then COM_DISARM_LAND (2 s)
+            assert until(lambda: not tel.armed(), 12.0)
+            assert not tel.in_air()
+            assert abs(tel.position().relative_altitude_m) < ON_GROUND_M
+            time.sleep(1.0)  # and it stays there: no sinking
+            assert abs(tel.position().relative_altitude_m) < ON_GROUND_M
+    finally:
+        ap.stop()
+    log = open(tmp_path / "vehicle1.log").read()
+    assert "COM_DISARM_LAND" in log and "landed (land detector)" in log
