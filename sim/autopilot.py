@@ -119,6 +119,7 @@ class Autopilot:
         self.land = LandDetector()  # sim/land_detector.py: the landed state from the motion
         self.home_z_enu_m = float(c.initial.p_enu_m[2])  # where it started: its home
         self._land_level_z_enu_m: float | None = None  # without a ground plane: where AUTO.LAND ends
+        self._takeoff_z_enu_m: float | None = None  # the altitude of a MAV_CMD_NAV_TAKEOFF being entered
         self.modes = FlightModes(c.initial_mode, self.setpoints, self.params,
                                  min_stream_setpoints=c.min_stream_setpoints, min_stream_s=c.min_stream_s,
                                  clock=lambda: self.t_s, on_enter=self._enter_mode, on_disarm=self._disarmed)
@@ -257,8 +258,20 @@ class Autopilot:
     def disarm(self, reason: str = "commanded") -> None:
         self.modes.disarm(reason)
 
+    def request_takeoff(self, z_enu_m: float | None = None) -> str | None:
+        """MAV_CMD_NAV_TAKEOFF: AUTO.TAKEOFF, climbing MIS_TAKEOFF_ALT (z_enu_m None) or up to
+        the ENU altitude z_enu_m (m). None if done, else why refused."""
+        if z_enu_m is not None and not math.isfinite(z_enu_m):
+            return f"takeoff altitude {z_enu_m} is not finite"
+        self._takeoff_z_enu_m = z_enu_m
+        try:
+            return self.request_mode(Mode.TAKEOFF)
+        finally:
+            self._takeoff_z_enu_m = None
+
     def _enter_mode(self, mode: Mode) -> None:
-        self.hold.enter(mode, self.measured_state, self.params["MIS_TAKEOFF_ALT"])
+        self.hold.enter(mode, self.measured_state, self.params["MIS_TAKEOFF_ALT"],
+                        self._takeoff_z_enu_m)
         if mode is Mode.LAND:  # without a ground plane it lands at home, or where LAND began if lower
             self._land_level_z_enu_m = min(self.home_z_enu_m, float(self.inner.x[2]))
 

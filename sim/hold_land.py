@@ -33,13 +33,19 @@ class HoldLandControl:
         self.p_ref_enu_m = np.array(p_ref_enu_m, dtype=float)
         self.yaw_ref_rad = float(yaw_ref_rad)
 
-    def enter(self, mode: Mode, s: VehicleState, takeoff_alt_m: float) -> None:
+    def enter(self, mode: Mode, s: VehicleState, takeoff_alt_m: float,
+              takeoff_z_enu_m: float | None = None) -> None:
         """A mode is entered (or the vehicle armed in it) at the reported state ``s``: hold here,
-        TAKEOFF: takeoff_alt_m (MIS_TAKEOFF_ALT) above here."""
+        TAKEOFF: takeoff_alt_m (MIS_TAKEOFF_ALT) above here, or up to takeoff_z_enu_m (the
+        altitude of MAV_CMD_NAV_TAKEOFF) if given, never down (PX4: "already higher than
+        takeoff altitude": it holds)."""
         self.p_ref_enu_m = np.array(s.p_enu_m, dtype=float)
         self.yaw_ref_rad = float(s.att_rad[1])
         if mode is Mode.TAKEOFF:
-            self.p_ref_enu_m[2] = s.p_enu_m[2] + takeoff_alt_m
+            if takeoff_z_enu_m is None:
+                self.p_ref_enu_m[2] = s.p_enu_m[2] + takeoff_alt_m
+            else:
+                self.p_ref_enu_m[2] = max(float(takeoff_z_enu_m), float(s.p_enu_m[2]))
 
     def attitude_command(self, mode: Mode, px, py, pz, vx, vy, vz, model: NominalVehicle,
                          land_speed_mps: float, tilt_max_deg: float, thrust_max_n: float):

@@ -60,6 +60,11 @@ class GcsServices:
     reject(reason, detail): count, log and announce a refused input; log(text): the state log.
     """
 
+    def _takeoff_z_enu_m(self, alt_amsl_m: float) -> float | None:
+        """MAV_CMD_NAV_TAKEOFF's param 7, an altitude AMSL (m), as ENU z; NaN: None, which
+        climbs MIS_TAKEOFF_ALT (PX4's navigator reads it the same way)."""
+        return None if not math.isfinite(alt_amsl_m) else alt_amsl_m - self.telemetry.origin.alt_m
+
     def __init__(self, core: Autopilot, telemetry: TelemetryBuilder, reject: Callable[..., None],
                  log: Callable[[str], None]) -> None:
         self.core = core
@@ -128,7 +133,7 @@ class GcsServices:
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
             if not core.armed:
                 return M.MAV_RESULT_TEMPORARILY_REJECTED
-            return _mode_result(core.request_mode(Mode.TAKEOFF))
+            return _mode_result(core.request_takeoff(self._takeoff_z_enu_m(p[6])))
         if cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
             return _mode_result(core.request_mode(Mode.HOLD))
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:

@@ -60,3 +60,27 @@ def test_mavsdk_takeoff_and_land_ends_on_the_ground_disarmed(tmp_path, extra):
         ap.stop()
     log = open(tmp_path / "vehicle1.log").read()
     assert "COM_DISARM_LAND" in log and "landed (land detector)" in log
+
+
+def test_pymavlink_nav_takeoff_altitude_amsl_is_flown(tmp_path):
+    """MAV_CMD_NAV_TAKEOFF's param 7 (altitude AMSL) is where it climbs, instead of MIS_TAKEOFF_ALT."""
+    from pymavlink import mavutil
+
+    from bridge.lab.autopilot_process import command, connect, wait_msg
+
+    m = mavutil.mavlink
+    ap = start_autopilot(str(tmp_path), "--ground-z", "-5.0")
+    try:
+        conn = connect(int(ap.ports["gcs_port"]))
+        assert wait_msg(conn, "HEARTBEAT") is not None
+        assert command(conn, ap.sysid, m.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == m.MAV_RESULT_ACCEPTED
+        home_amsl_m = 488.0 - 5.0  # paper's origin, vehicle 1 at z = -5 m
+        ack = command(conn, ap.sysid, m.MAV_CMD_NAV_TAKEOFF, *([float("nan")] * 6), home_amsl_m + 0.8)
+        assert ack.result == m.MAV_RESULT_ACCEPTED
+        gp = wait_msg(conn, "GLOBAL_POSITION_INT", lambda g: g.relative_alt > 700, timeout=8.0)
+        assert gp is not None
+        time.sleep(1.5)
+        gp = wait_msg(conn, "GLOBAL_POSITION_INT")
+        assert gp.relative_alt == pytest.approx(800, abs=150)  # mm above home, not MIS_TAKEOFF_ALT's 2.5 m
+    finally:
+        ap.stop()

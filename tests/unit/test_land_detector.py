@@ -169,3 +169,15 @@ def test_without_a_ground_plane_land_ends_at_home_landed_and_disarmed():
     step_until(ap, lambda: not ap.armed, 15.0)
     assert not ap.armed and ap.landed
     assert ap.state.p_enu_m[2] == pytest.approx(-20.0, abs=1e-9)  # at its home, not below
+
+
+def test_nav_takeoff_altitude_climbs_to_it_and_never_down():
+    ap = core(0.0, 0.0)
+    ap.arm()
+    assert ap.request_takeoff(0.6) is None  # ENU z 0.6 m, not MIS_TAKEOFF_ALT (2.5 m)
+    step_until(ap, lambda: ap.mode is Mode.HOLD, 10.0)
+    assert ap.state.p_enu_m[2] == pytest.approx(0.6, abs=0.15)
+    assert ap.request_takeoff(float("nan")) is not None and ap.mode is Mode.HOLD  # refused, nothing flown
+    ap.request_mode(Mode.HOLD)
+    assert ap.request_takeoff(-3.0) is None  # below where it is: it holds (PX4: already higher)
+    assert ap.hold.p_ref_enu_m[2] == pytest.approx(ap.measured_state.p_enu_m[2])
