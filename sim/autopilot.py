@@ -21,6 +21,9 @@ Life cycle (docs/design/processes.md):
 - Disarmed: the plant is frozen at its state (not integrated); sim time still counts.
 - Armed in AUTO.LOITER (hold) / AUTO.TAKEOFF / AUTO.LAND / MANUAL: the position law of
   sim/hold_land.py computes the attitude target at the outer rate.
+- The ground: a land detector (sim/land_detector.py, PX4's MulticopterLandDetector) gives the
+  landed state from the motion; COM_DISARM_LAND after touchdown disarms. The plant rests on the
+  ground plane if there is one (sim/plant.py); without one, AUTO.LAND ends at home.
 - OFFBOARD: the agent's latest accepted setpoint is applied at each outer tick. Armed in
   OFFBOARD (selected while disarmed once setpoints stream), offboard engages at once, with no
   hold transient: the first outer tick after arming applies the agent's setpoint, exactly as

@@ -123,6 +123,9 @@ def serve(cfg: AutopilotNodeConfig, out=sys.stdout) -> int:
     offboard_rates, gcs_rates = parse_rates(cfg.rates)
     scenario = apply_overrides(load_scenario(cfg.scenario), cfg.overrides)
     if cfg.ground_z_m is not None:
+        start_z_m = float(scenario.vehicle(label).initial.p_enu_m[2])
+        if cfg.ground_z_m > start_z_m:
+            raise ValueError(f"--ground-z {cfg.ground_z_m:g} is above vehicle {label}'s start (z = {start_z_m:g} m)")
         scenario = dataclasses.replace(scenario, ground_z_m=float(cfg.ground_z_m))
     core = build_core(scenario, label, lockstep)
     load_kernels(scenario)  # before the clock starts (sim/reference.py)
