@@ -22,6 +22,9 @@ Life cycle (docs/design/processes.md):
 - Armed in AUTO.LOITER (hold) / AUTO.TAKEOFF / AUTO.LAND: sim/hold_land.py's setpoint, flown
   by the position controller (sim/position_control.py) at the outer rate, as offboard position
   setpoints are; MANUAL: hold_land.py's level law.
+- The ground: a land detector (sim/land_detector.py, PX4's MulticopterLandDetector) gives the
+  landed state from the motion; COM_DISARM_LAND after touchdown disarms. The plant rests on the
+  ground plane if there is one (sim/plant.py); without one, AUTO.LAND ends at home.
 - OFFBOARD: the agent's latest accepted setpoint is applied at each outer tick: an attitude
   setpoint to the inner loop as it is, a position / velocity / acceleration one
   (SET_POSITION_TARGET_*) through the PX4-like position controller of sim/position_control.py
@@ -44,9 +47,10 @@ from agents.differentiator import DifferentiatorParams
 from agents.frames import body_rates_flu_from_euler_rates, quaternion_ned_frd_from_euler_wxyz
 from agents.nominal import NominalVehicle
 from sim.hold_land import HoldLandControl
+from sim.land_detector import LandDetector, LandedState, LandInputs
 from sim.modes import FlightModes, Mode
 from sim.params import ParamTable, default_param_specs
-from sim.plant import build_inner_loop, build_sensor
+from sim.plant import build_inner_loop, build_sensor, rest_on_ground
 from sim.position_control import PositionController, PositionGains, PositionSetpoint, attitude_of_thrust
 from sim.sensors import SensorNoise
 from sim.setpoints import AttitudeTarget, SetpointStream
@@ -116,6 +120,10 @@ class Autopilot:
         self.position_control = PositionController(self.inner.model.gravity_mps2)
         self.position_target: PositionSetpoint | None = None  # the last accepted position target
         self.offboard_kind: str | None = None  # "attitude" or "position": the last accepted kind
+        self.land = LandDetector()  # sim/land_detector.py: the landed state from the motion
+        self.home_z_enu_m = float(c.initial.p_enu_m[2])  # where it started: its home
+        self._land_level_z_enu_m: float | None = None  # without a ground plane: where AUTO.LAND ends
+        self._takeoff_z_enu_m: float | None = None  # the altitude of a MAV_CMD_NAV_TAKEOFF being entered
         self.modes = FlightModes(c.initial_mode, self.setpoints, self.params,
                                  clock=lambda: self.t_s, on_enter=self._enter_mode, on_disarm=self._disarmed)
 
@@ -175,7 +183,15 @@ class Autopilot:
 
     @property
     def landed(self) -> bool:
-        return self.modes.landed
+        """The land detector's verdict (disarmed: landed)."""
+        return self.land.landed
+
+    @property
+    def landed_state(self) -> LandedState:
+        """MAV_LANDED_STATE for EXTENDED_SYS_STATE (sim/land_detector.py)."""
+        if not self.armed:
+            return LandedState.ON_GROUND
+        return self.land.state_in(self.mode is Mode.LAND, self.mode is Mode.TAKEOFF)
 
     @property
     def failsafe(self) -> bool:
@@ -268,10 +284,23 @@ class Autopilot:
     def disarm(self, reason: str = "commanded") -> None:
         self.modes.disarm(reason)
 
+    def request_takeoff(self, z_enu_m: float | None = None) -> str | None:
+        """MAV_CMD_NAV_TAKEOFF: AUTO.TAKEOFF, climbing MIS_TAKEOFF_ALT (z_enu_m None) or up to
+        the ENU altitude z_enu_m (m). None if done, else why refused."""
+        if z_enu_m is not None and not math.isfinite(z_enu_m):
+            return f"takeoff altitude {z_enu_m} is not finite"
+        self._takeoff_z_enu_m = z_enu_m
+        try:
+            return self.request_mode(Mode.TAKEOFF)
+        finally:
+            self._takeoff_z_enu_m = None
+
     def _enter_mode(self, mode: Mode) -> None:
         s = self.measured_state
-        self.hold.enter(mode, s, self.params["MIS_TAKEOFF_ALT"])
+        self.hold.enter(mode, s, self.params["MIS_TAKEOFF_ALT"], self._takeoff_z_enu_m)
         self.position_control.reset(float(s.att_rad[1]))
+        if mode is Mode.LAND:  # without a ground plane it lands at home, or where LAND began if lower
+            self._land_level_z_enu_m = min(self.home_z_enu_m, float(self.inner.x[2]))
 
     def _disarmed(self) -> None:
         self.target = None
@@ -294,8 +323,7 @@ class Autopilot:
             n = min(remaining, n_out - phase)
             if self.armed:
                 self.inner.advance(n)
-                if self.config.ground_z_enu_m is not None:
-                    self._ground_contact()
+                self._ground_contact()
             self.steps += n
             remaining -= n
 
@@ -303,6 +331,7 @@ class Autopilot:
         """The transitions, then the controller of the mode the vehicle is left in."""
         modes = self.modes
         modes.outer_tick(self.t_s)
+        self._detect_landing()
         if not modes.armed:
             return
         if modes.mode is Mode.OFFBOARD and self.offboard_kind == "position":
@@ -314,15 +343,17 @@ class Autopilot:
         else:
             self._fly_hold_land()
 
-    def _fly_position(self, sp: PositionSetpoint) -> None:
+    def _fly_position(self, sp: PositionSetpoint, thrust_cap_n: float = math.inf) -> None:
         """An offboard position / velocity / acceleration setpoint, by the position controller
-        (sim/position_control.py, PX4's MPC_* parameters), flown by the reported state."""
+        (sim/position_control.py, PX4's MPC_* parameters), flown by the reported state; the
+        thrust at most ``thrust_cap_n`` (a landing spooled down on ground contact)."""
         m = self.measured_state
         dt = 1.0 / self.config.outer_rate_hz
         pc = self.position_control
         thr = pc.thrust_vector(sp, m.p_enu_m.tolist(), m.v_enu_mps.tolist(), PositionGains.from_params(self.params), dt)
         att_cmd, thrust = attitude_of_thrust(thr, pc.yaw(sp, dt), self.config.thrust_full_scale_n,
                                              self.inner.model.mass_kg)
+        thrust = min(thrust, thrust_cap_n)
         att = self.inner.set_attitude_target(att_cmd, thrust)
         self.target = AttitudeTarget((float(att[0]), float(att[1]), float(att[2])), thrust, None)
 
@@ -332,7 +363,9 @@ class Autopilot:
         p = self.params
         sp = self.hold.position_setpoint(self.mode, p["MPC_LAND_SPEED"])
         if sp is not None:
-            self._fly_position(sp)
+            touching = self.mode is Mode.LAND and (self.land.ground_contact or self.land.maybe_landed or self.land.landed)
+            # PX4 spools a landing down on ground contact: at most MPC_THR_MIN
+            self._fly_position(sp, self._min_thrust_norm() * self.config.thrust_full_scale_n if touching else math.inf)
             if self.mode is Mode.TAKEOFF and self.hold.takeoff_reached(self.measured_state.p_enu_m[2]):
                 self.modes.set_mode(Mode.HOLD, "takeoff altitude reached")
             return
@@ -350,15 +383,42 @@ class Autopilot:
         if self.mode is Mode.TAKEOFF and self.hold.takeoff_reached(pz):
             self.modes.set_mode(Mode.HOLD, "takeoff altitude reached")
 
+    # --- the ground and the land detector -----------------------------------------------------
+    @property
+    def ground_level_z_enu_m(self) -> float:
+        """The ground the autopilot knows (ENU z): the ground plane; without one, in AUTO.LAND,
+        the level the landing ends at (home, or where LAND began if lower), else home."""
+        if self.config.ground_z_enu_m is not None:
+            return self.config.ground_z_enu_m
+        if self.mode is Mode.LAND and self._land_level_z_enu_m is not None:
+            return self._land_level_z_enu_m
+        return self.home_z_enu_m
+
     def _ground_contact(self) -> None:
-        """Optional ground plane: the vehicle rests on it; landing on it disarms."""
-        gz = self.config.ground_z_enu_m
-        x = self.inner.x
-        if x[2] > gz:
+        """The plant on the ground (sim/plant.py rest_on_ground): the ground plane always;
+        without one, the landing level in AUTO.LAND only (so offboard flight is unchanged)."""
+        if self.config.ground_z_enu_m is None and self.mode is not Mode.LAND:
             return
-        x[2] = gz
-        x[5] = max(x[5], 0.0)
-        x[3] = x[4] = 0.0
-        self.inner.reset(VehicleState.from_array(np.array(x)))
-        self._resets += 1
-        self.modes.touched_ground()
+        x = self.inner.x
+        if rest_on_ground(x, self.ground_level_z_enu_m):
+            self.inner.reset(VehicleState.from_array(np.array(x)))
+            self._resets += 1
+
+    def _min_thrust_norm(self) -> float:
+        return self.params["MPC_THR_MIN"]
+
+    def _detect_landing(self) -> None:
+        """The land detector's outer tick, then the commander's hooks (auto-disarm)."""
+        if self.sensor is None:
+            _, _, pz, vx, vy, vz = self.inner.x[0:6]
+        else:
+            m = self.measured_state
+            pz, (vx, vy, vz) = float(m.p_enu_m[2]), m.v_enu_mps.tolist()
+        t_max = self.config.thrust_full_scale_n
+        thrust = self.target.thrust_n / t_max if self.target is not None else 0.0
+        self.land.update(self.t_s, LandInputs(
+            armed=self.armed, height_m=pz - self.ground_level_z_enu_m, vz_up_mps=vz, vxy_mps=math.hypot(vx, vy),
+            thrust_norm=thrust, hover_thrust_norm=self.params["MPC_THR_HOVER"],
+            min_thrust_norm=self._min_thrust_norm(), descending=self.mode is Mode.LAND,
+            taking_off=self.mode is Mode.TAKEOFF))
+        self.modes.land_detected(self.land.landed, self.land.landed_since_s, self.t_s)
