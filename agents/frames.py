@@ -289,3 +289,25 @@ def enu_from_geodetic(lat_deg: float, lon_deg: float, alt_m: float, lat0_deg: fl
     n = math.radians(lat_deg - lat0_deg) * EARTH_RADIUS_M
     e = math.radians(lon_deg - lon0_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
     return np.array([e, n, alt_m - alt0_m])
+
+
+def local_from_swarm_xyz(x: float, y: float, z: float, origin_enu_m) -> tuple[float, float, float]:
+    """A swarm-frame ENU position in a vehicle's local ENU frame whose origin sits at
+    ``origin_enu_m`` (swarm ENU, m): the difference, on floats (the hot path). An origin at
+    (0, 0, 0) gives back exactly the same numbers."""
+    ox, oy, oz = origin_enu_m
+    return x - ox, y - oy, z - oz
+
+
+def swarm_from_local_xyz(x: float, y: float, z: float, origin_enu_m) -> tuple[float, float, float]:
+    """Inverse of local_from_swarm_xyz: a vehicle's local ENU position in the swarm frame."""
+    ox, oy, oz = origin_enu_m
+    return x + ox, y + oy, z + oz
+
+
+def local_origin_enu(lat_deg: float, lon_deg: float, alt_m: float, swarm_origin) -> tuple[float, float, float]:
+    """Where a vehicle's local origin (PX4's EKF origin: GPS_GLOBAL_ORIGIN, geodetic) sits in the
+    swarm's ENU frame, whose own geodetic origin is ``swarm_origin`` (lat_deg, lon_deg, alt_m
+    attributes: the scenario's). The same origin gives exactly (0, 0, 0)."""
+    o = swarm_origin
+    return tuple(float(v) for v in enu_from_geodetic(lat_deg, lon_deg, alt_m, o.lat_deg, o.lon_deg, o.alt_m))

@@ -9,6 +9,11 @@ the lockstep handshake written down in bridge/nodes/autopilot_lockstep.py.
 
 The link is pinned, signed or not, and drops what is not its autopilot's: its socket end,
 bridge/mavlink/offboard_endpoint.py (docs/design/security.md).
+
+The vehicle's local frame is its own, as on PX4 (its EKF origin): ``adopt_swarm_origin`` sets it
+to the swarm's (SET_GPS_GLOBAL_ORIGIN) and reads it back (GPS_GLOBAL_ORIGIN), and every
+LOCAL_POSITION_NED is mapped into the swarm's frame through the origin last read
+(docs/design/frames-ids-ports.md).
 """
 from __future__ import annotations
 
@@ -17,12 +22,13 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.frames import quaternion_ned_frd_from_euler_wxyz
+from agents.frames import local_origin_enu, quaternion_ned_frd_from_euler_wxyz
 from bridge.mavlink.attitude_target import IGNORE_BODY_RATES
 from bridge.mavlink.frames import command_long_payload, set_attitude_target_payload
 from bridge.mavlink.link import LOCKSTEP_TICK, STATE_IDS, TELEMETRY_IDS
 from bridge.mavlink.offboard_endpoint import AUTOPILOT_COMPID, LinkError, OffboardEndpoint, log
-from bridge.mavlink.offboard_telemetry import PositionsByStamp, Telemetry, telemetry_of, telemetry_problem
+from bridge.mavlink.offboard_telemetry import (SWARM_ORIGIN_ENU_M, PositionsByStamp, Telemetry, telemetry_of,
+                                               telemetry_problem)
 from sim.modes import Mode
 
 COMMAND_LONG_PARAMS = 7
@@ -34,6 +40,8 @@ COMMAND_TIMEOUT_S = 1.0  # command(): the wait for an ack, a try
 COMMAND_RETRIES = 3
 ACK_WAIT_LOGGED = 12  # a retried command's warning names at most this many messages received meanwhile
 STOP_STREAM = -1  # MAV_CMD_SET_MESSAGE_INTERVAL's interval that stops a stream
+ORIGIN_ATTEMPTS = 3  # adopt_swarm_origin: SET_GPS_GLOBAL_ORIGIN sent at most this often (it has no ack)
+DEG_E7, M_TO_MM = 1e7, 1e3  # GPS_GLOBAL_ORIGIN's units: degrees * 1e7, mm
 
 
 class CommandRefused(LinkError):
@@ -64,6 +72,9 @@ class OffboardLink(OffboardEndpoint):
         self.heartbeat = None
         self.statustext: list[str] = []
         self.keepalive = None  # called while waiting for a command's ack (see command())
+        self.swarm_origin = None  # the swarm frame's geodetic origin (adopt_swarm_origin), None: not mapped
+        self.local_origin = None  # the last GPS_GLOBAL_ORIGIN: the autopilot's local frame's origin
+        self.origin_enu_m = SWARM_ORIGIN_ENU_M  # where that origin sits in the swarm's ENU frame
 
     # -- receiving ---------------------------------------------------------------------------
     def _handle(self, msg) -> None:
@@ -80,9 +91,19 @@ class OffboardLink(OffboardEndpoint):
             if why is not None:
                 self._reject(why, f"telemetry stamped {msg.time_boot_ms} ms")
                 return
-            self.telemetry = telemetry_of(pos, msg)
+            self.telemetry = telemetry_of(pos, msg, self.origin_enu_m)
         elif t == "STATUSTEXT":
             self.statustext.append(msg.text)
+        elif t == "GPS_GLOBAL_ORIGIN":
+            self._on_origin(msg)
+
+    def _on_origin(self, msg) -> None:
+        """GPS_GLOBAL_ORIGIN: the autopilot's local frame moved (or was read); telemetry from now
+        on is mapped through it. Before adopt_swarm_origin the swarm's origin is unknown: kept only."""
+        self.local_origin = msg
+        if self.swarm_origin is not None:
+            self.origin_enu_m = local_origin_enu(msg.latitude / DEG_E7, msg.longitude / DEG_E7,
+                                                 msg.altitude / M_TO_MM, self.swarm_origin)
 
     def poll(self, timeout_s: float) -> object | None:
         """Receive and handle at most one message; returns it (None on timeout).
@@ -131,6 +152,36 @@ class OffboardLink(OffboardEndpoint):
                 self.request_telemetry_nowait()
                 ask_at = time.monotonic() + WAIT_SLICE_S
             self.poll(min(left, WAIT_SLICE_S))
+
+    # -- the local frame ---------------------------------------------------------------------
+    def adopt_swarm_origin(self, swarm_origin, timeout_s: float, attempts: int = ORIGIN_ATTEMPTS) -> bool:
+        """Map this vehicle into the swarm's frame as an offboard program must against PX4, whose
+        local frame is each vehicle's own: set the autopilot's origin to the swarm's geodetic
+        origin ``swarm_origin`` (lat_deg, lon_deg, alt_m: the scenario's) with SET_GPS_GLOBAL_ORIGIN,
+        and read it back (MAV_CMD_REQUEST_MESSAGE GPS_GLOBAL_ORIGIN). True if the autopilot took it
+        (its LOCAL_POSITION_NED then is the swarm's frame, the float32 numbers unchanged); False if
+        it kept its own (armed: a replacement taking over a flying vehicle; or the set was lost every
+        time): telemetry is then converted through the origin it reports. Raises LinkError if no
+        GPS_GLOBAL_ORIGIN comes."""
+        self.swarm_origin = swarm_origin
+        want = (int(round(swarm_origin.lat_deg * DEG_E7)), int(round(swarm_origin.lon_deg * DEG_E7)),
+                int(round(swarm_origin.alt_m * M_TO_MM)))
+        for _ in range(attempts):
+            self.local_origin = None
+            self.mav.set_gps_global_origin_send(self.sysid, *want, 0)
+            self._request_messages_nowait((mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,))
+            deadline = time.monotonic() + min(timeout_s, COMMAND_TIMEOUT_S)
+            while self.local_origin is None and time.monotonic() < deadline:
+                self.poll(min(deadline - time.monotonic(), WAIT_SLICE_S))
+            o = self.local_origin
+            if o is not None and (o.latitude, o.longitude, o.altitude) == want:
+                return True
+        if self.local_origin is None:
+            raise LinkError(f"vehicle {self.label}: no GPS_GLOBAL_ORIGIN within {attempts} tries")
+        o = self.local_origin
+        log.warning("vehicle %d kept its own local origin (%d, %d degE7, %d mm): its telemetry is converted "
+                    "through it", self.label, o.latitude, o.longitude, o.altitude)
+        return False
 
     # -- sending -----------------------------------------------------------------------------
     def send_attitude_target(self, time_boot_ms: int, att_rad, thrust_norm: float) -> None:

@@ -1,13 +1,15 @@
 """What the agent makes of its autopilot's telemetry: the vehicle's state in the paper's frames
 (``Telemetry``), from a LOCAL_POSITION_NED and an ATTITUDE_QUATERNION paired by their stamp, and
-the checks that tell a vehicle's state from garbage.
+the checks that tell a vehicle's state from garbage. LOCAL_POSITION_NED is in the autopilot's
+own local frame (PX4's EKF origin); ``telemetry_of`` maps it into the swarm's frame through where
+that origin sits in it (``origin_enu_m``, from GPS_GLOBAL_ORIGIN: bridge/mavlink/offboard.py).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-from agents.frames import euler_from_quaternion_ned_frd_xyz, ned_from_enu_xyz
+from agents.frames import euler_from_quaternion_ned_frd_xyz, ned_from_enu_xyz, swarm_from_local_xyz
 
 # The largest telemetry values accepted (m, m/s): beyond them a packet is garbage, not a vehicle.
 POSITION_MAX_M = 1e7
@@ -43,10 +45,15 @@ def telemetry_problem(pos, att) -> str | None:
     return None
 
 
-def telemetry_of(pos, att) -> Telemetry:
+SWARM_ORIGIN_ENU_M = (0.0, 0.0, 0.0)  # a local origin at the swarm's: the numbers pass unchanged
+
+
+def telemetry_of(pos, att, origin_enu_m=SWARM_ORIGIN_ENU_M) -> Telemetry:
     """The state of a LOCAL_POSITION_NED and an ATTITUDE_QUATERNION (NED/FRD) in the paper's
-    frames, stamped with the attitude's time_boot_ms."""
-    p = ned_from_enu_xyz(pos.x, pos.y, pos.z)  # ENU from NED: the same swap, on floats
+    frames, stamped with the attitude's time_boot_ms; the position moved from the autopilot's
+    local frame into the swarm's by ``origin_enu_m`` (where the local origin sits in the swarm's
+    ENU frame: (0, 0, 0) adds exact zeros, so the float32 values pass unchanged)."""
+    p = swarm_from_local_xyz(*ned_from_enu_xyz(pos.x, pos.y, pos.z), origin_enu_m)  # ENU from NED: the same swap
     v = ned_from_enu_xyz(pos.vx, pos.vy, pos.vz)
     return Telemetry(att.time_boot_ms, p, v, euler_from_quaternion_ned_frd_xyz((att.q1, att.q2, att.q3, att.q4)))
 

@@ -30,6 +30,7 @@ FTP_FILE_OPS = {3, 4, 5, 6, 7, 11, 12, 13, 14, 15, 16, 17}  # list/open/read/cre
 FTP_HEADER = struct.Struct("<HBBBBBBI")
 FTP_PAYLOAD_LEN = 251  # FILE_TRANSFER_PROTOCOL's payload field
 FTP_SEQ_MASK = 0xFFFF  # the sequence number is 16 bits
+LAT_MAX_DEGE7, LON_MAX_DEGE7 = 90 * 10**7, 180 * 10**7  # SET_GPS_GLOBAL_ORIGIN's valid range (degE7)
 
 
 def encode_param_value(value: float, param_type: int) -> float:
@@ -82,6 +83,7 @@ class GcsServices:
             "FILE_TRANSFER_PROTOCOL": self.on_ftp,
             "PING": self.on_ping,
             "TIMESYNC": self.on_timesync,
+            "SET_GPS_GLOBAL_ORIGIN": self.on_set_gps_global_origin,
         }
 
     def for_us(self, m, allow_broadcast: bool = True) -> bool:
@@ -281,6 +283,26 @@ class GcsServices:
     def on_timesync(self, link, m) -> None:
         if m.tc1 == 0:  # a request: tc1 = our (sim) time in ns
             link.send(link.mav.timesync_encode(int(self.core.t_s * 1e9), m.ts1))
+
+
+    # --- the local frame's origin ---------------------------------------------------------------
+    def on_set_gps_global_origin(self, link, m) -> None:
+        """SET_GPS_GLOBAL_ORIGIN, as PX4 takes it (mavlink_receiver's handler ->
+        VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN -> EKF2's setEkfGlobalOrigin): the local frame's origin
+        moves there, LOCAL_POSITION_NED jumps by the offset, GLOBAL_POSITION_INT does not, and
+        GPS_GLOBAL_ORIGIN goes out again. Refused: another target (PX4 takes only its own system id),
+        a latitude or longitude out of range, and while armed (a moving frame under a flying vehicle)."""
+        if m.target_system != self.sys_id:
+            self.reject("wrong target", f"SET_GPS_GLOBAL_ORIGIN to {m.target_system}")
+            return
+        if abs(m.latitude) > LAT_MAX_DEGE7 or abs(m.longitude) > LON_MAX_DEGE7:
+            self.reject("origin out of range", f"latitude {m.latitude}, longitude {m.longitude} (degE7)")
+            return
+        if self.core.armed:
+            self.reject("origin change while armed")
+            return
+        self.telemetry.set_local_origin(m.latitude, m.longitude, m.altitude)
+        self.log(f"local origin set to {m.latitude * 1e-7:.7f}, {m.longitude * 1e-7:.7f}, {m.altitude * 1e-3:.3f} m")
 
 
 def _mode_result(why: str | None) -> int:

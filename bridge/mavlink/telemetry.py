@@ -9,6 +9,13 @@ Position, velocity and attitude are the core's ``measured_state`` (its estimator
 the truth plus the sensor errors of the current sample, sim/sensors.py), as a real autopilot
 reports its estimate; body rates are the truth's. A message built twice at the same sim time
 says the same thing: the errors depend on the sample index, not on how often one asks.
+
+Local frame (PX4's EKF2 origin): LOCAL_POSITION_NED and HOME_POSITION's x, y, z are relative to
+this vehicle's own local origin, not to the swarm's frame. By default it is where the vehicle
+booted (PX4 SITL: the EKF origin is set from the first GPS fix, at the start position), held as
+the geodetic point GPS_GLOBAL_ORIGIN carries (degE7, mm), so that the local position and
+GPS_GLOBAL_ORIGIN agree with GLOBAL_POSITION_INT to the wire's resolution; SET_GPS_GLOBAL_ORIGIN
+moves it (``set_local_origin``). docs/design/frames-ids-ports.md.
 """
 from __future__ import annotations
 
@@ -17,8 +24,9 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.frames import (euler_ned_from_paper, frd_from_flu_xyz, geodetic_from_enu, ned_from_enu_xyz,
-                           quaternion_ned_frd_from_euler_wxyz, rates_frd_from_flu, vector_ned_from_enu)
+from agents.frames import (euler_ned_from_paper, frd_from_flu_xyz, geodetic_from_enu, local_from_swarm_xyz,
+                           local_origin_enu, ned_from_enu_xyz, quaternion_ned_frd_from_euler_wxyz,
+                           rates_frd_from_flu, vector_ned_from_enu)
 from bridge.mavlink.attitude_target import IGNORE_BODY_RATES
 from bridge.mavlink.link import TELEMETRY_IDS
 from sim.autopilot import Autopilot
@@ -130,6 +138,25 @@ class TelemetryBuilder:
         self.core = core
         self.origin = origin
         self._home_enu = tuple(float(v) for v in core.state.p_enu_m)
+        self.origin_changed = False  # a GPS_GLOBAL_ORIGIN is due on every link (the node sends it)
+        self.set_local_origin(*self._geodetic(self._home_enu))  # PX4 SITL: the EKF origin is where it booted
+        self.origin_changed = False  # the boot origin is sent on request only
+
+    # -- the local frame (PX4's EKF2 origin) ------------------------------------------------
+    def set_local_origin(self, lat_e7: int, lon_e7: int, alt_mm: int) -> None:
+        """Move the local frame's origin to a geodetic point in the wire's units (GPS_GLOBAL_ORIGIN's
+        degE7 and mm), as PX4's EKF2 does on VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN: the local position
+        jumps by the offset, the global position does not; GPS_GLOBAL_ORIGIN is due again."""
+        self.local_origin_wire = (int(lat_e7), int(lon_e7), int(alt_mm))
+        self.local_origin_enu_m = local_origin_enu(lat_e7 / DEG_E7, lon_e7 / DEG_E7, alt_mm / M_TO_MM, self.origin)
+        self._origin_time_us = int(self.core.t_s * 1e6)
+        self.origin_changed = True
+
+    def gps_global_origin(self, link):
+        """GPS_GLOBAL_ORIGIN: the local frame's origin (PX4's MavlinkStreamGpsGlobalOrigin: on
+        request and when the origin changes), stamped when it was set (sim time)."""
+        lat, lon, alt = self.local_origin_wire
+        return link.mav.gps_global_origin_encode(lat, lon, alt, self._origin_time_us)
 
     def base_mode(self) -> int:
         M, mode = mavlink, self.core.mode
@@ -163,11 +190,13 @@ class TelemetryBuilder:
     # or pymavlink on a signed link). The 3-vector frame changes are agents/frames.py's float
     # forms: the numpy matrices cost more than the rest of the message.
     def local_position_ned_fields(self, s=None) -> tuple:
-        """(time_boot_ms, x, y, z, vx, vy, vz) of the measured state ``s`` (default: the current)."""
+        """(time_boot_ms, x, y, z, vx, vy, vz) of the measured state ``s`` (default: the current),
+        the position relative to the local origin (an origin at the swarm's: the same numbers)."""
         core = self.core
         if s is None:
             s = core.measured_state
-        return (core.time_boot_ms, *ned_from_enu_xyz(*s.p_enu_m.tolist()), *ned_from_enu_xyz(*s.v_enu_mps.tolist()))
+        p_local = local_from_swarm_xyz(*s.p_enu_m.tolist(), self.local_origin_enu_m)
+        return (core.time_boot_ms, *ned_from_enu_xyz(*p_local), *ned_from_enu_xyz(*s.v_enu_mps.tolist()))
 
     def attitude_quaternion_fields(self, s=None) -> tuple:
         """(time_boot_ms, q1, q2, q3, q4, rollspeed, pitchspeed, yawspeed) of the measured
@@ -228,7 +257,7 @@ class TelemetryBuilder:
 
     def home_position(self, link):
         lat, lon, alt = self._geodetic(self._home_enu)
-        x, y, z = vector_ned_from_enu(self._home_enu)
+        x, y, z = ned_from_enu_xyz(*local_from_swarm_xyz(*self._home_enu, self.local_origin_enu_m))
         return link.mav.home_position_encode(lat, lon, alt, x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
                                              int(self.core.t_s * 1e6))
 
@@ -259,10 +288,11 @@ class TelemetryBuilder:
         mavlink.MAVLINK_MSG_ID_HOME_POSITION: home_position,
         mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
         mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: attitude_target,
+        mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: gps_global_origin,  # not streamed: on request and on change
     }
 
     def build(self, msg_id: int, link):
-        """The message of a streamed id (TELEMETRY_IDS), for this link."""
+        """The message of a streamed id (TELEMETRY_IDS) or GPS_GLOBAL_ORIGIN, for this link."""
         return self.BY_ID[msg_id](self, link)
 
 

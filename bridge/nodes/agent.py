@@ -36,6 +36,7 @@ from agents.follower import OuterOutput
 from agents.messages import EstimateMessage
 from agents.trust import NeighbourTrust, formation_error_m
 from bridge.bus.inbox import BusTimeout
+from bridge.mavlink.offboard_endpoint import LinkError
 from bridge.mavlink.offboard_telemetry import Telemetry
 from bridge.nodes.agent_options import AgentError, AgentOptions
 from bridge.nodes.agent_schedule import (own_faults)
@@ -174,17 +175,30 @@ class Agent:
         """The level hover thrust as a fraction of the MAVLink full scale (at most 1)."""
         return min(self.s.vehicle(self.label).nominal_params.weight_n / self.full_scale_n, 1.0)
 
+    def map_frame(self) -> None:
+        """Before the first step: map the vehicle's local frame (PX4's: its own EKF origin) into the
+        swarm's, by setting the autopilot's origin to the scenario's geodetic origin and reading it
+        back (bridge/mavlink/offboard.py's adopt_swarm_origin). Taken, the positions pass unchanged
+        (lockstep reproduces the reference exactly as before); refused (a replacement on an armed
+        vehicle whose origin is elsewhere), they are converted through the origin read."""
+        try:
+            self.link.adopt_swarm_origin(self.s.origin, self.opt.link_timeout_s)
+        except LinkError as exc:
+            raise AgentError(f"agent {self.label}: reading the vehicle's local origin: {exc}") from None
+
     # -- the loops -----------------------------------------------------------------------------
     def run_lockstep(self, progress=None) -> None:
         """Step to the run's end in lockstep; progress(k, n) after each step."""
         if self.link is None:
             return VirtualLeader(self).run_lockstep(progress)
+        self.map_frame()
         return LockstepLoop(self).run(progress)
 
     def run_realtime(self, progress=None) -> None:
         """Step to the run's end in real time; progress(k, n) after each step."""
         if self.link is None:
             return VirtualLeader(self).run_realtime(progress)
+        self.map_frame()
         return RealtimeLoop(self).run(progress)
 
     def close(self) -> None:

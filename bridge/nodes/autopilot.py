@@ -156,6 +156,10 @@ class AutopilotNode:
             sev = (mavlink.MAV_SEVERITY_CRITICAL if "failsafe" in text else
                    mavlink.MAV_SEVERITY_WARNING if "refused" in text else mavlink.MAV_SEVERITY_INFO)
             self.statustext(text, sev)
+        if self.telemetry.origin_changed:  # SET_GPS_GLOBAL_ORIGIN took: PX4 sends GPS_GLOBAL_ORIGIN on change
+            self.telemetry.origin_changed = False
+            for link in self.links:
+                link.send(self.telemetry.gps_global_origin(link))
         hb_state = (self.core.mode, self.core.armed)
         if hb_state != self._last_hb_state:
             self._last_hb_state = hb_state
