@@ -86,9 +86,10 @@ def test_heartbeat_and_telemetry_look_like_px4(autopilot):
                                0, 0, 0, 0, 0, 0)  # the message comes first, then the ACK
     assert wait_msg(conn, "GPS_RAW_INT", timeout=2).fix_type == M.GPS_FIX_TYPE_3D_FIX
     assert wait_msg(conn, "COMMAND_ACK", timeout=2).result == M.MAV_RESULT_ACCEPTED
-    # paper vehicle 1 starts at ENU (0.8, 0, -5) with yaw pi/6 (scenario): NED (0, 0.8, 5)
+    # paper vehicle 1 starts at ENU (0.8, 0, -5): as on PX4 SITL its local origin (GPS_GLOBAL_ORIGIN)
+    # is where it booted, so its local position is 0 to the wire's 1e-7 deg grid (tests/integration/test_px4_frames.py)
     lp = seen["LOCAL_POSITION_NED"]
-    assert (lp.x, lp.y, lp.z) == pytest.approx((0.0, 0.8, 5.0), abs=1e-5)
+    assert (lp.x, lp.y, lp.z) == pytest.approx((0.0, 0.0, 0.0), abs=0.01)
     ss = seen["SYS_STATUS"]
     assert ss.onboard_control_sensors_health == ss.onboard_control_sensors_present != 0
     # SET_MESSAGE_INTERVAL: ATTITUDE at 100 Hz on this link, then REQUEST_MESSAGE of AUTOPILOT_VERSION
@@ -332,6 +333,9 @@ def test_lockstep_reproduces_the_inner_loop_answers_a_resent_setpoint_and_ignore
         return wait_msg(conn, name, timeout=3)
 
     assert not collect(conn, ("ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "SYSTEM_TIME"), 0.5)
+    o = load_scenario("paper").origin  # as the agent does: the local frame set to the swarm's
+    conn.mav.set_gps_global_origin_send(sysid, round(o.lat_deg * 1e7), round(o.lon_deg * 1e7), round(o.alt_m * 1e3), 0)
+    assert wait_msg(conn, "GPS_GLOBAL_ORIGIN", timeout=3) is not None
     yaw0 = requested("ATTITUDE", M.MAVLINK_MSG_ID_ATTITUDE).yaw
     q0 = q_from_rpy(0.0, 0.0, yaw0)
     for _ in range(10):  # disarmed: frozen at t = 0, each setpoint answered at t = 0
