@@ -86,6 +86,8 @@ def count_sent(mav, buf: bytes) -> None:
 
 def local_position_ned_payload(time_boot_ms: int, x: float, y: float, z: float, vx: float, vy: float,
                                vz: float) -> bytes:
+    """x, y, z relative to the vehicle's own local origin (GPS_GLOBAL_ORIGIN, PX4's EKF origin):
+    the caller (bridge/mavlink/telemetry.py) applies the offset; packed as float32, as on the wire."""
     return LOCAL_POSITION_NED.pack(time_boot_ms, x, y, z, vx, vy, vz)
 
 

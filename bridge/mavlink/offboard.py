@@ -40,7 +40,8 @@ COMMAND_TIMEOUT_S = 1.0  # command(): the wait for an ack, a try
 COMMAND_RETRIES = 3
 ACK_WAIT_LOGGED = 12  # a retried command's warning names at most this many messages received meanwhile
 STOP_STREAM = -1  # MAV_CMD_SET_MESSAGE_INTERVAL's interval that stops a stream
-ORIGIN_ATTEMPTS = 3  # adopt_swarm_origin: SET_GPS_GLOBAL_ORIGIN sent at most this often (it has no ack)
+ORIGIN_ATTEMPTS = 8  # adopt_swarm_origin: SET_GPS_GLOBAL_ORIGIN sent at most this often (it has no ack)
+ORIGIN_WAIT_S = 0.5  # adopt_swarm_origin: the wait for GPS_GLOBAL_ORIGIN after each (a lossy --link-net loses some)
 DEG_E7, M_TO_MM = 1e7, 1e3  # GPS_GLOBAL_ORIGIN's units: degrees * 1e7, mm
 
 
@@ -170,7 +171,7 @@ class OffboardLink(OffboardEndpoint):
             self.local_origin = None
             self.mav.set_gps_global_origin_send(self.sysid, *want, 0)
             self._request_messages_nowait((mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,))
-            deadline = time.monotonic() + min(timeout_s, COMMAND_TIMEOUT_S)
+            deadline = time.monotonic() + min(timeout_s, ORIGIN_WAIT_S)
             while self.local_origin is None and time.monotonic() < deadline:
                 self.poll(min(deadline - time.monotonic(), WAIT_SLICE_S))
             o = self.local_origin

@@ -128,3 +128,23 @@ def test_a_refused_origin_is_counted_by_reason_and_changes_nothing(target, lat, 
     assert rejected == Counter([reason])
     assert (tel.local_origin_wire, tel.local_origin_enu_m, tel.local_position_ned_fields()) == before
     assert not tel.origin_changed
+
+
+def test_the_agents_link_maps_telemetry_through_the_origin_it_reads():
+    from bridge.mavlink.offboard import OffboardLink
+    tel = TelemetryBuilder(make_core(), SWARM)  # its own origin: where it booted
+    fields = tel.local_position_ned_fields()
+    link = OffboardLink(0, 1)  # opens nothing
+    link.swarm_origin = SWARM
+    link._handle(tel.gps_global_origin(FakeLink()))
+    assert link.origin_enu_m == tel.local_origin_enu_m
+    link._handle(mavlink.MAVLink_local_position_ned_message(*fields))
+    link._handle(mavlink.MAVLink_attitude_quaternion_message(fields[0], 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4))
+    np.testing.assert_allclose(link.telemetry.p_enu_m, START_ENU_M, atol=1e-5)  # float32 of a ~0 local value
+    # the swarm's origin set on the autopilot: the numbers pass unchanged
+    tel.set_local_origin(*wire(SWARM))
+    link._handle(tel.gps_global_origin(FakeLink()))
+    fields = tel.local_position_ned_fields()
+    link._handle(mavlink.MAVLink_local_position_ned_message(fields[0] + 1, *map(f32, fields[1:])))
+    link._handle(mavlink.MAVLink_attitude_quaternion_message(fields[0] + 1, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4))
+    assert link.telemetry.p_enu_m == tuple(f32(v) for v in START_ENU_M)
