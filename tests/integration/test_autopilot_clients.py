@@ -53,7 +53,8 @@ def test_mavsdk_ground_station_reads_telemetry_arms_and_flies_offboard_attitude(
         assert pos.latitude_deg == pytest.approx(47.397742, abs=1e-5)
         assert pos.absolute_altitude_m == pytest.approx(488.0 - 5.0, abs=0.01)  # paper: z = -5 m
         pv = tel.position_velocity_ned()
-        assert pv.position.down_m == pytest.approx(5.0, abs=1e-3)
+        # as on PX4 SITL the local frame's origin is where the vehicle booted (docs/design/frames-ids-ports.md)
+        assert pv.position.down_m == pytest.approx(0.0, abs=0.01)
         yaw = tel.attitude_euler().yaw_deg
         assert yaw == pytest.approx(60.0, abs=0.01)  # paper follower 1: psi = pi/6 -> yaw_NED 60 deg
         hover = Param(system).get_param_float("MPC_THR_HOVER")
