@@ -47,10 +47,11 @@ from agents.differentiator import DifferentiatorParams
 from agents.frames import body_rates_flu_from_euler_rates, quaternion_ned_frd_from_euler_wxyz
 from agents.nominal import NominalVehicle
 from sim.hold_land import HoldLandControl
-from sim.land_detector import LandDetector, LandedState, LandInputs
+from sim.ground import Ground
+from sim.land_detector import LandedState
 from sim.modes import FlightModes, Mode
 from sim.params import ParamTable, default_param_specs
-from sim.plant import build_inner_loop, build_sensor, rest_on_ground
+from sim.plant import build_inner_loop, build_sensor
 from sim.position_control import PositionController, PositionGains, PositionSetpoint, attitude_of_thrust
 from sim.sensors import SensorNoise
 from sim.setpoints import AttitudeTarget, SetpointStream
@@ -120,9 +121,7 @@ class Autopilot:
         self.position_control = PositionController(self.inner.model.gravity_mps2)
         self.position_target: PositionSetpoint | None = None  # the last accepted position target
         self.offboard_kind: str | None = None  # "attitude" or "position": the last accepted kind
-        self.land = LandDetector()  # sim/land_detector.py: the landed state from the motion
-        self.home_z_enu_m = float(c.initial.p_enu_m[2])  # where it started: its home
-        self._land_level_z_enu_m: float | None = None  # without a ground plane: where AUTO.LAND ends
+        self.ground = Ground(c.ground_z_enu_m, c.initial.p_enu_m[2])  # sim/ground.py
         self._takeoff_z_enu_m: float | None = None  # the altitude of a MAV_CMD_NAV_TAKEOFF being entered
         self.modes = FlightModes(c.initial_mode, self.setpoints, self.params,
                                  clock=lambda: self.t_s, on_enter=self._enter_mode, on_disarm=self._disarmed)
@@ -184,14 +183,14 @@ class Autopilot:
     @property
     def landed(self) -> bool:
         """The land detector's verdict (disarmed: landed)."""
-        return self.land.landed
+        return self.ground.detector.landed
 
     @property
     def landed_state(self) -> LandedState:
         """MAV_LANDED_STATE for EXTENDED_SYS_STATE (sim/land_detector.py)."""
         if not self.armed:
             return LandedState.ON_GROUND
-        return self.land.state_in(self.mode is Mode.LAND, self.mode is Mode.TAKEOFF)
+        return self.ground.detector.state_in(self.mode is Mode.LAND, self.mode is Mode.TAKEOFF)
 
     @property
     def failsafe(self) -> bool:
@@ -241,10 +240,6 @@ class Autopilot:
             return quaternion_ned_frd_from_euler_wxyz(t.att_rad), t.thrust_n / self.config.thrust_full_scale_n
         sp = self.setpoints
         return None if sp.q_ned_frd is None else (sp.q_ned_frd, sp.thrust_norm)
-
-    @property
-    def hover_thrust_norm(self) -> float:
-        return self.params["MPC_THR_HOVER"]
 
     def offer_attitude_setpoint(self, q_ned_frd=None, thrust_norm: float | None = None,
                                 body_rate_frd_radps=None) -> str | None:
@@ -299,8 +294,7 @@ class Autopilot:
         s = self.measured_state
         self.hold.enter(mode, s, self.params["MIS_TAKEOFF_ALT"], self._takeoff_z_enu_m)
         self.position_control.reset(float(s.att_rad[1]))
-        if mode is Mode.LAND:  # without a ground plane it lands at home, or where LAND began if lower
-            self._land_level_z_enu_m = min(self.home_z_enu_m, float(self.inner.x[2]))
+        self.ground.enter(mode, float(self.inner.x[2]))
 
     def _disarmed(self) -> None:
         self.target = None
@@ -363,9 +357,9 @@ class Autopilot:
         p = self.params
         sp = self.hold.position_setpoint(self.mode, p["MPC_LAND_SPEED"])
         if sp is not None:
-            touching = self.mode is Mode.LAND and (self.land.ground_contact or self.land.maybe_landed or self.land.landed)
             # PX4 spools a landing down on ground contact: at most MPC_THR_MIN
-            self._fly_position(sp, self._min_thrust_norm() * self.config.thrust_full_scale_n if touching else math.inf)
+            cap_n = p["MPC_THR_MIN"] * self.config.thrust_full_scale_n if self.ground.touching(self.mode) else math.inf
+            self._fly_position(sp, cap_n)
             if self.mode is Mode.TAKEOFF and self.hold.takeoff_reached(self.measured_state.p_enu_m[2]):
                 self.modes.set_mode(Mode.HOLD, "takeoff altitude reached")
             return
@@ -383,42 +377,19 @@ class Autopilot:
         if self.mode is Mode.TAKEOFF and self.hold.takeoff_reached(pz):
             self.modes.set_mode(Mode.HOLD, "takeoff altitude reached")
 
-    # --- the ground and the land detector -----------------------------------------------------
-    @property
-    def ground_level_z_enu_m(self) -> float:
-        """The ground the autopilot knows (ENU z): the ground plane; without one, in AUTO.LAND,
-        the level the landing ends at (home, or where LAND began if lower), else home."""
-        if self.config.ground_z_enu_m is not None:
-            return self.config.ground_z_enu_m
-        if self.mode is Mode.LAND and self._land_level_z_enu_m is not None:
-            return self._land_level_z_enu_m
-        return self.home_z_enu_m
-
+    # --- the ground and the land detector (sim/ground.py) -----------------------------------
     def _ground_contact(self) -> None:
-        """The plant on the ground (sim/plant.py rest_on_ground): the ground plane always;
-        without one, the landing level in AUTO.LAND only (so offboard flight is unchanged)."""
-        if self.config.ground_z_enu_m is None and self.mode is not Mode.LAND:
-            return
-        x = self.inner.x
-        if rest_on_ground(x, self.ground_level_z_enu_m):
-            self.inner.reset(VehicleState.from_array(np.array(x)))
+        rested = self.ground.rest(self.inner.x, self.mode)
+        if rested is not None:
+            self.inner.reset(rested)
             self._resets += 1
-
-    def _min_thrust_norm(self) -> float:
-        return self.params["MPC_THR_MIN"]
 
     def _detect_landing(self) -> None:
         """The land detector's outer tick, then the commander's hooks (auto-disarm)."""
-        if self.sensor is None:
-            _, _, pz, vx, vy, vz = self.inner.x[0:6]
-        else:
-            m = self.measured_state
-            pz, (vx, vy, vz) = float(m.p_enu_m[2]), m.v_enu_mps.tolist()
-        t_max = self.config.thrust_full_scale_n
-        thrust = self.target.thrust_n / t_max if self.target is not None else 0.0
-        self.land.update(self.t_s, LandInputs(
-            armed=self.armed, height_m=pz - self.ground_level_z_enu_m, vz_up_mps=vz, vxy_mps=math.hypot(vx, vy),
-            thrust_norm=thrust, hover_thrust_norm=self.params["MPC_THR_HOVER"],
-            min_thrust_norm=self._min_thrust_norm(), descending=self.mode is Mode.LAND,
-            taking_off=self.mode is Mode.TAKEOFF))
-        self.modes.land_detected(self.land.landed, self.land.landed_since_s, self.t_s)
+        m = self.measured_state if self.sensor is not None else None
+        p_z = float(self.inner.x[2]) if m is None else float(m.p_enu_m[2])
+        v = [float(c) for c in self.inner.x[3:6]] if m is None else m.v_enu_mps.tolist()
+        thrust = self.target.thrust_n / self.config.thrust_full_scale_n if self.target is not None else 0.0
+        p = self.params
+        self.ground.detect(self.t_s, self.mode, self.armed, p_z, v, thrust, p["MPC_THR_HOVER"], p["MPC_THR_MIN"])
+        self.modes.land_detected(self.ground.detector.landed, self.ground.detector.landed_since_s, self.t_s)

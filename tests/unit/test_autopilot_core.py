@@ -133,7 +133,7 @@ def test_offboard_loss_goes_to_hold_after_loss_timeout_then_lands():
     assert ap.t_s - 0.01 - t_fs == pytest.approx(ap.params["COM_FAIL_ACT_T"], abs=0.0101)
     ap.step(5000)  # no ground plane: it lands where it started (its home), then disarms
     assert not ap.armed and ap.landed
-    assert ap.state.p_enu_m[2] == pytest.approx(ap.home_z_enu_m, abs=0.05)
+    assert ap.state.p_enu_m[2] == pytest.approx(ap.ground.home_z_enu_m, abs=0.05)
 
 
 def test_failsafe_action_hold_stays_in_hold_and_new_timeout_is_honoured():

@@ -38,4 +38,4 @@ def test_the_ground_reaches_the_core():
     import dataclasses
 
     core = autopilot_cli.build_core(dataclasses.replace(load_scenario("paper"), ground_z_m=-5.0), 1)
-    assert core.config.ground_z_enu_m == -5.0 and core.ground_level_z_enu_m == -5.0
+    assert core.config.ground_z_enu_m == -5.0 and core.ground.level_z_enu_m(core.mode) == -5.0
