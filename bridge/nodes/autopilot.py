@@ -9,9 +9,10 @@ Publishes (position, velocity and attitude as the core reports them: with sensor
 estimate, not the truth; the truth goes to the truth log): HEARTBEAT (1 Hz and on every
 mode/arm change), ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
 GPS_RAW_INT, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, SYSTEM_TIME, ATTITUDE_TARGET and
-POSITION_TARGET_LOCAL_NED / _GLOBAL_INT (in OFFBOARD, the latter while a position target is flown) at per-link rates (MAV_CMD_SET_MESSAGE_INTERVAL changes them on the link the command
-came from), COMMAND_ACK, PARAM_VALUE, MISSION_COUNT / MISSION_ACK, AUTOPILOT_VERSION, FTP NAKs,
-PING, TIMESYNC, STATUSTEXT (mode changes, failsafes, rejected input).
+POSITION_TARGET_LOCAL_NED / _GLOBAL_INT (in OFFBOARD; the latter while a position target is
+flown) at per-link rates (MAV_CMD_SET_MESSAGE_INTERVAL sets them on the command's link),
+COMMAND_ACK, PARAM_VALUE, MISSION_COUNT / MISSION_ACK, AUTOPILOT_VERSION, FTP NAKs, PING,
+TIMESYNC, STATUSTEXT (mode changes, failsafes, rejected input).
 
 Links, as PX4's multi-vehicle SITL (bridge/swarm/ports.py): vehicle label k is system id k+1,
 component 1. The offboard link sends to 127.0.0.1:14540+k, the GCS link to 127.0.0.1:14550.
@@ -20,11 +21,9 @@ agent it was configured for (with signing on: the first correctly signed peer) a
 datagrams from anyone else unread ("foreign address"); a GCS link answers whoever last talked to
 it, or with signing on, whoever last sent a correctly signed packet. Nothing re-targets a link on
 an unsigned or foreign packet.
-This module holds the node: receive and dispatch, the offboard setpoints, periodic output and
-the loop. The pieces it is made of: bridge/mavlink/link.py (a link: socket, signing, tlog),
-bridge/mavlink/telemetry.py (what it sends), bridge/mavlink/services.py (what a ground station
-asks of it), bridge/nodes/autopilot_lockstep.py (the lockstep handshake),
-bridge/nodes/autopilot_realtime.py (the real-time pace).
+This module holds the node (receive and dispatch, the offboard setpoints, periodic output, the
+loop); its pieces: bridge/mavlink/link.py, telemetry.py, services.py, and
+bridge/nodes/autopilot_lockstep.py (the handshake) and autopilot_realtime.py (the pace).
 
 Time (docs/design/time.md). Every timestamp on the wire (time_boot_ms, time_usec, TIMESYNC tc1)
 is sim time; the tlog's record stamps are wall-clock (what mavlogdump expects). In real time the
