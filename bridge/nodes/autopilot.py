@@ -14,13 +14,11 @@ flown) at per-link rates (MAV_CMD_SET_MESSAGE_INTERVAL sets them on the command'
 COMMAND_ACK, PARAM_VALUE, MISSION_COUNT / MISSION_ACK, AUTOPILOT_VERSION, FTP NAKs, PING,
 TIMESYNC, STATUSTEXT (mode changes, failsafes, rejected input).
 
-Links, as PX4's multi-vehicle SITL (bridge/swarm/ports.py): vehicle label k is system id k+1,
-component 1. The offboard link sends to 127.0.0.1:14540+k, the GCS link to 127.0.0.1:14550.
-Peers are pinned (bridge/mavlink/link.py, the peer rules): the offboard link answers only the
-agent it was configured for (with signing on: the first correctly signed peer) and drops
-datagrams from anyone else unread ("foreign address"); a GCS link answers whoever last talked to
-it, or with signing on, whoever last sent a correctly signed packet. Nothing re-targets a link on
-an unsigned or foreign packet.
+Links, as PX4's multi-vehicle SITL (bridge/swarm/ports.py): label k is system id k+1, component
+1; the offboard link sends to 127.0.0.1:14540+k, the GCS link to 127.0.0.1:14550. Peers are
+pinned (bridge/mavlink/link.py): the offboard link answers only its configured agent (signing on:
+the first correctly signed peer), dropping anyone else's datagrams unread ("foreign address"); a
+GCS link answers whoever last talked to it (signing on: last correctly signed).
 This module holds the node (receive and dispatch, the offboard setpoints, periodic output, the
 loop); its pieces: bridge/mavlink/link.py, telemetry.py, services.py, and
 bridge/nodes/autopilot_lockstep.py (the handshake) and autopilot_realtime.py (the pace).
