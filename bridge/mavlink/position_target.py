@@ -56,18 +56,22 @@ PREFIX = "position target: "
 @dataclass(frozen=True)
 class VehicleNow:
     """What the relative frames need (the reported state): position (m) ENU, R (FRD -> NED) of
-    the attitude, the local origin (lat deg, lon deg, alt m AMSL) and home's ENU up (m)."""
+    the attitude, the swarm frame's geodetic origin (lat deg, lon deg, alt m AMSL), home's ENU up
+    (m), and where this vehicle's local frame has its origin in the swarm frame (ENU, m: a
+    LOCAL_NED position is relative to it, as PX4's are to the EKF origin)."""
 
     p_enu_m: tuple[float, float, float]
     r_ned_frd: np.ndarray
     origin: tuple[float, float, float]
     home_up_m: float
+    local_origin_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
-def vehicle_now(p_enu_m, att_rad, origin: tuple[float, float, float], home_up_m: float) -> VehicleNow:
+def vehicle_now(p_enu_m, att_rad, origin: tuple[float, float, float], home_up_m: float,
+                local_origin_enu_m=(0.0, 0.0, 0.0)) -> VehicleNow:
     """The VehicleNow of a reported state (paper frames: ENU position, the (theta, psi, phi) triple)."""
     return VehicleNow(tuple(float(c) for c in p_enu_m), rotation_ned_frd_from_enu_flu(rotation_from_euler(att_rad)),
-                      origin, float(home_up_m))
+                      origin, float(home_up_m), tuple(float(c) for c in local_origin_enu_m))
 
 
 def parse_position_target(m, now: VehicleNow) -> PositionSetpoint | str:
@@ -140,6 +144,9 @@ def local_ned_setpoint(m, now: VehicleNow) -> PositionSetpoint | str:
     if frame in (M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_OFFSET_NED):
         here = ned_from_enu_xyz(*now.p_enu_m)
         pos = tuple(here[i] + pos[i] for i in range(3))
+    else:  # relative to the vehicle's local origin: into the swarm frame the core flies in
+        o = ned_from_enu_xyz(*now.local_origin_enu_m)
+        pos = tuple(o[i] + pos[i] for i in range(3))
     if frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
         vel, acc = _rotate(now.r_ned_frd, vel), _rotate(now.r_ned_frd, acc)
     return _setpoint(pos, vel, acc, yaw, yaw_rate)
@@ -169,10 +176,12 @@ def global_int_setpoint(m, now: VehicleNow) -> PositionSetpoint | str:
     return _setpoint(pos, vel, acc, yaw, yaw_rate)
 
 
-def echo_fields(sp: PositionSetpoint) -> tuple[int, tuple[float, ...]]:
+def echo_fields(sp: PositionSetpoint, local_origin_enu_m=(0.0, 0.0, 0.0)) -> tuple[int, tuple[float, ...]]:
     """(type_mask, (x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate)) NED of a setpoint, as
-    POSITION_TARGET_LOCAL_NED carries it: each field not commanded 0 with its ignore bit set."""
-    values = (*ned_from_enu_xyz(*sp.p_enu_m), *ned_from_enu_xyz(*sp.v_enu_mps), *ned_from_enu_xyz(*sp.a_enu_mps2),
+    POSITION_TARGET_LOCAL_NED carries it (the position in the vehicle's local frame, whose origin
+    is ``local_origin_enu_m`` in the swarm's): each field not commanded 0 with its ignore bit set."""
+    p_local_enu = tuple(sp.p_enu_m[i] - local_origin_enu_m[i] for i in range(3))
+    values = (*ned_from_enu_xyz(*p_local_enu), *ned_from_enu_xyz(*sp.v_enu_mps), *ned_from_enu_xyz(*sp.a_enu_mps2),
               wrap_pi(math.pi / 2.0 - sp.yaw_rad) if math.isfinite(sp.yaw_rad) else NAN,
               -sp.yaw_rate_radps if math.isfinite(sp.yaw_rate_radps) else NAN)
     bits = (IGNORE_X, IGNORE_Y, IGNORE_Z, IGNORE_VX, IGNORE_VY, IGNORE_VZ, IGNORE_AX, IGNORE_AY, IGNORE_AZ,

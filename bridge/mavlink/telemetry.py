@@ -275,7 +275,7 @@ class TelemetryBuilder:
         sp = self.core.position_target
         if sp is None or self.core.offboard_kind != "position":
             return None
-        mask, f = echo_fields(sp)
+        mask, f = echo_fields(sp, self.local_origin_enu_m)
         return link.mav.position_target_local_ned_encode(self.core.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, mask, *f)
 
     def position_target_global_int(self, link):

@@ -240,7 +240,7 @@ class AutopilotNode:
             return
         o, s = self.origin, self.core.measured_state
         sp = parse_position_target(m, vehicle_now(s.p_enu_m, s.att_rad, (o.lat_deg, o.lon_deg, o.alt_m),
-                                                  self.telemetry.home_up_m))
+                                                  self.telemetry.home_up_m, self.telemetry.local_origin_enu_m))
         if isinstance(sp, str):
             self.reject(sp, m.get_type())
             return

@@ -86,3 +86,16 @@ def test_echo_is_ned_with_ignore_bits_where_not_commanded():
     mask, f = echo_fields(sp)
     assert mask == POSITION_ONLY and f[:3] == (5.0, 1.0, -3.0) and f[9] == pytest.approx(0.5)
     assert f[3:9] == (0.0,) * 6
+
+
+def test_a_local_ned_position_is_relative_to_the_vehicles_own_origin_and_echoed_in_it():
+    """PX4: LOCAL_NED positions are in the vehicle's local frame (its EKF origin). A vehicle whose
+    local origin is at swarm ENU (10, -4, 2) flies local NED (5, 1, -3) at swarm ENU (11, 1, 5);
+    an offset frame is relative to where it is, whatever the origin; the echo is local again."""
+    now = vehicle_now((1.0, 2.0, 10.0), (0.0, math.pi / 2, 0.0), ORIGIN, 4.0, (10.0, -4.0, 2.0))
+    sp = parse_position_target(local(p=(5.0, 1.0, -3.0)), now)
+    assert sp.p_enu_m == (11.0, 1.0, 5.0)
+    offset = parse_position_target(local(frame=M.MAV_FRAME_LOCAL_OFFSET_NED, p=(1.0, 0.0, 0.0)), now)
+    assert offset.p_enu_m == (1.0, 3.0, 10.0)  # 1 m north of where it is
+    _, f = echo_fields(sp, (10.0, -4.0, 2.0))
+    assert f[:3] == (5.0, 1.0, -3.0)
