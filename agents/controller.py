@@ -36,10 +36,22 @@ It returns one of:
   (agents/thrust_attitude.py), as for the paper's follower.
 - ``AttitudeThrust(att_d_rad, thrust_n)``: the setpoint itself, (theta_d, psi_d, phi_d) [rad] and
   the thrust [N], sent as is (over MAVLink, the thrust must stay within the profile's maximum).
+- ``Velocity(v_mps, yaw_rad=None)``: the velocity it wants (ENU, m/s), flown by the autopilot's
+  position controller (PX4's mc_pos_control: velocity PID -> acceleration -> thrust and
+  attitude, with its MPC_* parameters; sim/position_control.py). The agent sends it as
+  SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED, position and acceleration ignored);
+  the reference simulator flies it with the same controller and the autopilot's default
+  parameters.
+- ``Position(p_m, v_mps=None, yaw_rad=None)``: the position it wants (ENU, m), with an optional
+  velocity feed-forward (ENU, m/s), flown and sent the same way (PX4's position P loop first).
+  For both, ``yaw_rad`` is the paper's psi (ENU yaw, rad); None: psi_d, the context's
+  ``yaw_d_rad``. The thrust and attitude are the autopilot's: the agent's log has NaN for them
+  (the reference simulator's record has its position controller's), and the message's
+  commanded acceleration is zero.
 - an ``OuterOutput`` (agents/follower.py): a setpoint with the message already made (what the
   paper's follower returns).
 
-Both first forms take ``payload=(...)`` (what it publishes, below) and ``leader_estimate=(p_est,
+All four first forms take ``payload=(...)`` (what it publishes, below) and ``leader_estimate=(p_est,
 p_est_rate, v_est, v_est_rate)``, four 3-vectors of its estimate of the leader, if it keeps one.
 
 What it publishes: after each step the shell publishes one message for it on the bus, in the bus's versioned
@@ -164,6 +176,58 @@ class AttitudeThrust:
 
     att_d_rad: Any
     thrust_n: float
+    payload: tuple = ()
+    leader_estimate: Any = None
+
+
+@dataclass(frozen=True)
+class Velocity:
+    """A velocity setpoint for the autopilot's position controller (ENU, m/s); see the module
+    docstring. Sent as SET_POSITION_TARGET_LOCAL_NED (PX4's offboard velocity control).
+
+    Attributes
+    ----------
+    v_mps : array_like
+        3 finite numbers: the velocity wanted of the vehicle, paper's frame (x East, y North, z Up).
+    yaw_rad : float or None
+        psi, the yaw to fly (rad, the paper's: from East, counter-clockwise); None: the
+        context's ``yaw_d_rad``.
+    payload : tuple of float
+        As for ``Acceleration``.
+    leader_estimate : tuple or None
+        As for ``Acceleration``.
+    """
+
+    v_mps: Any
+    yaw_rad: float | None = None
+    payload: tuple = ()
+    leader_estimate: Any = None
+
+
+@dataclass(frozen=True)
+class Position:
+    """A position setpoint for the autopilot's position controller (ENU, m), with an optional
+    velocity feed-forward; see the module docstring. Sent as SET_POSITION_TARGET_LOCAL_NED
+    (PX4's offboard position control).
+
+    Attributes
+    ----------
+    p_m : array_like
+        3 finite numbers: the position wanted, paper's frame (the swarm's, x East, y North, z Up).
+    v_mps : array_like or None
+        3 finite numbers: a velocity feed-forward (ENU, m/s) added to the position loop's
+        output, as PX4 adds a trajectory setpoint's velocity; None: none.
+    yaw_rad : float or None
+        As for ``Velocity``.
+    payload : tuple of float
+        As for ``Acceleration``.
+    leader_estimate : tuple or None
+        As for ``Acceleration``.
+    """
+
+    p_m: Any
+    v_mps: Any = None
+    yaw_rad: float | None = None
     payload: tuple = ()
     leader_estimate: Any = None
 

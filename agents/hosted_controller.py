@@ -1,23 +1,49 @@
 """The host of a user's controller (agents/controller.py is the interface it is written to):
 ``HostedController`` builds each step's message, applies the shared (34) (agents/thrust_attitude.py)
-to an ``Acceleration``, holds the vehicle when no neighbour is trusted, and turns whatever goes
-wrong in the user's code into ``ControllerError``. sim/controllers.py builds one for every
-vehicle whose ``[controller]`` entry names a user's class."""
+to an ``Acceleration``, turns a ``Velocity`` or ``Position`` into a ``TargetOutput`` (the
+``PositionTarget`` the autopilot's position controller flies: bridge/nodes/agent.py sends it as
+SET_POSITION_TARGET_LOCAL_NED, sim/reference.py flies it itself), holds the vehicle when no
+neighbour is trusted, and turns whatever goes wrong in the user's code into ``ControllerError``.
+sim/controllers.py builds one for every vehicle whose ``[controller]`` entry names a user's class."""
 from __future__ import annotations
 
 import math
 import traceback
+from dataclasses import dataclass
 
 import numpy as np
 
 from agents.controller import (PAYLOAD_VALUE_MAX, Acceleration, AttitudeThrust, ControllerContext,
-                               ControllerError)
+                               ControllerError, Position, Velocity)
 from agents.finite_time import sig_scalar
 from agents.follower import OuterOutput
 from agents.follower_kernel import commanded_acceleration_xyz
 from agents.frames import rotation_from_euler
 from agents.messages import EstimateMessage
 from agents.thrust_attitude import desired_thrust_attitude_xyz, limit_command_xyz, limit_constants
+
+
+NAN = math.nan
+NO_VECTOR = (NAN, NAN, NAN)
+OUTPUTS = (Acceleration, AttitudeThrust, Velocity, Position)
+
+
+@dataclass(frozen=True)
+class PositionTarget:
+    """What a ``Velocity`` or ``Position`` asks of the autopilot's position controller, in the
+    swarm's frame (ENU, m, m/s; NaN where not commanded) at the paper's yaw psi (rad)."""
+
+    p_enu_m: tuple[float, float, float] = NO_VECTOR
+    v_enu_mps: tuple[float, float, float] = NO_VECTOR
+    yaw_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class TargetOutput(OuterOutput):
+    """An outer step whose setpoint is a ``PositionTarget`` (``target``): the thrust and attitude
+    are the autopilot's position controller's, NaN here (the agent logs them so)."""
+
+    target: PositionTarget = PositionTarget()
 
 
 def _vector3(value, what: str) -> tuple[float, float, float]:
@@ -115,16 +141,19 @@ class HostedController:
     def _output(self, k, t_s, p, v, att, result) -> OuterOutput:
         if isinstance(result, OuterOutput):
             return result
-        if not isinstance(result, (Acceleration, AttitudeThrust)):
+        if not isinstance(result, OUTPUTS):
             raise ControllerError(self.label, k, t_s, self.name, "outer_step must return Acceleration, "
-                                  f"AttitudeThrust or OuterOutput, got {type(result).__name__}: {result!r}")
+                                  f"AttitudeThrust, Velocity, Position or OuterOutput, got {type(result).__name__}: "
+                                  f"{result!r}")
         try:
             estimate = None
             if result.leader_estimate is not None:
                 if len(result.leader_estimate) != 4:
                     raise ValueError("leader_estimate must be 4 vectors (p_est, p_est_rate, v_est, v_est_rate)")
                 estimate = tuple(_vector3(x, f"leader_estimate[{i}]") for i, x in enumerate(result.leader_estimate))
-            if isinstance(result, Acceleration):
+            if isinstance(result, (Velocity, Position)):
+                target = self._target(result)
+            elif isinstance(result, Acceleration):
                 a = _vector3(result.a_mps2, "a_mps2")
                 out = self._from_acceleration(a, p, v, att)
             else:
@@ -135,10 +164,23 @@ class HostedController:
                 out = self._from_attitude(att_d, thrust, v)
         except (TypeError, ValueError) as exc:
             raise ControllerError(self.label, k, t_s, self.name, f"outer_step returned {result!r}: {exc}") from None
-        thrust_n, att_d_rad, u, accel, saturated = out
         payload = self._payload(k, t_s, result.payload)
+        if isinstance(result, (Velocity, Position)):
+            msg = self._message(k, t_s, tuple(p.tolist()), tuple(v.tolist()), (0.0, 0.0, 0.0), estimate, payload)
+            return TargetOutput(NAN, np.full(3, NAN), msg, np.full(3, NAN), False, target)
+        thrust_n, att_d_rad, u, accel, saturated = out
         msg = self._message(k, t_s, tuple(p.tolist()), tuple(v.tolist()), accel, estimate, payload)
         return OuterOutput(thrust_n, att_d_rad, msg, u, saturated)
+
+    def _target(self, result) -> PositionTarget:
+        """The PositionTarget of a Velocity or a Position (yaw None: psi_d)."""
+        yaw = self.ctx.yaw_d_rad if result.yaw_rad is None else float(result.yaw_rad)
+        if not math.isfinite(yaw):
+            raise ValueError(f"yaw_rad must be finite, got {result.yaw_rad!r}")
+        if isinstance(result, Velocity):
+            return PositionTarget(v_enu_mps=_vector3(result.v_mps, "v_mps"), yaw_rad=yaw)
+        v_ff = NO_VECTOR if result.v_mps is None else _vector3(result.v_mps, "v_mps")
+        return PositionTarget(p_enu_m=_vector3(result.p_m, "p_m"), v_enu_mps=v_ff, yaw_rad=yaw)
 
     def _from_acceleration(self, a, p, v, att):
         """u = a + (k/m) v + g e_z, the limits, (34)."""

@@ -12,6 +12,11 @@ What an agent reads of its own vehicle is what its autopilot would report: the t
 sensor noise the truth plus that vehicle's errors of sample k (sim/sensors.py). The plants and
 the measurement models are built by sim/plant.py, as the autopilot core builds them, from the
 same seeds: a lockstep run then flies the same wind and reads the same noise.
+A controller's ``Velocity`` or ``Position`` (agents/controller.py) is flown as its autopilot flies
+the SET_POSITION_TARGET_LOCAL_NED it becomes (sim/autopilot.py in OFFBOARD): by the PX4-like
+position controller (sim/position_control.py) on the reported state, with the parameters an
+autopilot of this vehicle starts with (sim/params.py: MPC_*), its integrator started afresh
+whenever the vehicle comes to position targets from attitude setpoints (``TargetFlight``).
 The setpoint is handed over as the outer loop's Euler triple. On MAVLink it travels as a
 float32 quaternion, which the autopilot decodes to the same triple for any tilt below 90
 degrees (the realistic profile); a lockstep run and this simulator then differ only by
@@ -27,11 +32,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents.controller import ControllerError
+from agents.hosted_controller import TargetOutput
 from agents.leader import VirtualLeader
 from agents.messages import FLAT_SIZE, P_EST_SLICE, P_SLICE, PV_SLICE, V_EST_SLICE, V_SLICE
 from agents.trust import NeighbourTrust, formation_error_m
 from sim.controllers import build_controllers
 from sim.network import StepInbox
+from sim.params import ParamTable, default_param_specs
+from sim.position_control import PositionController, PositionGains, PositionSetpoint, attitude_of_thrust
 from sim.plant import build_inner_loop, build_sensor
 from sim.scenario import ControllerChoice, Scenario, ScenarioError
 
@@ -85,6 +93,38 @@ class RunRecord:
         return (self.att_d_rad - self.att_rad + np.pi) % (2 * np.pi) - np.pi
 
 
+class TargetFlight:
+    """One vehicle's autopilot flying position targets in OFFBOARD, as sim/autopilot.py does
+    (``_fly_position``): the position controller with the MPC_* parameters of the vehicle's
+    autopilot at start (sim/params.py's defaults for its model and MAVLink thrust full scale),
+    run once per outer step on what the autopilot reports; its (34) attitude and thrust set on
+    the inner loop. The controller is reset when targets follow attitude setpoints (the
+    autopilot resets it when the kind of offboard setpoint changes)."""
+
+    def __init__(self, s: Scenario, label: int, loop) -> None:
+        v = s.vehicle(label)
+        self.full_scale_n = s.mavlink_thrust_full_scale_n(label)
+        table = ParamTable(default_param_specs(v.params, s.attitude, self.full_scale_n, s.inner_rate_hz,
+                                               s.outer_rate_hz, label + 1, loop.model))
+        self.gains = PositionGains.from_params(table)
+        self.mass_kg = loop.model.mass_kg
+        self.dt_s = 1.0 / s.outer_rate_hz
+        self.controller = PositionController(loop.model.gravity_mps2)
+        self.flying = False  # the last setpoint was a position target
+
+    def fly(self, out: TargetOutput, p_m, v_mps, yaw_rad: float, loop) -> tuple[np.ndarray, float]:
+        """Fly ``out.target`` from the reported position, velocity and yaw; (the triple set, thrust N)."""
+        pc = self.controller
+        if not self.flying:
+            pc.reset(yaw_rad)
+            self.flying = True
+        t = out.target
+        sp = PositionSetpoint(p_enu_m=t.p_enu_m, v_enu_mps=t.v_enu_mps, yaw_rad=t.yaw_rad)
+        thr = pc.thrust_vector(sp, [float(c) for c in p_m], [float(c) for c in v_mps], self.gains, self.dt_s)
+        att_cmd, thrust_n = attitude_of_thrust(thr, pc.yaw(sp, self.dt_s), self.full_scale_n, self.mass_kg)
+        return loop.set_attitude_target(att_cmd, thrust_n), thrust_n
+
+
 class ReferenceSimulator:
     def __init__(self, scenario: Scenario) -> None:
         s = scenario
@@ -101,6 +141,7 @@ class ReferenceSimulator:
                       for f in flown}
         self.sensors = {f.label: build_sensor(f.sensor, seed, f.label, s.outer_rate_hz) for f in flown}
         self.leader = cores[0]
+        self.targets = {f.label: TargetFlight(s, f.label, self.inner[f.label]) for f in s.followers}
 
     def measured(self, label: int, k: int) -> tuple[np.ndarray, np.ndarray, float]:
         """What vehicle ``label``'s autopilot reports at outer step k: position, velocity, yaw
@@ -174,23 +215,27 @@ class ReferenceSimulator:
                     own = history[core.label].get(k - 1, history[core.label].get(-1))
                     inbox = trusts[core.label].inbox(t, newest, (), formation_error_m(own, offsets[core.label], t))
                 sensor = self.sensors[core.label]
+                if sensor is None:
+                    meas = x
+                else:
+                    rec_meas[k, n] = x[0:9] + sensor.error(k)
+                    meas = rec_meas[k, n]
                 try:
-                    if sensor is None:
-                        out = core.outer_step(k, t, x[0:3], x[3:6], x[6:9], inbox)
-                    else:
-                        e = sensor.error(k)
-                        rec_meas[k, n] = x[0:9] + e
-                        out = core.outer_step(k, t, rec_meas[k, n, 0:3], rec_meas[k, n, 3:6], rec_meas[k, n, 6:9],
-                                              inbox)
+                    out = core.outer_step(k, t, meas[0:3], meas[3:6], meas[6:9], inbox)
                 except ControllerError:
                     raise
                 except Exception as exc:  # a controller that makes its own messages (no host to catch it)
                     raise step_error(core, k, t, exc) from exc
-                rec_att_d[k, n] = loop.set_attitude_target(out.att_d_rad, out.thrust_n, keep_branch=True)
+                flight = self.targets[core.label]
+                if isinstance(out, TargetOutput):  # flown by the autopilot's position controller
+                    rec_att_d[k, n], thrust[k, n] = flight.fly(out, meas[0:3], meas[3:6], float(meas[7]), loop)
+                else:
+                    flight.flying = False
+                    rec_att_d[k, n] = loop.set_attitude_target(out.att_d_rad, out.thrust_n, keep_branch=True)
+                    thrust[k, n] = out.thrust_n
                 outbox[core.label] = out.message
                 rec_x[k, n] = x
                 rec_msg[k, n] = out.message.flat
-                thrust[k, n] = out.thrust_n
                 saturated[k, n] = out.saturated
             inbox = outbox
             if emulated:

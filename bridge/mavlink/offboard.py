@@ -2,7 +2,8 @@
 talks to a PX4 SITL instance.
 
 Listens on 127.0.0.1:PORT (PX4's offboard API port is 14540 + k), waits for the vehicle's
-heartbeat, sends commands with acknowledgement and retries, SET_ATTITUDE_TARGET setpoints,
+heartbeat, sends commands with acknowledgement and retries, SET_ATTITUDE_TARGET setpoints and
+SET_POSITION_TARGET_LOCAL_NED ones (``send_position_target``: a controller's Velocity or Position),
 and decodes telemetry to the paper's frames (bridge/mavlink/offboard_telemetry.py). Speaks as
 the vehicle's onboard computer: system id k + 1, component 191. Implements the agent side of
 the lockstep handshake written down in bridge/nodes/autopilot_lockstep.py.
@@ -22,11 +23,13 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.frames import local_origin_enu, quaternion_ned_frd_from_euler_wxyz
+from agents.frames import (local_from_swarm_xyz, local_origin_enu, ned_from_enu_xyz, quaternion_ned_frd_from_euler_wxyz,
+                           wrap_pi)
 from bridge.mavlink.attitude_target import IGNORE_BODY_RATES
 from bridge.mavlink.frames import command_long_payload, set_attitude_target_payload
 from bridge.mavlink.link import LOCKSTEP_TICK, STATE_IDS, TELEMETRY_IDS
 from bridge.mavlink.offboard_endpoint import AUTOPILOT_COMPID, LinkError, OffboardEndpoint, log
+from bridge.mavlink.position_target import IGNORE_ACCELERATION, IGNORE_POSITION, IGNORE_VELOCITY, IGNORE_YAW_RATE
 from bridge.mavlink.offboard_telemetry import (SWARM_ORIGIN_ENU_M, PositionsByStamp, Telemetry, telemetry_of,
                                                telemetry_problem)
 from sim.modes import Mode
@@ -197,6 +200,32 @@ class OffboardLink(OffboardEndpoint):
             return
         self.mav.set_attitude_target_send(int(time_boot_ms), self.sysid, AUTOPILOT_COMPID, IGNORE_BODY_RATES,
                                           q, 0.0, 0.0, 0.0, float(thrust_norm))
+
+    def send_position_target(self, time_boot_ms: int, p_enu_m, v_enu_mps, yaw_rad: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED: a position (swarm ENU, m) and/or a
+        velocity (ENU, m/s), NaN components where not commanded (an axis is commanded at a level
+        with all three or none), at the paper's yaw psi (rad). The type_mask as PX4 reads it
+        (mavlink_receiver.cpp): a set bit ignores the field; acceleration and yaw rate ignored.
+        The position goes through the vehicle's local frame (its origin's offset from the
+        swarm's: zero once ``adopt_swarm_origin`` took); the yaw is NED (pi/2 - psi)."""
+        p, v = [float(c) for c in p_enu_m], [float(c) for c in v_enu_mps]
+        if not math.isfinite(yaw_rad):
+            raise ValueError(f"position target: yaw must be finite, got {yaw_rad}")
+        mask = IGNORE_ACCELERATION | IGNORE_YAW_RATE
+        for name, values, ignore in (("position", p, IGNORE_POSITION), ("velocity", v, IGNORE_VELOCITY)):
+            finite = [math.isfinite(c) for c in values]
+            if not any(finite):
+                mask |= ignore
+            elif not all(finite):
+                raise ValueError(f"position target: {name} {values} must be 3 finite numbers or none")
+        if mask & IGNORE_POSITION and mask & IGNORE_VELOCITY:
+            raise ValueError("position target: neither a position nor a velocity")
+        x, y, z = (0.0, 0.0, 0.0) if mask & IGNORE_POSITION else ned_from_enu_xyz(
+            *local_from_swarm_xyz(*p, self.origin_enu_m))
+        vx, vy, vz = (0.0, 0.0, 0.0) if mask & IGNORE_VELOCITY else ned_from_enu_xyz(*v)
+        self.mav.set_position_target_local_ned_send(int(time_boot_ms), self.sysid, AUTOPILOT_COMPID,
+                                                    mavlink.MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz,
+                                                    0.0, 0.0, 0.0, wrap_pi(math.pi / 2.0 - yaw_rad), 0.0)
 
     def command(self, command: int, params: tuple = (), timeout_s: float = COMMAND_TIMEOUT_S,
                 retries: int = COMMAND_RETRIES) -> None:

@@ -3,7 +3,9 @@ neighbours (Zenoh).
 
 Reads: its own vehicle's telemetry (position, velocity, attitude: the autopilot's report,
 with sensor noise not the truth) over MAVLink; its neighbours' EstimateMessages from the bus
-(followers: only the graph's neighbours). Publishes: SET_ATTITUDE_TARGET to its autopilot; its
+(followers: only the graph's neighbours). Publishes: SET_ATTITUDE_TARGET to its autopilot (or,
+for a controller's Velocity or Position, SET_POSITION_TARGET_LOCAL_NED, flown by the autopilot's
+position controller); its
 own EstimateMessage each outer step; and its logs (bridge/nodes/logs.py). The numerical core is a
 controller (agents/controller.py: the paper's follower or leader, or a user's class named by
 --controller or the scenario's [controller]), built by sim/controllers.py as the reference
@@ -33,6 +35,7 @@ import numpy as np
 
 from agents.controller import ControllerError
 from agents.follower import OuterOutput
+from agents.hosted_controller import TargetOutput
 from agents.messages import EstimateMessage
 from agents.trust import NeighbourTrust, formation_error_m
 from bridge.bus.inbox import BusTimeout
@@ -144,7 +147,12 @@ class Agent:
         return inbox
 
     def setpoint(self, t_ms: int, out: OuterOutput) -> None:
-        """Send the step's attitude and thrust to the autopilot, stamped t_ms."""
+        """Send the step's setpoint to the autopilot, stamped t_ms: its attitude and thrust, or its
+        position target (a Velocity or Position: bridge/mavlink/offboard.py send_position_target)."""
+        if isinstance(out, TargetOutput):
+            t = out.target
+            self.link.send_position_target(t_ms, t.p_enu_m, t.v_enu_mps, t.yaw_rad)
+            return
         norm = out.thrust_n / self.full_scale_n
         if norm > 1.0 + THRUST_NORM_ROUNDING:
             raise AgentError(f"agent {self.label}: thrust {out.thrust_n:.1f} N exceeds the MAVLink full scale "
