@@ -199,7 +199,7 @@ def test_with_no_trusted_neighbour_the_vehicle_holds_and_the_controller_is_not_c
 
 
 @pytest.mark.parametrize("cmd, says", [
-    ((1.0, 2.0, 3.0), "must return Acceleration, AttitudeThrust or OuterOutput, got tuple"),
+    ((1.0, 2.0, 3.0), "must return Acceleration, AttitudeThrust, Velocity, Position or OuterOutput, got tuple"),
     (Acceleration((1.0, 2.0)), "a_mps2 must be 3 numbers, got shape (2,)"),
     (Acceleration((1.0, math.nan, 0.0)), "a_mps2 must be finite"),
     (AttitudeThrust((0.0, 0.0, 0.0), -1.0), "thrust_n must be finite and >= 0"),
