@@ -26,6 +26,7 @@ from agents.thrust_attitude import desired_thrust_attitude_xyz, limit_command_xy
 NAN = math.nan
 NO_VECTOR = (NAN, NAN, NAN)
 OUTPUTS = (Acceleration, AttitudeThrust, Velocity, Position)
+TARGET_VALUE_MAX = 1e7  # |m|, |m/s| of a Velocity or Position: beyond any flight, well within float32 on the wire
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,14 @@ def _vector3(value, what: str) -> tuple[float, float, float]:
         raise ValueError(f"{what} must be finite, got {arr.tolist()}")
     x, y, z = arr.tolist()
     return x, y, z
+
+
+def _bounded(value, what: str) -> tuple[float, float, float]:
+    """``_vector3`` within +-TARGET_VALUE_MAX (a position target travels as float32)."""
+    xyz = _vector3(value, what)
+    if max(map(abs, xyz)) > TARGET_VALUE_MAX:
+        raise ValueError(f"{what} must be within +-{TARGET_VALUE_MAX:g}, got {list(xyz)}")
+    return xyz
 
 
 class HostedController:
@@ -178,9 +187,9 @@ class HostedController:
         if not math.isfinite(yaw):
             raise ValueError(f"yaw_rad must be finite, got {result.yaw_rad!r}")
         if isinstance(result, Velocity):
-            return PositionTarget(v_enu_mps=_vector3(result.v_mps, "v_mps"), yaw_rad=yaw)
-        v_ff = NO_VECTOR if result.v_mps is None else _vector3(result.v_mps, "v_mps")
-        return PositionTarget(p_enu_m=_vector3(result.p_m, "p_m"), v_enu_mps=v_ff, yaw_rad=yaw)
+            return PositionTarget(v_enu_mps=_bounded(result.v_mps, "v_mps"), yaw_rad=yaw)
+        v_ff = NO_VECTOR if result.v_mps is None else _bounded(result.v_mps, "v_mps")
+        return PositionTarget(p_enu_m=_bounded(result.p_m, "p_m"), v_enu_mps=v_ff, yaw_rad=yaw)
 
     def _from_acceleration(self, a, p, v, att):
         """u = a + (k/m) v + g e_z, the limits, (34)."""

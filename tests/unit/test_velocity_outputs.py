@@ -100,6 +100,7 @@ def test_a_velocity_becomes_a_position_target_at_psi_d_and_publishes_no_accelera
     (Velocity((1.0, 0.0, 0.0), yaw_rad=math.inf), "yaw_rad must be finite"),
     (Position((0.0, 0.0, 1.0), v_mps=(0.0, NAN, 0.0)), "v_mps must be finite"),
     (Position("here"), "p_m must be 3 numbers"),
+    (Position((0.0, 0.0, 1e39)), "p_m must be within +-1e+07"),
 ])
 def test_a_bad_velocity_or_position_is_reported_with_the_vehicle_and_the_step(swarm16, output, says):
     with pytest.raises(Exception) as err:
