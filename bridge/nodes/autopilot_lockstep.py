@@ -2,8 +2,10 @@
 (bridge/mavlink/offboard.py) implements the other side of (docs/design/time.md):
 
 1. The autopilot starts at sim time t = 0 and does not move on its own.
-2. The agent sends SET_ATTITUDE_TARGET with time_boot_ms == round(t * 1000), on the offboard
-   link (the link to 14540+k). The autopilot validates it (as in real time).
+2. The agent sends SET_ATTITUDE_TARGET, or SET_POSITION_TARGET_LOCAL_NED for a controller's
+   Velocity or Position (its time_boot_ms field is the same stamp), with time_boot_ms ==
+   round(t * 1000), on the offboard link (the link to 14540+k). The autopilot validates it (as
+   in real time); either kind is a setpoint here, stamped, advanced and answered alike.
 3. If accepted and the vehicle is armed, the autopilot advances exactly one outer period
    (inner_rate/outer_rate inner steps: the setpoint is applied at the outer tick, then the
    inner loop runs), so t becomes t + 1/outer_rate. Disarmed, the vehicle is frozen and t does
