@@ -1,7 +1,11 @@
-"""Process checks the swarm tests share: every PID a test starts must be gone afterwards."""
+"""Process checks the integration tests share: every PID a test starts must be gone afterwards,
+and waiting for what a process says."""
 from __future__ import annotations
 
 import os
+import time
+
+POLL_S = 0.05
 
 
 def alive(pid: int) -> bool:
@@ -15,3 +19,14 @@ def alive(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def until(cond, timeout: float = 3.0) -> bool:
+    """Whether ``cond()`` became true within ``timeout`` seconds (polled every POLL_S): a client's
+    telemetry follows a command by up to one heartbeat."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(POLL_S)
+    return False

@@ -10,6 +10,8 @@ import time
 
 import pytest
 
+from processes import until
+
 from bridge.lab.autopilot_process import start_autopilot
 
 
@@ -18,16 +20,6 @@ def autopilot(tmp_path):
     ap = start_autopilot(str(tmp_path))
     yield ap
     ap.stop()
-
-
-def until(cond, timeout=3.0):
-    """Telemetry follows a command by up to one heartbeat on the client's side."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def test_mavsdk_ground_station_reads_telemetry_arms_and_flies_offboard_attitude(autopilot):

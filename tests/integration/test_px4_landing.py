@@ -7,19 +7,12 @@ import time
 
 import pytest
 
+from processes import until
+
 from bridge.lab.autopilot_process import start_autopilot
 
 TAKEOFF_ALT_M = 1.0
 ON_GROUND_M = 0.1  # relative altitude on the ground
-
-
-def until(cond, timeout=3.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 @pytest.mark.parametrize("extra", [("--ground-z", "-5.0"), ()], ids=["ground-plane", "no-ground-home"])

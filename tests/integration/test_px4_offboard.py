@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import math
 import os
-import time
 
 import pytest
 from pymavlink.dialects.v20 import common as M
+
+from processes import until
 
 from bridge.lab.autopilot_process import command, connect, start_autopilot, wait_msg
 
@@ -21,15 +22,6 @@ def autopilot(tmp_path):
     ap = start_autopilot(str(tmp_path))
     yield ap
     ap.stop()
-
-
-def until(cond, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def mavsdk_system(ap):
