@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from processes import alive
+
 ROOT = Path(__file__).resolve().parents[2]
 
 USER_CONTROLLER = '''
@@ -43,18 +45,6 @@ def test_my_controller_completes(formation_swarm):  # fails on purpose: the cont
     run = formation_swarm("paper", lockstep=True, duration_s=1, controller="my_controller:HoverThenFail")
     assert run.summary["exit"] == "completed"
 '''
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def test_a_users_tests_in_a_fresh_folder_pass_and_a_failing_one_reports_the_run(tmp_path):
@@ -88,6 +78,6 @@ def test_a_users_tests_in_a_fresh_folder_pass_and_a_failing_one_reports_the_run(
     pids = [p for r in runs for p in json.loads(r.read_text())["pids"]]
     assert len(pids) == 14
     deadline = time.monotonic() + 5
-    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not [p for p in pids if _alive(p)]
+    assert not [p for p in pids if alive(p)]
