@@ -32,12 +32,11 @@ def modules() -> dict[str, Path]:
     return {module_name(f): f for pkg in FLOORS for f in sorted((ROOT / pkg).rglob("*.py"))}
 
 
-def imports(path: Path, top_level_only: bool = False) -> list[tuple[str, int]]:
-    """Every module name an import statement of the file names (anywhere in it, or with
-    ``top_level_only`` only outside functions: what importing the module itself loads), with its line."""
+def imports(path: Path) -> list[tuple[str, int]]:
+    """Every module name an import statement of the file names (anywhere in it), with its line."""
     out = []
     tree = ast.parse(path.read_text(), str(path))
-    for node in (top_level_statements(tree) if top_level_only else ast.walk(tree)):
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             out += [(a.name, node.lineno) for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -45,16 +44,6 @@ def imports(path: Path, top_level_only: bool = False) -> list[tuple[str, int]]:
             out += [(f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules() else node.module, node.lineno)
                     for a in node.names]
     return out
-
-
-def top_level_statements(tree: ast.Module):
-    """The statements of a module that run when it is imported: all but function bodies."""
-    todo = list(tree.body)
-    while todo:
-        node = todo.pop()
-        yield node
-        if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
-            todo += [c for c in ast.iter_child_nodes(node) if isinstance(c, ast.stmt)]
 
 
 def project_edges() -> dict[str, set[str]]:
@@ -144,11 +133,6 @@ BRIDGE_LAYERS = {"mavlink": 1, "bus": 1, "runs": 1, "scenario": 1, "nodes": 2, "
 # Third-party libraries a part of bridge/ must not import: the MAVLink side knows no Zenoh, the
 # estimate bus no MAVLink.
 BRIDGE_FORBIDDEN = {"mavlink": {"zenoh"}, "bus": {"pymavlink"}}
-# Upward imports allowed inside functions only. The fork server runs `bridge.cli.main` in each
-# forked child, as a new interpreter would run `python -m bridge.cli` (so that the child is the
-# same program either way), and preloads the agent's and autopilot's commands before forking;
-# importing them at the top would make the launcher's module load the whole command line.
-LAZY_UPWARD = {"bridge.swarm.fork_server": {"bridge.cli", "bridge.cli.agent", "bridge.cli.autopilot"}}
 
 
 def bridge_part(name: str) -> str | None:
@@ -162,16 +146,12 @@ def bridge_violations(name: str, path: Path) -> list[str]:
     part = bridge_part(name)
     if part is None:
         return []
-    lazy_ok = LAZY_UPWARD.get(name, set())
-    top_level = {(m, line) for m, line in imports(path, top_level_only=True)}
     bad = []
     for mod, line in imports(path):
         other = bridge_part(mod)
         if mod.split(".")[0] in BRIDGE_FORBIDDEN.get(part, ()):
             bad.append(f"{path.name}:{line} imports {mod} ({part}/ must not)")
         elif other in BRIDGE_LAYERS and BRIDGE_LAYERS[other] > BRIDGE_LAYERS[part]:
-            if mod in lazy_ok and (mod, line) not in top_level:
-                continue
             bad.append(f"{path.name}:{line} imports {mod} ({other}/ is above {part}/)")
     return bad
 
@@ -200,8 +180,9 @@ def test_the_bridge_checks_see_each_rule_broken(tmp_path):
         "fake.py:3 imports bridge.swarm.ports (swarm/ is above nodes/)",
         "fake.py:4 imports bridge.cli (cli/ is above nodes/)",
         "fake.py:7 imports bridge.cli.agent (cli/ is above nodes/)"]
-    # the fork server may import the command line inside a function, not at the top
+    # an import inside a function runs upward all the same
     assert bridge_violations("bridge.swarm.fork_server", fake) == [
-        "fake.py:4 imports bridge.cli (cli/ is above swarm/)"]
+        "fake.py:4 imports bridge.cli (cli/ is above swarm/)",
+        "fake.py:7 imports bridge.cli.agent (cli/ is above swarm/)"]
     assert bridge_violations("bridge.cli.fake", fake) == []
     assert bridge_violations("bridge.api", fake) == []
