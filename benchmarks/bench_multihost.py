@@ -2,6 +2,7 @@
 
     python benchmarks/bench_multihost.py [--repeats 2] [--lockstep-duration 4] [--realtime-duration 12]
                                           [--offsets-ms 0,2,10,50,200] [--skip-router-cost] [--skip-clock]
+                                          [--json FILE]
 
 1. Time per step through the router against peer mode: `paper` in lockstep on this machine
    (127.0.0.1), with the agents in a peer mesh, through a plain TCP router, and through a router
@@ -17,6 +18,8 @@
    real-time run with the default bound (whether the swarm refuses), and a lockstep run with the
    largest offset (lockstep needs no clock sync: same deviation from the reference as at 0).
 Timings depend on the machine's load: on a shared machine, quote them as measured under load.
+--json FILE also writes both tables, with the command, date, commit and machine
+(benchmarks/results_data.py; docs/results/security-and-faults.md renders it).
 """
 from __future__ import annotations
 
@@ -34,6 +37,7 @@ import numpy as np
 
 from bridge.lab.netns import NetnsLab
 from bridge.runs.run_dir import step_timings
+from results_data import Provenance
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -70,7 +74,14 @@ def _stop(proc) -> None:
             proc.wait()
 
 
-def router_cost(repeats: int, duration: float) -> None:
+ROUTER_COLUMNS = ["bus", "x real time", "ms per step", "runs, x real time"]
+CLOCK_COLUMNS = ["offset ms", "formation settles s", "final error m", "from reference m", "max neighbour age ms",
+                 "refused"]
+
+
+def router_cost(repeats: int, duration: float) -> dict:
+    """Part 1; its results table."""
+    rows = []
     print(f"1. lockstep `paper`, {duration:g} s of sim time, this machine (127.0.0.1), medians of {repeats}")
     print(f"   {'bus':<46} {'x real time':>11} {'ms per step':>12}   runs")
     with tempfile.TemporaryDirectory() as tmp:
@@ -103,9 +114,12 @@ def router_cost(repeats: int, duration: float) -> None:
                 base = base or ms
                 print(f"   {name:<46} {rate:>11.2f} {ms:>12.3f}   {', '.join(f'{r:.2f}' for r in rates)}"
                       + ("" if ms == base else f"   ({ms / base:.2f}x peer mode)"))
+                rows.append([name, rate, ms, ", ".join(f"{r:.2f}" for r in rates)])
         finally:
             _stop(plain)
             _stop(secured)
+    return {"name": "router-cost", "title": f"lockstep `paper`, {duration:g} s of sim time, medians of {repeats}",
+            "columns": ROUTER_COLUMNS, "rows": rows, "formats": {"x real time": ".2f", "ms per step": ".2f"}}
 
 
 def _neighbour_age_max(run_dirs: list[Path]) -> float:
@@ -142,11 +156,13 @@ def _split_run(lab, tmp: Path, tls: Path, auth: Path, mode: str, duration: float
     return summary, "; ".join(errors)
 
 
-def clock_offsets(offsets_ms: list[float], duration: float) -> None:
+def clock_offsets(offsets_ms: list[float], duration: float) -> dict | None:
+    """Part 2; its results table (None: no network namespaces here)."""
     why = NetnsLab.unavailable()
     if why:
         print(f"2. clock offset across hosts: skipped ({why})")
-        return
+        return None
+    rows, refusals, lockstep = [], {}, None
     print(f"2. real time across 3 network namespaces through the secured router, `paper`, {duration:g} s; "
           "followers 2 and 3's host clock shifted by the offset")
     print(f"   {'offset ms':>9} {'formation settles s':>19} {'final error m':>13} {'from reference m':>16} "
@@ -162,20 +178,34 @@ def clock_offsets(offsets_ms: list[float], duration: float) -> None:
                                     f"rt{off:g}")
                 if s is None or None in s["final_position_error_m"].values():
                     print(f"   {off:>9g} failed: {err or 'a vehicle left no record'}")
+                    rows.append([off, None, None, None, None, f"failed: {err or 'a vehicle left no record'}"])
                     continue
                 settle = [t for v in s["formation_settling_s"].values() for t in v[:3]]
                 worst = "never" if any(t is None for t in settle) else f"{max(settle):.2f}"
                 print(f"   {off:>9g} {worst:>19} {max(s['final_position_error_m'].values()):>13.2e} "
                       f"{s['max_deviation_from_reference_m']:>16.3f} {s['max_neighbour_age_s'] * 1e3:>14.1f}  "
                       f"no (bound off){'; ' + err if err else ''}")
+                rows.append([off, None if worst == "never" else max(settle), max(s["final_position_error_m"].values()),
+                             s["max_deviation_from_reference_m"], s["max_neighbour_age_s"] * 1e3,
+                             "no (bound off)" + ("; " + err if err else "")])
             for off in (offsets_ms[1] if len(offsets_ms) > 1 else 0.0, max(offsets_ms)):
                 _, err = _split_run(lab, tmp, tls, auth, "realtime", 2.0, off / 1e3, [], f"bound{off:g}")
                 print(f"   {off:>9g} with the default bound: {'refused: ' + err if err else 'ran'}")
+                refusals[f"{off:g}"] = f"refused: {err}" if err else "ran"
             s, err = _split_run(lab, tmp, tls, auth, "lockstep", 4.0, max(offsets_ms) / 1e3, [], "ls")
             print(f"   lockstep with hosts {max(offsets_ms):g} ms apart (the offset is not even applied: lockstep reads "
                   f"no clock): from reference {s['max_deviation_from_reference_m']:.2e} m" if s else f"   lockstep: {err}")
+            lockstep = s["max_deviation_from_reference_m"] if s else None
         finally:
             _stop(router)
+    note = "; ".join(f"{off} ms with the default bound: {what}" for off, what in refusals.items())
+    if lockstep is not None:
+        note += f"; lockstep with hosts {max(offsets_ms):g} ms apart: {lockstep:.2e} m from the reference"
+    return {"name": "clock-offset", "title": f"real time across 3 network namespaces through the secured router, "
+                                             f"`paper`, {duration:g} s", "columns": CLOCK_COLUMNS, "rows": rows,
+            "null": "never", "note": note,
+            "formats": {"formation settles s": ".2f", "final error m": ".2g", "from reference m": ".3f",
+                        "max neighbour age ms": ".1f"}}
 
 
 def main() -> None:
@@ -186,11 +216,18 @@ def main() -> None:
     ap.add_argument("--offsets-ms", default="0,2,10,50,200")
     ap.add_argument("--skip-router-cost", action="store_true")
     ap.add_argument("--skip-clock", action="store_true")
+    ap.add_argument("--json", metavar="FILE", help="also write the tables to FILE (JSON, for docs/results/)")
     a = ap.parse_args()
+    prov = Provenance()
+    tables = []
     if not a.skip_router_cost:
-        router_cost(a.repeats, a.lockstep_duration)
+        tables.append(router_cost(a.repeats, a.lockstep_duration))
     if not a.skip_clock:
-        clock_offsets([float(x) for x in a.offsets_ms.split(",")], a.realtime_duration)
+        clock = clock_offsets([float(x) for x in a.offsets_ms.split(",")], a.realtime_duration)
+        if clock is not None:
+            tables.append(clock)
+    if a.json:
+        prov.write(a.json, tables)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@ vehicle-step, memory and settling, in one table (docs/results/performance.md).
 
     python benchmarks/bench_swarm.py [--sizes 3,10,16,32,50] [--lockstep-duration 12]
                                      [--realtime-duration 8] [--outer-rate 100] [--repeat 1]
-                                     [--floor-steps 1000]
+                                     [--floor-steps 1000] [--json FILE]
 
 Each size runs a built-in scenario: 3 followers `paper` (at its own 250 Hz), N followers
 `swarmN` (generated: circle, 2 nearest each side, pipelined exchange) at --outer-rate. For
@@ -28,7 +28,9 @@ each, one lockstep run and one real-time run, every process real (Zenoh bus, MAV
   in the same stretch of the machine's load.
 On this machine's 2 cores, real time with every process is CPU-bound beyond a few followers;
 the figures say how far. They vary between runs of the same code (docs/results/performance.md): with --repeat N each size runs N times and every figure is the median,
-with the range of lockstep speed and late steps beside it.
+with the range of lockstep speed and late steps beside it. --json FILE also writes the table
+and every size's raw figures, with the command, date, commit and machine
+(benchmarks/results_data.py; docs/results/performance.md renders it).
 """
 from __future__ import annotations
 
@@ -47,6 +49,7 @@ from bridge.lab.io_floor import measure as measure_floor
 from bridge.lab.run_processes import swarm_processes
 from bridge.swarm.fork_server import SPAWN_MODES
 from bridge.runs.run_dir import step_timings
+from results_data import Provenance, finite
 
 
 def timings(run_dir: Path) -> list[np.ndarray]:
@@ -168,7 +171,10 @@ def main() -> None:
                     help="formation run --spawn: children forked from one server, or each a new interpreter")
     ap.add_argument("--floor-steps", type=int, default=1000,
                     help="steps of each size's floor run (bench_io_floor.py --codecs); 0: none")
+    ap.add_argument("--json", metavar="FILE", help="also write the table to FILE (JSON, for docs/results/)")
     args = ap.parse_args()
+    prov = Provenance()
+    rows, raw = [], {}
     from bridge.scenario.reader import load_scenario
     tmp = Path(tempfile.mkdtemp(prefix="bench_swarm_"))
     print(f"{os.cpu_count()} cores; run directories under {tmp}")
@@ -202,11 +208,43 @@ def main() -> None:
               f"{rt['age_p50_ms']:7.1f}/{rt['age_p99_ms']:<7.1f} {lock['cpu_us']:15.0f} {lock['vehicle_us']:11.0f} {lock['pss_mb']:7.0f} "
               f"{lock['rss_mb']:10.0f} {settle} {lock['steal_pct']:5.1f}/{rt['steal_pct']:<5.1f} {floor_us:8.0f} "
               f"{lock['vehicle_us'] / floor_us:7.2f}", flush=True)
+        rows.append(table_row(n, name, 1 / nominal, lock, rt, floor_us, args.lockstep_duration))
+        raw[name] = {"lockstep": [_finite_figures(x) for x in locks], "realtime": [_finite_figures(x) for x in rts],
+                     "floor_us": finite(floor_us)}
         if len(locks) > 1:
             rates, lates = [x["rate"] for x in locks], [100 * x["late"] for x in rts]
             print(f"{'':9} medians of {len(locks)} runs: lockstep xRT {min(rates):.2f}-{max(rates):.2f}"
                   + (f", late {min(lates):.1f}-{max(lates):.1f}% over {len(rts)} real-time runs" if rts else ""),
                   flush=True)
+
+
+    if args.json:
+        prov.write(args.json, [{"name": "swarm-by-size", "title": f"medians of {max(args.repeat, 1)} run(s) per size",
+                                "columns": TABLE_COLUMNS, "rows": rows, "null": "-", "formats": TABLE_FORMATS}],
+                   sizes=raw, lockstep_duration_s=args.lockstep_duration, realtime_duration_s=args.realtime_duration)
+
+
+TABLE_COLUMNS = ["followers", "scenario", "Hz", "lockstep x", "late steps, real time %", "estimate age p50 ms",
+                 "estimate age p99 ms", "CPU per vehicle-step us", "agent+AP us", "PSS MB", "max RSS MB",
+                 "formation settles s", "floor us", "x floor"]
+TABLE_FORMATS = {"Hz": ".0f", "lockstep x": ".2f", "late steps, real time %": ".1f", "estimate age p50 ms": ".1f",
+                 "estimate age p99 ms": ".1f", "CPU per vehicle-step us": ".0f", "agent+AP us": ".0f",
+                 "PSS MB": ".0f", "max RSS MB": ".0f", "formation settles s": ".2f", "floor us": ".0f",
+                 "x floor": ".2f"}
+
+
+def table_row(n: int, name: str, rate_hz: float, lock: dict, rt: dict, floor_us: float, duration_s: float) -> list:
+    """One size's row of the results table (None where a figure is missing: never settled, no run)."""
+    settle = finite(lock["settle_s"])
+    return [n, name, rate_hz, finite(lock["rate"]), finite(100 * rt["late"]), finite(rt["age_p50_ms"]),
+            finite(rt["age_p99_ms"]), finite(lock["cpu_us"]), finite(lock["vehicle_us"]), finite(lock["pss_mb"]),
+            finite(lock["rss_mb"]), settle if settle is not None else f"> {duration_s:g}", finite(floor_us),
+            finite(lock["vehicle_us"] / floor_us)]
+
+
+def _finite_figures(figures: dict) -> dict:
+    """A run's figures for JSON: None for NaN and infinity."""
+    return {k: finite(v) for k, v in figures.items()}
 
 
 def _median(figures: list[dict]) -> dict:
