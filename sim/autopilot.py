@@ -37,7 +37,7 @@ Life cycle (docs/design/processes.md):
 from __future__ import annotations
 
 import math
-from collections import Counter, deque
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,7 +49,8 @@ from agents.nominal import NominalVehicle
 from sim.hold_land import HoldLandControl
 from sim.ground import Ground
 from sim.land_detector import LandedState
-from sim.modes import FlightModes, Mode
+from sim.modes import FlightModes, FlightModeView, Mode
+from sim.navigation import AutopilotNavigation
 from sim.params import ParamTable, default_param_specs
 from sim.plant import build_inner_loop, build_sensor
 from sim.position_control import PositionController, PositionGains, PositionSetpoint, attitude_of_thrust
@@ -93,9 +94,9 @@ class AutopilotConfig:
             raise ValueError(f"thrust full scale must be positive, got {self.thrust_full_scale_n}")
 
 
-class Autopilot:
+class Autopilot(FlightModeView, AutopilotNavigation):
     """One vehicle's autopilot: the inner loop, its sensors and parameters, the modes, the
-    offboard setpoints and the hold/land law, stepped in sim time."""
+    offboard setpoints, the hold/land law and the auto navigation, stepped in sim time."""
 
     def __init__(self, config: AutopilotConfig) -> None:
         c = config
@@ -123,8 +124,10 @@ class Autopilot:
         self.offboard_kind: str | None = None  # "attitude" or "position": the last accepted kind
         self.ground = Ground(c.ground_z_enu_m, c.initial.p_enu_m[2])  # sim/ground.py
         self._takeoff_z_enu_m: float | None = None  # the altitude of a MAV_CMD_NAV_TAKEOFF being entered
-        self.modes = FlightModes(c.initial_mode, self.setpoints, self.params,
-                                 clock=lambda: self.t_s, on_enter=self._enter_mode, on_disarm=self._disarmed)
+        self._init_navigation(c.initial.p_enu_m)  # sim/navigation.py: mission, return, go-to, home
+        self.modes = FlightModes(c.initial_mode, self.setpoints, self.params, clock=lambda: self.t_s,
+                                 on_enter=self._enter_mode, on_disarm=self._disarmed,
+                                 mode_refusal=self._navigation_refusal)
 
     # --- clock and state ---------------------------------------------------------------
     @property
@@ -167,19 +170,7 @@ class Autopilot:
         s = self.state
         return body_rates_flu_from_euler_rates(s.att_rad, s.att_rate_radps)
 
-    # --- what the modes say (sim/modes.py) -------------------------------------------------
-    @property
-    def mode(self) -> Mode:
-        return self.modes.mode
-
-    @property
-    def custom_mode(self) -> int:
-        return self.modes.mode.custom_mode
-
-    @property
-    def armed(self) -> bool:
-        return self.modes.armed
-
+    # --- the ground's verdict (sim/land_detector.py) -----------------------------------------
     @property
     def landed(self) -> bool:
         """The land detector's verdict (disarmed: landed)."""
@@ -190,36 +181,8 @@ class Autopilot:
         """MAV_LANDED_STATE for EXTENDED_SYS_STATE (sim/land_detector.py)."""
         if not self.armed:
             return LandedState.ON_GROUND
-        return self.ground.detector.state_in(self.mode is Mode.LAND, self.mode is Mode.TAKEOFF)
-
-    @property
-    def failsafe(self) -> bool:
-        return self.modes.failsafe
-
-    @property
-    def failsafe_since_s(self) -> float | None:
-        return self.modes.failsafe_since_s
-
-    @property
-    def engaged_at_s(self) -> float | None:
-        """Sim time of the first OFFBOARD engagement (None before it)."""
-        return self.modes.engaged_at_s
-
-    @property
-    def engagements(self) -> list[float]:
-        return self.modes.engagements
-
-    @property
-    def events(self) -> deque[tuple[float, str]]:
-        return self.modes.events
-
-    def drain_events(self) -> list[tuple[float, str]]:
-        out = list(self.modes.events)
-        self.modes.events.clear()
-        return out
-
-    def stream_ok(self) -> bool:
-        return self.modes.stream_ok()
+        mode = self._ground_mode
+        return self.ground.detector.state_in(mode is Mode.LAND, mode is Mode.TAKEOFF)
 
     # --- inputs ------------------------------------------------------------------------------
     def reject(self, reason: str) -> None:
@@ -269,15 +232,16 @@ class Autopilot:
         self.setpoints.note(self.t_s, self.params["COM_OF_LOSS_T"])
         return None
 
-    def request_mode(self, mode: Mode) -> str | None:
-        """Select a mode; None if done, else why refused (state unchanged)."""
-        return self.modes.request_mode(mode)
-
     def arm(self) -> str | None:
-        return self.modes.arm()
-
-    def disarm(self, reason: str = "commanded") -> None:
-        self.modes.disarm(reason)
+        """Arm (None: done, else why refused); home is set where it arms, as PX4's commander does."""
+        if self.armed:
+            return None
+        home = self.home_enu_m
+        self._set_home()
+        why = self.modes.arm()
+        if why is not None:
+            self._home_enu_m = home
+        return why
 
     def request_takeoff(self, z_enu_m: float | None = None) -> str | None:
         """MAV_CMD_NAV_TAKEOFF: AUTO.TAKEOFF, climbing MIS_TAKEOFF_ALT (z_enu_m None) or up to
@@ -295,6 +259,7 @@ class Autopilot:
         self.hold.enter(mode, s, self.params["MIS_TAKEOFF_ALT"], self._takeoff_z_enu_m)
         self.position_control.reset(float(s.att_rad[1]))
         self.ground.enter(mode, float(self.inner.x[2]))
+        self._enter_navigation(mode, s.p_enu_m.tolist())
 
     def _disarmed(self) -> None:
         self.target = None
@@ -334,6 +299,8 @@ class Autopilot:
             sp = self.setpoints.target
             self.target = sp
             self.inner.set_attitude_target(sp.att_rad, sp.thrust_n, sp.rate_ff_radps)
+        elif self._navigation_flies(modes.mode):
+            self._fly_navigation()
         else:
             self._fly_hold_land()
 
@@ -379,7 +346,7 @@ class Autopilot:
 
     # --- the ground and the land detector (sim/ground.py) -----------------------------------
     def _ground_contact(self) -> None:
-        rested = self.ground.rest(self.inner.x, self.mode)
+        rested = self.ground.rest(self.inner.x, self._ground_mode)
         if rested is not None:
             self.inner.reset(rested)
             self._resets += 1
@@ -391,5 +358,5 @@ class Autopilot:
         v = [float(c) for c in self.inner.x[3:6]] if m is None else m.v_enu_mps.tolist()
         thrust = self.target.thrust_n / self.config.thrust_full_scale_n if self.target is not None else 0.0
         p = self.params
-        self.ground.detect(self.t_s, self.mode, self.armed, p_z, v, thrust, p["MPC_THR_HOVER"], p["MPC_THR_MIN"])
+        self.ground.detect(self.t_s, self._ground_mode, self.armed, p_z, v, thrust, p["MPC_THR_HOVER"], p["MPC_THR_MIN"])
         self.modes.land_detected(self.ground.detector.landed, self.ground.detector.landed_since_s, self.t_s)

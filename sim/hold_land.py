@@ -16,6 +16,7 @@ import numpy as np
 
 from agents.nominal import NominalVehicle
 from agents.thrust_attitude import desired_thrust_attitude_xyz, limit_command_xyz
+from sim.goto import land_setpoint
 from sim.modes import Mode
 from sim.position_control import PositionSetpoint
 from sim.vehicle import VehicleState
@@ -58,8 +59,7 @@ class HoldLandControl:
             return None
         x, y, z = (float(c) for c in self.p_ref_enu_m)
         if mode is Mode.LAND:
-            return PositionSetpoint(p_enu_m=(x, y, math.nan), v_enu_mps=(math.nan, math.nan, -land_speed_mps),
-                                    yaw_rad=self.yaw_ref_rad)
+            return land_setpoint(x, y, land_speed_mps, self.yaw_ref_rad)
         return PositionSetpoint(p_enu_m=(x, y, z), yaw_rad=self.yaw_ref_rad)
 
     def attitude_command(self, mode: Mode, px, py, pz, vx, vy, vz, model: NominalVehicle,

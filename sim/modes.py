@@ -16,7 +16,10 @@ The rules:
   engagement is recorded.
 - Offboard loss (no setpoint for COM_OF_LOSS_T of sim time): disarmed, back to HOLD; armed,
   failsafe: hold at once, then after COM_FAIL_ACT_T the COM_OBL_RC_ACT action (default land).
-  Selecting a mode during the delay cancels the pending action, as PX4 lets a pilot do.
+  Selecting a mode during the delay cancels the pending action, as PX4 lets a pilot do. The
+  action RETURN enters AUTO.RTL (sim/rtl.py).
+- A mode the core cannot fly now is refused with its reason (``mode_refusal``: AUTO.MISSION
+  without a mission, as PX4's commander refuses it).
 
 PX4's custom_mode: main mode << 16 | sub mode << 24 (px4_custom_mode.h).
 """
@@ -52,6 +55,8 @@ class Mode(enum.Enum):
     TAKEOFF = (PX4_MAIN_AUTO, PX4_SUB_AUTO_TAKEOFF)
     HOLD = (PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER)
     LAND = (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND)
+    MISSION = (PX4_MAIN_AUTO, PX4_SUB_AUTO_MISSION)
+    RTL = (PX4_MAIN_AUTO, PX4_SUB_AUTO_RTL)
     OFFBOARD = (PX4_MAIN_OFFBOARD, 0)
 
     @property
@@ -69,8 +74,8 @@ class Mode(enum.Enum):
 
     @property
     def px4_name(self) -> str:
-        return {"HOLD": "AUTO.LOITER", "LAND": "AUTO.LAND", "TAKEOFF": "AUTO.TAKEOFF"}.get(
-            self.name, self.name)
+        return {"HOLD": "AUTO.LOITER", "LAND": "AUTO.LAND", "TAKEOFF": "AUTO.TAKEOFF",
+                "MISSION": "AUTO.MISSION", "RTL": "AUTO.RTL"}.get(self.name, self.name)
 
     @classmethod
     def from_px4(cls, main: int, sub: int) -> "Mode | None":
@@ -92,13 +97,15 @@ class FlightModes:
     stream: the offboard setpoints (sim/setpoints.py) the engagement rule looks at; params: the
     vehicle's table (COM_OF_LOSS_T, COM_FAIL_ACT_T, COM_OBL_RC_ACT are read when used, so a
     PARAM_SET acts at once); clock: sim time now (s); on_enter(mode): called on arming and on
-    every change of mode, before OFFBOARD engages; on_disarm(): called on disarming.
+    every change of mode, before OFFBOARD engages; on_disarm(): called on disarming;
+    mode_refusal(mode): why the core cannot fly ``mode`` now (None: it can).
     ``events``: (sim time s, text) of every transition and refusal, for the shell to announce.
     """
 
     def __init__(self, initial_mode: Mode, stream: SetpointStream, params: ParamTable, *,
                  clock: Callable[[], float],
-                 on_enter: Callable[[Mode], None], on_disarm: Callable[[], None]) -> None:
+                 on_enter: Callable[[Mode], None], on_disarm: Callable[[], None],
+                 mode_refusal: Callable[[Mode], str | None] = lambda mode: None) -> None:
         self.mode = initial_mode
         self.armed = False
         self.landed = True  # the land detector's verdict (land_detected); disarmed: on the ground
@@ -114,6 +121,7 @@ class FlightModes:
         self._clock = clock
         self._on_enter = on_enter
         self._on_disarm = on_disarm
+        self._mode_refusal = mode_refusal
 
     def _event(self, text: str) -> None:
         self.events.append((self._clock(), text))
@@ -136,6 +144,10 @@ class FlightModes:
         """Select a mode; None if done, else why refused (state unchanged)."""
         if mode is Mode.OFFBOARD and not self.stream_ok():
             why = self._offboard_refusal()
+            self._event(why)
+            return why
+        why = self._mode_refusal(mode)
+        if why is not None:
             self._event(why)
             return why
         self.cancel_failsafe()
@@ -233,10 +245,66 @@ class FlightModes:
 
     def _apply_failsafe_action(self, action: int) -> None:
         self._failsafe_action = None
-        if action in (OBL_ACT_LAND, OBL_ACT_RETURN):
-            self.set_mode(Mode.LAND, "failsafe action" + (" (return unsupported: land)"
-                                                           if action == OBL_ACT_RETURN else ""))
+        if action == OBL_ACT_LAND:
+            self.set_mode(Mode.LAND, "failsafe action")
+        elif action == OBL_ACT_RETURN:
+            self.set_mode(Mode.RTL, "failsafe action")
         elif action in (OBL_ACT_TERMINATE, OBL_ACT_DISARM):
             self.disarm("failsafe action")
         else:
             self._event("failsafe action: hold")
+
+
+class FlightModeView:
+    """What the modes say, as attributes of the autopilot core (sim/autopilot.py), which holds
+    its ``FlightModes`` as ``modes``; and the mode and arming commands it passes on."""
+
+    modes: FlightModes
+
+    @property
+    def mode(self) -> Mode:
+        return self.modes.mode
+
+    @property
+    def custom_mode(self) -> int:
+        return self.modes.mode.custom_mode
+
+    @property
+    def armed(self) -> bool:
+        return self.modes.armed
+
+    @property
+    def failsafe(self) -> bool:
+        return self.modes.failsafe
+
+    @property
+    def failsafe_since_s(self) -> float | None:
+        return self.modes.failsafe_since_s
+
+    @property
+    def engaged_at_s(self) -> float | None:
+        """Sim time of the first OFFBOARD engagement (None before it)."""
+        return self.modes.engaged_at_s
+
+    @property
+    def engagements(self) -> list[float]:
+        return self.modes.engagements
+
+    @property
+    def events(self) -> deque[tuple[float, str]]:
+        return self.modes.events
+
+    def drain_events(self) -> list[tuple[float, str]]:
+        out = list(self.modes.events)
+        self.modes.events.clear()
+        return out
+
+    def stream_ok(self) -> bool:
+        return self.modes.stream_ok()
+
+    def request_mode(self, mode: Mode) -> str | None:
+        """Select a mode; None if done, else why refused (state unchanged)."""
+        return self.modes.request_mode(mode)
+
+    def disarm(self, reason: str = "commanded") -> None:
+        self.modes.disarm(reason)

@@ -108,6 +108,26 @@ def position_control_param_specs() -> list[ParamSpec]:
     ]
 
 
+def navigator_param_specs() -> list[ParamSpec]:
+    """PX4's navigator parameters the mission, return and go-to flights read (sim/navigation.py;
+    navigator_params.yaml, rtl_params.yaml, mc_pos_control_params.c: names, defaults, units; PX4
+    gives no maximum for some, these keep its older ones)."""
+    f = PARAM_TYPE_REAL32
+    return [
+        ParamSpec("MPC_XY_CRUISE", f, 5.0, 3.0, 20.0, "m/s",
+                  "horizontal cruise speed of AUTO.MISSION, AUTO.RTL and go-to (at most MPC_XY_VEL_MAX)"),
+        ParamSpec("NAV_ACC_RAD", f, 10.0, 0.05, 200.0, "m",
+                  "waypoint acceptance radius (horizontal), unless the item gives one"),
+        ParamSpec("NAV_MC_ALT_RAD", f, 0.8, 0.05, 200.0, "m", "waypoint altitude acceptance radius"),
+        ParamSpec("RTL_RETURN_ALT", f, 60.0, 0.0, 150.0, "m",
+                  "AUTO.RTL return altitude above home (climbs to it unless higher)"),
+        ParamSpec("RTL_DESCEND_ALT", f, 30.0, 0.0, 100.0, "m",
+                  "AUTO.RTL loiter altitude above home after the return, before landing"),
+        ParamSpec("RTL_LAND_DELAY", f, 0.0, -1.0, 300.0, "s",
+                  "AUTO.RTL wait at RTL_DESCEND_ALT before landing (negative: hover, no landing)"),
+    ]
+
+
 def default_param_specs(params: VehicleParams, gains: AttitudeGains, thrust_full_scale_n: float,
                         inner_rate_hz: float, outer_rate_hz: float, sys_id: int,
                         model: NominalVehicle | None = None) -> list[ParamSpec]:
@@ -120,7 +140,7 @@ def default_param_specs(params: VehicleParams, gains: AttitudeGains, thrust_full
         ParamSpec("COM_OF_LOSS_T", f, 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout (sim time)"),
         ParamSpec("COM_OBL_RC_ACT", i, OBL_ACT_LAND, 0, 7, "",
                   "offboard loss action: 0 position,1 altitude,2 manual (all: hold here),"
-                  " 3 return (land here), 4 land, 5 hold, 6 terminate, 7 disarm"),
+                  " 3 return (AUTO.RTL), 4 land, 5 hold, 6 terminate, 7 disarm"),
         ParamSpec("COM_FAIL_ACT_T", f, 5.0, 0.0, 25.0, "s", "hold this long before the failsafe action"),
         ParamSpec("MPC_THR_HOVER", f, hover, 0.0, 1.0, "norm", "hover thrust = m g / T_max (derived)", **ro),
         ParamSpec("MPC_LAND_SPEED", f, 0.7, 0.1, 5.0, "m/s", "descent speed in AUTO.LAND"),
@@ -130,6 +150,7 @@ def default_param_specs(params: VehicleParams, gains: AttitudeGains, thrust_full
         ParamSpec("COM_DISARM_LAND", f, 2.0, -1.0, 20.0, "s",
                   "disarm this long after landing (PX4's COM_DISARM_LAND; negative: never)"),
         ParamSpec("MIS_TAKEOFF_ALT", f, 2.5, 0.0, 100.0, "m", "takeoff climb above the arming altitude"),
+        *navigator_param_specs(),
         ParamSpec("MAV_SYS_ID", i, sys_id, 1, 255, "", "MAVLink system id", **ro),
         ParamSpec("MAV_TYPE", i, MAV_TYPE_QUADROTOR, 0, 255, "", "MAV_TYPE_QUADROTOR", **ro),
         ParamSpec("SYS_AUTOSTART", i, SYS_AUTOSTART_GENERIC_QUADROTOR, 0, 9999999, "", "airframe (generic quadrotor)", **ro),

@@ -67,7 +67,7 @@ def test_disarmed_offboard_falls_back_to_hold_on_loss():
 
 
 @pytest.mark.parametrize("action, mode, armed", [
-    (OBL_ACT_LAND, Mode.LAND, True), (OBL_ACT_RETURN, Mode.LAND, True),
+    (OBL_ACT_LAND, Mode.LAND, True), (OBL_ACT_RETURN, Mode.RTL, True),
     (OBL_ACT_HOLD, Mode.HOLD, True), (OBL_ACT_DISARM, Mode.HOLD, False)])
 def test_offboard_loss_holds_then_takes_the_configured_action(action, mode, armed):
     fm, clock, params, _, disarmed = modes_with(0.0)
