@@ -14,15 +14,21 @@ The items, as PX4's MissionBlock::is_mission_item_reached decides them for a mul
   the vehicle flies through. Yaw param4 (heading, deg; NaN: kept, where PX4's MPC_YAW_MODE 0
   would turn towards the waypoint).
 - NAV_LOITER_TIME: a waypoint (NAV_ACC_RAD) held param1 s.
-- NAV_TAKEOFF: a climb to the item's altitude at the x, y where it starts; reached above the
-  altitude less NAV_MC_ALT_RAD (or half the climb if that is smaller: PX4's rule).
+- NAV_TAKEOFF: a climb to the item's altitude at the x, y where it starts (from the ground: at
+  least MIS_TAKEOFF_ALT above it, PX4's calculate_takeoff_altitude); reached above the altitude
+  less NAV_MC_ALT_RAD (or half the climb if that is smaller: PX4's rule).
 - NAV_LAND: as PX4's mission for a multicopter, first to the item's x, y (NaN: where it is) at
   the current altitude (reached within NAV_ACC_RAD), then down at MPC_LAND_SPEED; reached when
   the land detector says landed (the commander then disarms after COM_DISARM_LAND).
 - NAV_RETURN_TO_LAUNCH: reached at once; the core enters AUTO.RTL (sim/rtl.py).
 - DO_CHANGE_SPEED: reached at once; param2 (m/s, > 0) becomes the cruise speed of the legs that
   follow (-1: no change), at most MPC_XY_VEL_MAX.
-An item with autocontinue false is held once reached (PX4 loiters there).
+A NAV_WAYPOINT or NAV_LOITER_TIME started on the ground (``on_ground``: PX4's landed; the core
+also counts a vehicle within the land detector's CLOSE_TO_GROUND_M of its ground, as its land
+detector reads a vehicle armed on the ground in AUTO.LOITER as in the air) is preceded by a vertical climb where
+the vehicle is, to its altitude or MIS_TAKEOFF_ALT above the ground if higher (PX4's
+do_need_vertical_takeoff). An item with autocontinue false is held once reached (PX4 loiters
+there).
 
 The end: after the last item the mission is complete (MISSION_STATE_COMPLETE); the vehicle
 holds at the last item's position in AUTO.MISSION, or stays landed after a NAV_LAND.
@@ -83,7 +89,8 @@ class MissionFlight:
         self._yaw_rad = NAN
         self._reached_at_s: float | None = None  # when the current item's position was reached
         self._descending = False  # NAV_LAND: over its x, y, going down
-        self._start_z_enu_m = NAN  # the altitude the current item started at (m)
+        self._start_enu_m = (NAN, NAN, NAN)  # where the current item started (m)
+        self._climb_first_z_enu_m: float | None = None  # a vertical takeoff before the item (m)
         self._hold_enu_m = (NAN, NAN, NAN)  # where a finished (or empty) mission holds
         self._end_landed = False  # the mission ended with a NAV_LAND
 
@@ -137,14 +144,17 @@ class MissionFlight:
         if not self.finished:
             self._hold_enu_m = tuple(float(c) for c in p_enu_m)
 
-    def step(self, t_s: float, p_enu_m, landed: bool, params: Mapping[str, float]) -> NavStep:
-        """One outer tick of AUTO.MISSION at sim time ``t_s`` and the reported position."""
+    def step(self, t_s: float, p_enu_m, landed: bool, params: Mapping[str, float],
+             on_ground: bool | None = None) -> NavStep:
+        """One outer tick of AUTO.MISSION at sim time ``t_s`` and the reported position;
+        landed: the land detector's verdict; on_ground: whether an item starting now takes off
+        first (None: landed)."""
         for _ in range(len(self.items) + 1):  # positionless items are done within the tick
             if self.finished or not self.items:
                 return self._end_step(p_enu_m, params)
             item = self.items[self.current_seq]
             if not self._item_live:
-                self._start(item, p_enu_m, params)
+                self._start(item, p_enu_m, landed if on_ground is None else on_ground, params)
             if item.command == DO_CHANGE_SPEED:
                 if item.param2 > 0.0:
                     self.speed_mps = item.param2
@@ -158,7 +168,7 @@ class MissionFlight:
                 return nav
         return self._end_step(p_enu_m, params)
 
-    def _start(self, item: MissionItem, p_enu_m, params: Mapping[str, float]) -> None:
+    def _start(self, item: MissionItem, p_enu_m, on_ground: bool, params: Mapping[str, float]) -> None:
         x, y, z = item.p_enu_m
         px, py, pz = (float(c) for c in p_enu_m)
         if math.isnan(x):
@@ -167,8 +177,15 @@ class MissionFlight:
             x, y = px, py
         if item.command == NAV_LAND:
             z = pz
+        self._climb_first_z_enu_m = None
+        if on_ground and item.command in (NAV_TAKEOFF, NAV_WAYPOINT, NAV_LOITER_TIME):
+            takeoff_z = max(float(z), pz + params["MIS_TAKEOFF_ALT"])
+            if item.command == NAV_TAKEOFF:
+                z = takeoff_z
+            else:
+                self._climb_first_z_enu_m = takeoff_z
         self._target = (float(x), float(y), float(z))
-        self._start_z_enu_m = pz
+        self._start_enu_m = (px, py, pz)
         self._yaw_rad = yaw_of_heading_deg(item.param4)
         self._reached_at_s = None
         self._descending = False
@@ -179,6 +196,11 @@ class MissionFlight:
         """The current nav item's setpoint; None once it is done (the next item starts now)."""
         tx, ty, tz = self._target
         pz = float(p_enu_m[2])
+        if self._climb_first_z_enu_m is not None:
+            if pz <= self._climb_first_z_enu_m - params["NAV_MC_ALT_RAD"]:
+                sx, sy, _ = self._start_enu_m
+                return self._goto((sx, sy, self._climb_first_z_enu_m), params, taking_off=True)
+            self._climb_first_z_enu_m = None
         if item.command == NAV_LAND:
             if not self._descending and horizontal_distance_m(self._target, p_enu_m) <= params["NAV_ACC_RAD"]:
                 self._descending = True
@@ -190,7 +212,7 @@ class MissionFlight:
                 return None
             return self._goto(self._target, params, landing=True)
         if item.command == NAV_TAKEOFF:
-            climb = tz - self._start_z_enu_m
+            climb = tz - self._start_enu_m[2]
             radius = params["NAV_MC_ALT_RAD"]
             if 0.0 < climb < radius:
                 radius = TAKEOFF_ACCEPTANCE_FRACTION * climb

@@ -19,6 +19,7 @@ import math
 from typing import Sequence
 
 from sim.goto import DEFAULT_SPEED, NAN, Approach, cruise_speed_mps
+from sim.land_detector import CLOSE_TO_GROUND_M
 from sim.mission import MissionItem
 from sim.mission_flight import MissionFlight, NavStep
 from sim.modes import Mode
@@ -142,7 +143,8 @@ class AutopilotNavigation:
         p = self.params
         pos = self.measured_state.p_enu_m.tolist()
         if self.mode is Mode.MISSION:
-            step = self.mission.step(self.t_s, pos, self.landed, p)
+            on_ground = self.landed or pos[2] - self.ground.level_z_enu_m(self.mode) < CLOSE_TO_GROUND_M
+            step = self.mission.step(self.t_s, pos, self.landed, p, on_ground)
         elif self.mode is Mode.RTL:
             step = self.rtl.step(self.t_s, pos, self.landed, p)
         else:

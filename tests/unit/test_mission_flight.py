@@ -24,7 +24,7 @@ OUTER_STEPS = 10  # inner steps of one outer period (1 kHz / 100 Hz)
 RADIUS_M = 0.5  # the waypoints' acceptance radius
 
 
-def core(p_enu_m=(0.0, 0.0, 5.0), ground_z_m: float | None = None) -> Autopilot:
+def core(p_enu_m=(0.0, 0.0, 5.0), ground_z_m: float | None = 0.0) -> Autopilot:
     ap = Autopilot(AutopilotConfig(
         params=VehicleParams(), initial=VehicleState(p_enu_m=np.array(p_enu_m, dtype=float)), gains=AttitudeGains(),
         diff=DifferentiatorParams(), inner_rate_hz=1000.0, outer_rate_hz=100.0, thrust_full_scale_n=20.0,
@@ -56,7 +56,10 @@ def hspeed(ap: Autopilot) -> float:
 
 
 def armed_in_mission(ap: Autopilot, items) -> None:
+    """Armed in AUTO.LOITER (one outer tick: the land detector sees it in the air, or on the
+    ground), then the mission started."""
     assert ap.set_mission(items) is None and ap.arm() is None
+    ap.step(OUTER_STEPS)
     assert ap.mission_state == MISSION_STATE_NOT_STARTED and ap.mission_current_seq == 0
     assert ap.request_mode(Mode.MISSION) is None and ap.mission_state == MISSION_STATE_ACTIVE
 
@@ -100,6 +103,18 @@ def test_fly_through_goes_on_at_the_radius_and_a_hold_time_holds_there():
     assert t_in <= 0.011 and v_through > 0.3  # on to the next item the moment it is inside, still moving
     t_in, v_hold, d = reach_time_and_speed(2.0)
     assert 2.0 - 0.011 <= t_in <= 2.5 and v_hold < 0.2 and d < RADIUS_M  # held the hold time at the waypoint
+
+
+def test_a_waypoint_started_on_the_ground_climbs_first_where_it_is():
+    ap = core((0.0, 0.0, 0.0), ground_z_m=0.0)
+    armed_in_mission(ap, [wp(4.0, 0.0, 1.0)])
+    assert ap.landed
+    log = []
+    fly(ap, lambda: ap.mission_state == MISSION_STATE_COMPLETE, 20.0, lambda a: log.append(a.state.p_enu_m.copy()))
+    top = ap.params["MIS_TAKEOFF_ALT"]  # higher than the waypoint: PX4 climbs to it first
+    climbed = next(i for i, p in enumerate(log) if p[2] > top - ap.params["NAV_MC_ALT_RAD"])
+    assert all(abs(p[0]) < 0.01 for p in log[:climbed])  # straight up, then to the waypoint
+    assert ap.state.p_enu_m == pytest.approx([4.0, 0.0, 1.0], abs=RADIUS_M)
 
 
 def test_takeoff_and_land_items_end_landed_and_disarmed_on_a_ground_plane():
