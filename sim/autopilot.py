@@ -14,7 +14,9 @@ as the reference simulator builds them.
 
 The core composes its parts: the modes and their transitions (sim/modes.py: arming, OFFBOARD
 engagement, failsafes), the offboard setpoint checks and stream (sim/setpoints.py), the hold,
-takeoff and landing law (sim/hold_land.py), and the parameter table (sim/params.py). At each
+takeoff and landing law (sim/hold_land.py), the auto navigation (sim/navigation.py: mission,
+return, reposition, home; a mixin, as is sim/modes.py's FlightModeView) and the parameter
+table (sim/params.py). At each
 outer tick the transitions run first, then the mode's controller sets the inner loop's target.
 
 Life cycle (docs/design/processes.md):
@@ -22,6 +24,9 @@ Life cycle (docs/design/processes.md):
 - Armed in AUTO.LOITER (hold) / AUTO.TAKEOFF / AUTO.LAND: sim/hold_land.py's setpoint, flown
   by the position controller (sim/position_control.py) at the outer rate, as offboard position
   setpoints are; MANUAL: hold_land.py's level law.
+- Armed in AUTO.MISSION / AUTO.RTL, or repositioned in AUTO.LOITER (MAV_CMD_DO_REPOSITION): the
+  auto navigation of sim/navigation.py (the mission executor sim/mission_flight.py, the return
+  sim/rtl.py, the path of sim/goto.py) on the same position controller; home is set on arming.
 - The ground: a land detector (sim/land_detector.py, PX4's MulticopterLandDetector) gives the
   landed state from the motion; COM_DISARM_LAND after touchdown disarms. The plant rests on the
   ground plane if there is one (sim/plant.py); without one, AUTO.LAND ends at home.
