@@ -23,9 +23,10 @@ The items, as PX4's MissionBlock::is_mission_item_reached decides them for a mul
 - NAV_RETURN_TO_LAUNCH: reached at once; the core enters AUTO.RTL (sim/rtl.py).
 - DO_CHANGE_SPEED: reached at once; param2 (m/s, > 0) becomes the cruise speed of the legs that
   follow (-1: no change), at most MPC_XY_VEL_MAX.
-A NAV_WAYPOINT or NAV_LOITER_TIME started on the ground (``on_ground``: PX4's landed; the core
-also counts a vehicle within the land detector's CLOSE_TO_GROUND_M of its ground, as its land
-detector reads a vehicle armed on the ground in AUTO.LOITER as in the air) is preceded by a vertical climb where
+A NAV_WAYPOINT or NAV_LOITER_TIME started on the ground (``on_ground``, PX4's landed: the core
+says within the land detector's CLOSE_TO_GROUND_M of its ground plane, as its land detector
+reads a vehicle armed on the ground in AUTO.LOITER as in the air; without a plane there is no
+ground outside a landing, so a vehicle that starts in the air never climbs first) is preceded by a vertical climb where
 the vehicle is, to its altitude or MIS_TAKEOFF_ALT above the ground if higher (PX4's
 do_need_vertical_takeoff). An item with autocontinue false is held once reached (PX4 loiters
 there).

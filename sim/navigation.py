@@ -80,19 +80,22 @@ class AutopilotNavigation:
                            yaw_rad: float = NAN) -> str | None:
         """MAV_CMD_DO_REPOSITION: fly to ``p_enu_m`` (m, ENU; a NaN x and y, or z: keep the
         current ones) in AUTO.LOITER and hold there, at ``ground_speed_mps`` (<= 0 or NaN:
-        MPC_XY_CRUISE), turning to ``yaw_rad`` (psi; NaN: keep). None: done; else why refused."""
+        MPC_XY_CRUISE), turning to ``yaw_rad`` (the paper's psi, ENU yaw from east; NaN: keep).
+        None: done; else why refused (bad input counted in ``rejected``; disarmed: PX4 ignores
+        a reposition until armed)."""
         x, y, z = (float(c) for c in p_enu_m)
         why = None
-        if not self.armed:
-            why = "reposition refused: disarmed"
-        elif math.isnan(x) != math.isnan(y):
+        if math.isnan(x) != math.isnan(y):
             why = "reposition refused: x and y must both be given or both be NaN"
         elif any(math.isinf(c) for c in (x, y, z, ground_speed_mps, yaw_rad)):
             why = "reposition refused: a position, speed or yaw is not finite"
-        if why is None:
-            why = self.request_mode(Mode.HOLD)
         if why is not None:
             self.reject(why)
+            return why
+        if not self.armed:
+            return "reposition refused: disarmed"
+        why = self.request_mode(Mode.HOLD)
+        if why is not None:
             return why
         px, py, pz = self.measured_state.p_enu_m.tolist()
         target = (px if math.isnan(x) else x, py if math.isnan(y) else y, pz if math.isnan(z) else z)
@@ -143,7 +146,8 @@ class AutopilotNavigation:
         p = self.params
         pos = self.measured_state.p_enu_m.tolist()
         if self.mode is Mode.MISSION:
-            on_ground = self.landed or pos[2] - self.ground.level_z_enu_m(self.mode) < CLOSE_TO_GROUND_M
+            plane = self.ground.plane_z_enu_m  # without one, no ground outside a landing (sim/ground.py)
+            on_ground = plane is not None and pos[2] - plane < CLOSE_TO_GROUND_M
             step = self.mission.step(self.t_s, pos, self.landed, p, on_ground)
         elif self.mode is Mode.RTL:
             step = self.rtl.step(self.t_s, pos, self.landed, p)

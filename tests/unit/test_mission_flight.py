@@ -117,6 +117,15 @@ def test_a_waypoint_started_on_the_ground_climbs_first_where_it_is():
     assert ap.state.p_enu_m == pytest.approx([4.0, 0.0, 1.0], abs=RADIUS_M)
 
 
+def test_without_a_ground_plane_a_vehicle_armed_in_the_air_in_auto_mission_flies_straight_on():
+    ap = core((0.0, 0.0, 5.0), ground_z_m=None)  # the paper's vehicles: in the air, no ground
+    assert ap.set_mission([wp(4.0, 0.0, 5.0)]) is None and ap.request_mode(Mode.MISSION) is None
+    assert ap.arm() is None  # armed in AUTO.MISSION: the mission starts at once
+    heights = []
+    fly(ap, lambda: ap.mission_state == MISSION_STATE_COMPLETE, 20.0, lambda a: heights.append(a.state.p_enu_m[2]))
+    assert max(heights) < 5.1  # no vertical takeoff first
+
+
 def test_takeoff_and_land_items_end_landed_and_disarmed_on_a_ground_plane():
     ap = core((0.0, 0.0, 0.0), ground_z_m=0.0)
     assert ap.params.set("NAV_ACC_RAD", 0.5) is None
