@@ -82,7 +82,7 @@ class MissionFlight:
         self.items: tuple[MissionItem, ...] = ()
         self.current_seq = 0
         self.finished = False
-        self.started = False  # AUTO.MISSION entered since the mission was stored
+        self.any_reached = False  # an item reached since the mission was stored (PX4: seq_reached >= 0)
         self.speed_mps = -1.0  # DO_CHANGE_SPEED's (<= 0: MPC_XY_CRUISE)
         self._reached: deque[int] = deque(maxlen=REACHED_KEPT)
         self._item_live = False  # the current item has been set up at this position
@@ -104,7 +104,7 @@ class MissionFlight:
             return f"mission refused: {why}"
         self.items = items
         self.current_seq = 0
-        self.finished = self.started = False
+        self.finished = self.any_reached = False
         self.speed_mps = -1.0
         self._item_live = self._end_landed = False
         return None
@@ -120,14 +120,17 @@ class MissionFlight:
         return None
 
     def state(self, active: bool) -> int:
-        """MAVLink's MISSION_STATE; ``active``: the vehicle is in AUTO.MISSION."""
+        """MAVLink's MISSION_STATE, as PX4's MavlinkMissionManager::get_mission_state: not
+        started until an item of the stored mission is reached, then complete once finished,
+        else active in AUTO.MISSION (``active``), paused outside it (PX4: paused in AUTO.LOITER,
+        unknown in the other modes). No mission: NO_MISSION (PX4: unknown)."""
         if not self.items:
             return MISSION_STATE_NO_MISSION
+        if not self.any_reached:
+            return MISSION_STATE_NOT_STARTED
         if self.finished:
             return MISSION_STATE_COMPLETE
-        if active:
-            return MISSION_STATE_ACTIVE
-        return MISSION_STATE_PAUSED if self.started else MISSION_STATE_NOT_STARTED
+        return MISSION_STATE_ACTIVE if active else MISSION_STATE_PAUSED
 
     def drain_reached(self) -> list[int]:
         out = list(self._reached)
@@ -140,7 +143,6 @@ class MissionFlight:
         current item from here (a complete mission, landed: restart at 0)."""
         if self.finished and landed and self.items:
             self.current_seq, self.finished, self._end_landed = 0, False, False
-        self.started = bool(self.items)
         self._item_live = False
         if not self.finished:
             self._hold_enu_m = tuple(float(c) for c in p_enu_m)
@@ -222,7 +224,7 @@ class MissionFlight:
         elif self._reached_at_s is None and self._within_acceptance(item, p_enu_m, params):
             self._reached_at_s = t_s
             if not item.autocontinue:
-                self._reached.append(self.current_seq)  # reported; held there, never advanced
+                self._report_reached()  # held there, never advanced
         hold_s = item.param1 if item.command in (NAV_WAYPOINT, NAV_LOITER_TIME) else 0.0
         if (self._reached_at_s is not None and item.autocontinue
                 and t_s - self._reached_at_s >= hold_s - TIME_TOLERANCE_S):
@@ -240,7 +242,7 @@ class MissionFlight:
 
     def _advance(self, p_enu_m) -> None:
         """The current item is reached: report it, then the next item (or the mission's end)."""
-        self._reached.append(self.current_seq)
+        self._report_reached()
         item = self.items[self.current_seq]
         if item.is_nav and item.command != NAV_RETURN_TO_LAUNCH:
             self._hold_enu_m = self._target
@@ -249,6 +251,10 @@ class MissionFlight:
             self.current_seq += 1
         else:
             self.finished = True
+
+    def _report_reached(self) -> None:
+        self._reached.append(self.current_seq)
+        self.any_reached = True
 
     def _end_step(self, p_enu_m, params: Mapping[str, float]) -> NavStep:
         """The mission is complete (or empty): hold at the last item's position, or stay landed

@@ -61,7 +61,8 @@ def armed_in_mission(ap: Autopilot, items) -> None:
     assert ap.set_mission(items) is None and ap.arm() is None
     ap.step(OUTER_STEPS)
     assert ap.mission_state == MISSION_STATE_NOT_STARTED and ap.mission_current_seq == 0
-    assert ap.request_mode(Mode.MISSION) is None and ap.mission_state == MISSION_STATE_ACTIVE
+    assert ap.request_mode(Mode.MISSION) is None
+    assert ap.mission_state == MISSION_STATE_NOT_STARTED  # PX4: until the first item is reached
 
 
 def test_three_waypoints_flown_in_order_to_the_end_then_held_at_the_last():
@@ -69,16 +70,20 @@ def test_three_waypoints_flown_in_order_to_the_end_then_held_at_the_last():
     assert ap.mission_state == MISSION_STATE_NO_MISSION
     items = [wp(4.0, 0.0, 5.0), wp(4.0, 4.0, 6.0), wp(0.0, 4.0, 5.0)]
     armed_in_mission(ap, items)
-    seqs, closest = [], [math.inf] * 3
+    seqs, closest, states = [], [math.inf] * 3, []
 
     def watch(a):
         seqs.append(a.mission_current_seq)
+        states.append(a.mission_state)
         for i, item in enumerate(items):
             closest[i] = min(closest[i], float(np.linalg.norm(a.state.p_enu_m - np.array(item.p_enu_m))))
 
     reached = fly(ap, lambda: ap.mission_state == MISSION_STATE_COMPLETE, 30.0, watch)
     assert reached == [0, 1, 2] and ap.drain_mission_reached() == []
     assert seqs == sorted(seqs) and set(seqs) == {0, 1, 2}  # the current item only moves forward
+    assert states == sorted(states) and set(states) == {MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE,
+                                                        MISSION_STATE_COMPLETE}
+    assert states[seqs.index(1)] == MISSION_STATE_ACTIVE  # active from the first item reached on
     assert all(d < RADIUS_M + 0.3 for d in closest)
     assert ap.mode is Mode.MISSION and ap.mission_current_seq == 2
     ap.step(300 * OUTER_STEPS)  # the end: it holds at the last waypoint
