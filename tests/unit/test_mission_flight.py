@@ -137,16 +137,32 @@ def test_takeoff_and_land_items_end_landed_and_disarmed_on_a_ground_plane():
     items = [MissionItem(NAV_TAKEOFF, (NAN, NAN, 2.0)), wp(3.0, 0.0, 2.0), MissionItem(NAV_LAND, (3.0, 3.0, 0.0))]
     armed_in_mission(ap, items)
     assert ap.landed_state in (LandedState.ON_GROUND, LandedState.TAKEOFF)
-    fly(ap, lambda: ap.mission_current_seq == 1, 10.0)
+    landed_states = []
+    fly(ap, lambda: ap.mission_current_seq == 1, 10.0, lambda a: landed_states.append(a.landed_state))
     assert ap.state.p_enu_m[2] > 2.0 - ap.params["NAV_MC_ALT_RAD"] and abs(ap.state.p_enu_m[0]) < 0.2  # climbed here
+    assert LandedState.TAKEOFF in landed_states
     descents_far = []  # the altitude while still farther than NAV_ACC_RAD from the land point
     fly(ap, lambda: ap.mission_current_seq == 2, 10.0)
-    reached = fly(ap, lambda: not ap.armed, 30.0, lambda a: descents_far.append(a.state.p_enu_m[2]) if
-                  np.linalg.norm(a.state.p_enu_m[:2] - [3.0, 3.0]) > 0.6 and a.mode is Mode.MISSION else None)
+
+    def watch(a):
+        landed_states.append(a.landed_state)
+        if np.linalg.norm(a.state.p_enu_m[:2] - [3.0, 3.0]) > 0.6:
+            descents_far.append(a.state.p_enu_m[2])
+
+    reached = fly(ap, lambda: not ap.armed, 30.0, watch)
     assert reached == [2] and min(descents_far) > 1.0  # to the land point first, then down
+    assert LandedState.LANDING in landed_states
     assert ap.landed and ap.landed_state is LandedState.ON_GROUND and ap.mission_state == MISSION_STATE_COMPLETE
     assert ap.state.p_enu_m == pytest.approx([3.0, 3.0, 0.0], abs=0.3)
     assert any("COM_DISARM_LAND" in text for _, text in ap.drain_events())
+
+
+def test_a_land_item_without_x_y_lands_where_it_is_without_a_ground_plane_at_home_altitude():
+    ap = core((0.0, 0.0, 2.0), ground_z_m=None)
+    armed_in_mission(ap, [wp(2.0, 1.0, 3.0), MissionItem(NAV_LAND)])
+    assert fly(ap, lambda: not ap.armed, 30.0) == [0, 1]
+    assert ap.state.p_enu_m == pytest.approx([2.0, 1.0, 2.0], abs=RADIUS_M)  # home's altitude: PX4 SITL's ground
+    assert ap.state.p_enu_m[2] == pytest.approx(2.0, abs=1e-9)
 
 
 def test_loiter_time_holds_at_the_item_for_param1():
