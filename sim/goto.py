@@ -7,7 +7,8 @@ Pure (its state is stepped at the outer rate by the core). As PX4's auto modes f
 position controller from FlightTaskAuto's trajectory generator (position, velocity and
 acceleration setpoints), ``Approach`` moves a reference point horizontally towards the target:
 its speed goes to the cruise speed, at most MPC_ACC_HOR of acceleration (the vector: turns
-too), and slows down to stop on the target (speed at most sqrt(2 MPC_ACC_HOR d) at distance d).
+too), and slows down to stop on the target (speed at most sqrt(2 MPC_ACC_HOR d) at distance d, in
+its discrete form).
 The position controller flies the reference with its velocity and acceleration as
 feed-forwards. Where it departs from PX4: the profile is acceleration-limited, not
 jerk-limited (no MPC_JERK_AUTO), it flies straight from where the reference is to the target
@@ -39,6 +40,14 @@ def horizontal_distance_m(a, b) -> float:
     return math.hypot(float(a[0]) - float(b[0]), float(a[1]) - float(b[1]))
 
 
+def stopping_speed_mps(d_m: float, acc_mps2: float, dt_s: float) -> float:
+    """The highest speed (m/s) from which braking at ``acc_mps2`` in steps of ``dt_s`` (the
+    speed updated first, then the position) stops within ``d_m``: n steps of a dt each brake
+    a dt^2 n (n + 1) / 2; the continuous limit is sqrt(2 a d)."""
+    step = acc_mps2 * dt_s
+    return step * (math.sqrt(0.25 + 2.0 * d_m / (step * dt_s)) - 0.5)
+
+
 class Approach:
     """The horizontal reference point (m, ENU) and its velocity (m/s) the auto modes fly."""
 
@@ -58,7 +67,7 @@ class Approach:
         (rx, ry), (vx, vy) = self.r_m, self.v_mps
         dx, dy = float(target_enu_m[0]) - rx, float(target_enu_m[1]) - ry
         d = math.hypot(dx, dy)
-        want = min(speed_mps, math.sqrt(2.0 * acc_mps2 * d), d / dt_s) if d > 0.0 else 0.0
+        want = min(speed_mps, stopping_speed_mps(d, acc_mps2, dt_s), d / dt_s) if d > 0.0 else 0.0
         wx, wy = (dx / d * want, dy / d * want) if d > 0.0 else (0.0, 0.0)
         ax, ay = (wx - vx) / dt_s, (wy - vy) / dt_s
         a = math.hypot(ax, ay)
@@ -66,7 +75,8 @@ class Approach:
             ax, ay = ax * acc_mps2 / a, ay * acc_mps2 / a
         vx, vy = vx + ax * dt_s, vy + ay * dt_s
         rx, ry = rx + vx * dt_s, ry + vy * dt_s
-        if d <= ARRIVED_M and math.hypot(vx, vy) <= acc_mps2 * dt_s:
+        passed = d > 0.0 and (float(target_enu_m[0]) - rx) * dx + (float(target_enu_m[1]) - ry) * dy < 0.0
+        if (d <= ARRIVED_M or passed) and math.hypot(vx, vy) <= acc_mps2 * dt_s:  # on it, or just past it
             (rx, ry), (vx, vy), (ax, ay) = (float(target_enu_m[0]), float(target_enu_m[1])), (0.0, 0.0), (0.0, 0.0)
         self.r_m, self.v_mps = [rx, ry], [vx, vy]
         if descent_mps is None:

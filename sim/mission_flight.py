@@ -161,10 +161,10 @@ class MissionFlight:
             if item.command == DO_CHANGE_SPEED:
                 if item.param2 > 0.0:
                     self.speed_mps = item.param2
-                self._advance(p_enu_m)
+                self._advance()
                 continue
             if item.command == NAV_RETURN_TO_LAUNCH:
-                self._advance(p_enu_m)
+                self._advance()
                 return NavStep(tuple(float(c) for c in p_enu_m), cruise_speed_mps(params), enter_rtl=True)
             nav = self._fly(item, t_s, p_enu_m, landed, params)
             if nav is not None:
@@ -211,7 +211,7 @@ class MissionFlight:
                 return self._goto(self._target, params)
             if landed:
                 self._end_landed = True
-                self._advance(p_enu_m)
+                self._advance()
                 return None
             return self._goto(self._target, params, landing=True)
         if item.command == NAV_TAKEOFF:
@@ -228,7 +228,7 @@ class MissionFlight:
         hold_s = item.param1 if item.command in (NAV_WAYPOINT, NAV_LOITER_TIME) else 0.0
         if (self._reached_at_s is not None and item.autocontinue
                 and t_s - self._reached_at_s >= hold_s - TIME_TOLERANCE_S):
-            self._advance(p_enu_m)
+            self._advance()
             return None
         return self._goto(self._target, params, taking_off=item.command == NAV_TAKEOFF and self._reached_at_s is None)
 
@@ -240,7 +240,7 @@ class MissionFlight:
     def _goto(self, target, params: Mapping[str, float], landing: bool = False, taking_off: bool = False) -> NavStep:
         return NavStep(target, cruise_speed_mps(params, self.speed_mps), self._yaw_rad, landing, taking_off)
 
-    def _advance(self, p_enu_m) -> None:
+    def _advance(self) -> None:
         """The current item is reached: report it, then the next item (or the mission's end)."""
         self._report_reached()
         item = self.items[self.current_seq]
