@@ -126,6 +126,10 @@ class FlightModes:
     def _event(self, text: str) -> None:
         self.events.append((self._clock(), text))
 
+    def note(self, text: str) -> None:
+        """Record an event of the core's own (a mission finished, a return's phase)."""
+        self._event(text)
+
     # --- the engagement rule ---------------------------------------------------------------
     def stream_ok(self) -> bool:
         """The last offboard setpoint is no older than COM_OF_LOSS_T (PX4's offboard signal)."""

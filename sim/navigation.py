@@ -126,6 +126,8 @@ class AutopilotNavigation:
             self.mission.enter(p_enu_m, self.landed)
         elif mode is Mode.RTL:
             self.rtl.enter(p_enu_m, self._home_enu_m, self.landed, self.params)
+            self.modes.note(f"AUTO.RTL: {self.rtl.phase.value} (return altitude z {self.rtl.return_z_enu_m:.2f} m, "
+                            f"home {tuple(round(c, 2) for c in self._home_enu_m)})")
 
     def _navigation_flies(self, mode: Mode) -> bool:
         return mode in NAV_MODES or (mode is Mode.HOLD and self._reposition is not None)
@@ -148,9 +150,16 @@ class AutopilotNavigation:
         if self.mode is Mode.MISSION:
             plane = self.ground.plane_z_enu_m  # without one, no ground outside a landing (sim/ground.py)
             on_ground = plane is not None and pos[2] - plane < CLOSE_TO_GROUND_M
+            finished = self.mission.finished
             step = self.mission.step(self.t_s, pos, self.landed, p, on_ground)
+            if self.mission.finished and not finished:
+                self.modes.note("mission finished, " + ("landed" if step.landing else
+                                                        "returning" if step.enter_rtl else "loitering"))
         elif self.mode is Mode.RTL:
+            phase = self.rtl.phase
             step = self.rtl.step(self.t_s, pos, self.landed, p)
+            if self.rtl.phase is not phase:
+                self.modes.note(f"AUTO.RTL: {self.rtl.phase.value}")
         else:
             target, speed, yaw = self._reposition
             step = NavStep(target, cruise_speed_mps(p, speed), yaw)

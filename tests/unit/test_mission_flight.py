@@ -154,7 +154,8 @@ def test_takeoff_and_land_items_end_landed_and_disarmed_on_a_ground_plane():
     assert LandedState.LANDING in landed_states
     assert ap.landed and ap.landed_state is LandedState.ON_GROUND and ap.mission_state == MISSION_STATE_COMPLETE
     assert ap.state.p_enu_m == pytest.approx([3.0, 3.0, 0.0], abs=0.3)
-    assert any("COM_DISARM_LAND" in text for _, text in ap.drain_events())
+    texts = [text for _, text in ap.drain_events()]
+    assert "mission finished, landed" in texts and any("COM_DISARM_LAND" in text for text in texts)
 
 
 def test_a_land_item_without_x_y_lands_where_it_is_without_a_ground_plane_at_home_altitude():

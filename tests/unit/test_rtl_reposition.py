@@ -47,7 +47,10 @@ def test_rtl_climbs_returns_descends_waits_lands_and_disarms_at_home():
     assert loiter[-1][1] - loiter[0][1] >= 1.0 - 0.011  # RTL_LAND_DELAY
     assert all(abs(z - DESCEND_ALT_M) < ap.params["NAV_MC_ALT_RAD"] + 0.1 for z, _ in loiter)
     assert ap.landed and ap.state.p_enu_m == pytest.approx([0.0, 0.0, 0.0], abs=0.3)
-    assert any("COM_DISARM_LAND" in text for _, text in ap.drain_events())
+    texts = [text for _, text in ap.drain_events()]
+    assert any("COM_DISARM_LAND" in text for text in texts)
+    assert [t for t in texts if t.startswith("AUTO.RTL: ")][1:] == [
+        f"AUTO.RTL: {ph.value}" for ph in order[1:]]  # each phase announced, in order
 
 
 def test_rtl_higher_than_the_return_altitude_returns_at_its_own_and_a_negative_delay_never_lands():
