@@ -242,7 +242,8 @@ class FlightModes:
             self.failsafe = True
             self.failsafe_since_s = t_s
             self._failsafe_action = int(self._params["COM_OBL_RC_ACT"])
-            self.set_mode(Mode.HOLD, f"failsafe: no offboard setpoint for {loss_t:g} s")
+            self.set_mode(Mode.HOLD, f"failsafe: no offboard setpoint for {loss_t:g} s "
+                                     f"(last at {self._stream.last_s:.3f} s)")
         if self.failsafe and self._failsafe_action is not None:
             if t_s - self.failsafe_since_s >= self._params["COM_FAIL_ACT_T"]:
                 self._apply_failsafe_action(self._failsafe_action)

@@ -132,8 +132,8 @@ class AutopilotNode:
         self.pacer = RealTimePacer(self)
 
     # --- logging and rejections ------------------------------------------------------------
-    def log(self, text: str) -> None:
-        self._log(f"t={self.core.t_s:9.3f} {text}")
+    def log(self, text: str, t_s: float | None = None) -> None:  # a state-log line at sim time t_s (None: now)
+        self._log(f"t={self.core.t_s if t_s is None else t_s:9.3f} {text}")
 
     def reject(self, reason: str, detail: str = "", *, counted: bool = False) -> None:
         """Count (unless the core already did), log and announce a rejected input."""
@@ -152,8 +152,8 @@ class AutopilotNode:
             link.send(link.mav.statustext_encode(severity, raw))
 
     def flush_events(self) -> None:
-        for _t, text in self.core.drain_events():
-            self.log(text)
+        for t_s, text in self.core.drain_events():
+            self.log(text, t_s)  # the event's own time: lockstep flushes after the step it ends
             sev = (mavlink.MAV_SEVERITY_CRITICAL if "failsafe" in text else
                    mavlink.MAV_SEVERITY_WARNING if "refused" in text else mavlink.MAV_SEVERITY_INFO)
             self.statustext(text, sev)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import socket
 import struct
 import subprocess
@@ -15,11 +16,31 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge.runs.run_dir import load_record
+from bridge.runs.run_dir import first_failsafe_s, load_record
 
 FORMATION = [sys.executable, "-m", "bridge.cli"]
 DT = 0.004  # paper's outer step
 COM_OF_LOSS_T = 1.0  # the autopilot's default offboard-loss timeout
+KILL_LATENESS_S = 0.25  # real time: how long before a fault an overloaded agent's last setpoint may be
+_LAST_SETPOINT = re.compile(r"failsafe: no offboard setpoint for [0-9.]+ s \(last at (?P<t>[-0-9.]+) s\)")
+
+
+def last_setpoint_s(out: Path, label: int) -> float:
+    """The sim time of the last setpoint vehicle ``label``'s autopilot took before its first
+    offboard-loss failsafe, as its state log names it."""
+    return float(_LAST_SETPOINT.search((out / f"vehicle{label}.log").read_text()).group("t"))
+
+
+def assert_failsafe_after_last_setpoint(summary: dict, out: Path, label: int, fault_s: float) -> None:
+    """The failsafe comes COM_OF_LOSS_T after the last setpoint the autopilot took (at the first
+    outer tick past it), and that setpoint is the agent's last before the fault (real time: a
+    loaded agent may run a few steps late, so it is at most KILL_LATENESS_S early; the
+    autopilot's clock is the swarm's shifted by when it booted, which the summary corrects)."""
+    last = last_setpoint_s(out, label)  # the autopilot's clock, as its log's failsafe time
+    failsafe = first_failsafe_s(out / f"vehicle{label}.log")
+    assert last + COM_OF_LOSS_T - 1e-9 <= failsafe <= last + COM_OF_LOSS_T + DT + 1e-9, (last, failsafe)
+    to_swarm_s = summary["failsafe_s"][str(label)] - failsafe  # the summary's times are the swarm's
+    assert fault_s - KILL_LATENESS_S <= last + to_swarm_s <= fault_s + 5 * DT, (last, to_swarm_s)
 
 
 def start(tmp_path: Path, name: str, *args: str, mode: str = "--lockstep") -> tuple[subprocess.Popen, Path]:
@@ -101,9 +122,7 @@ def test_real_time_kill_and_restart_of_an_agent_rejoins_the_flying_swarm(tmp_pat
     joins the flying swarm (its series goes on in agent2.csv) and re-engages its vehicle."""
     summary, out = run(tmp_path, "rt", "--fault", "t=6 kill agent 2", "--fault", "t=8 restart agent 2",
                        mode="--realtime")
-    # The failsafe counts 1 s from the last setpoint the autopilot took (the kill is on the
-    # wall clock, within a few ms of 6 s): a step or two of real-time jitter on top.
-    assert 6.0 + COM_OF_LOSS_T <= summary["failsafe_s"]["2"] <= 6.0 + COM_OF_LOSS_T + 5 * DT
+    assert_failsafe_after_last_setpoint(summary, out, 2, 6.0)  # the kill is on the wall clock
     assert summary["failsafe_s"]["1"] is None and summary["failsafe_s"]["3"] is None and not summary["failures"]
     assert [f["done"] for f in summary["faults"]] == ["SIGKILL", "started a new process"]
     kill, restart = summary["faults"]  # recorded when done, on the swarm's clock: at the schedule
@@ -125,7 +144,7 @@ def test_an_agent_hung_for_2_s_is_dropped_reengages_and_the_formation_reforms(tm
     vehicle left OFFBOARD and selects it again; the whole formation is back inside 1 cm within
     10 s of the resume."""
     summary, out = run(tmp_path, mode[2:], "--fault", "t=6 stop agent 2 for 2 s", "--duration", "18.5", mode=mode)
-    assert summary["failsafe_s"]["2"] == pytest.approx(7.0, abs=0.05)  # the hang outlasts COM_OF_LOSS_T
+    assert_failsafe_after_last_setpoint(summary, out, 2, 6.0)  # the hang outlasts COM_OF_LOSS_T
     log = (out / "vehicle2.log").read_text()
     assert log.index("failsafe: no offboard setpoint") < log.rindex("OFFBOARD (commanded)")  # re-engaged
     t, e = formation_errors(out)
