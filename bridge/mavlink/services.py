@@ -1,6 +1,7 @@
 """The services of a simulated PX4 vehicle that a ground station (QGroundControl, MAVProxy,
-MAVSDK) uses: commands (COMMAND_LONG / COMMAND_INT, SET_MODE), parameters, the (always
-empty) mission, FTP (answered with NAKs, as a vehicle without files), PING and TIMESYNC.
+MAVSDK) uses: commands (COMMAND_LONG / COMMAND_INT, SET_MODE), parameters, the mission protocol
+and the mission commands (bridge/mavlink/mission_service.py), FTP (answered with NAKs, as a
+vehicle without files), PING and TIMESYNC.
 
 Each handler validates its message, acts on the autopilot core and answers on the link the
 request came from. Bad input is refused through ``reject`` (counted and announced by the
@@ -10,12 +11,14 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 from typing import Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.mavlink.link import COMP_ID
+from bridge.mavlink.mission_service import MissionService
 from bridge.mavlink.telemetry import TelemetryBuilder
 from sim.autopilot import Autopilot
 from sim.modes import Mode
@@ -58,7 +61,9 @@ def _param_name(raw) -> str:
 class GcsServices:
     """The handlers, by MAVLink message name (``handlers``), for one autopilot.
 
-    reject(reason, detail): count, log and announce a refused input; log(text): the state log.
+    reject(reason, detail): count, log and announce a refused input; log(text): the state log;
+    statustext(text, severity): a STATUSTEXT on every link; wall_clock: the mission protocol's
+    timeouts' clock.
     """
 
     def _takeoff_z_enu_m(self, alt_amsl_m: float) -> float | None:
@@ -67,8 +72,10 @@ class GcsServices:
         return None if not math.isfinite(alt_amsl_m) else alt_amsl_m - self.telemetry.origin.alt_m
 
     def __init__(self, core: Autopilot, telemetry: TelemetryBuilder, reject: Callable[..., None],
-                 log: Callable[[str], None]) -> None:
+                 log: Callable[[str], None], statustext: Callable[[str, int], None] = lambda text, severity: None,
+                 wall_clock: Callable[[], float] = time.monotonic) -> None:
         self.core = core
+        self.mission = MissionService(core, telemetry, reject, statustext, wall_clock)
         self.telemetry = telemetry
         self.reject = reject
         self.log = log
@@ -80,11 +87,7 @@ class GcsServices:
             "PARAM_REQUEST_LIST": self.on_param_request_list,
             "PARAM_REQUEST_READ": self.on_param_request_read,
             "PARAM_SET": self.on_param_set,
-            "MISSION_REQUEST_LIST": self.on_mission_request_list,
-            "MISSION_COUNT": self.on_mission_count,
-            "MISSION_CLEAR_ALL": self.on_mission_clear_all,
-            "MISSION_REQUEST": self.on_mission_request,
-            "MISSION_REQUEST_INT": self.on_mission_request,
+            **self.mission.handlers,
             "FILE_TRANSFER_PROTOCOL": self.on_ftp,
             "PING": self.on_ping,
             "TIMESYNC": self.on_timesync,
@@ -110,15 +113,19 @@ class GcsServices:
         p = [m.param1, m.param2, m.param3, m.param4]
         p += [float(m.x), float(m.y), float(m.z)] if is_int else [m.param5, m.param6, m.param7]
         cmd = int(m.command)
-        result = self.command(link, cmd, p)
+        result = self.command(link, cmd, p, int(m.frame) if is_int else None)
         link.send(link.mav.command_ack_encode(cmd, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
 
-    def command(self, link, cmd: int, p: list[float]) -> int:
-        """Carry out one command; returns its MAV_RESULT."""
+    def command(self, link, cmd: int, p: list[float], frame: int | None = None) -> int:
+        """Carry out one command; returns its MAV_RESULT. frame: COMMAND_INT's (p[4], p[5] its
+        x, y as sent), None for COMMAND_LONG."""
         M, core = mavlink, self.core
         if not all(math.isfinite(v) or math.isnan(v) for v in p):  # NaN = "unused" in MAVLink
             self.reject("non-finite command param", str(cmd))
             return M.MAV_RESULT_DENIED
+        mission_result = self.mission.command(cmd, p, frame)
+        if mission_result is not None:
+            return mission_result
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:
                 return M.MAV_RESULT_ACCEPTED if core.arm() is None else M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -234,38 +241,6 @@ class GcsServices:
         else:
             self.log(f"param {name} = {table[name]:g}")
         self._param_value(link, i)  # PX4 answers with the (possibly unchanged) value
-
-    # --- mission: always empty -----------------------------------------------------------------
-    def on_mission_request_list(self, link, m) -> None:
-        if not self.for_us(m):
-            return
-        link.send(link.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), 0,
-                                                getattr(m, "mission_type", 0)))
-
-    def on_mission_count(self, link, m) -> None:
-        if not self.for_us(m):
-            return
-        if m.count == 0:
-            result = mavlink.MAV_MISSION_ACCEPTED
-        else:
-            self.reject("mission upload unsupported")
-            result = mavlink.MAV_MISSION_UNSUPPORTED
-        link.send(link.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(), result,
-                                              getattr(m, "mission_type", 0)))
-
-    def on_mission_clear_all(self, link, m) -> None:
-        if not self.for_us(m):
-            return
-        link.send(link.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(),
-                                              mavlink.MAV_MISSION_ACCEPTED, getattr(m, "mission_type", 0)))
-
-    def on_mission_request(self, link, m) -> None:
-        if not self.for_us(m):
-            return
-        self.reject("mission item request on empty mission", str(m.seq))
-        link.send(link.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(),
-                                              mavlink.MAV_MISSION_INVALID_SEQUENCE,
-                                              getattr(m, "mission_type", 0)))
 
     # --- FTP, PING, TIMESYNC -------------------------------------------------------------------
     def on_ftp(self, link, m) -> None:

@@ -44,6 +44,7 @@ VEL_MAX_CMPS = 65534  # GPS_RAW_INT's largest ground speed (65535: unknown)
 COURSE_MIN_SPEED_MPS = 0.05  # slower: no course over ground
 BATTERY_MV, BATTERY_REMAINING_PCT, CURRENT_UNKNOWN = 16000, 100, -1  # SYS_STATUS: 16 V, full, current not measured
 CDEG_PER_TURN = 36000  # heading in centidegrees
+NO_MISSION_TOTAL = 65535  # MISSION_CURRENT's total without a mission (UINT16_MAX, as PX4)
 UID_PREFIX = 0x46524D0000000000  # "FRM": with the sysid, a stable uid per vehicle
 
 # The streamed messages' default rates (Hz) on the offboard and the GCS link (the ids:
@@ -67,7 +68,8 @@ HEALTHY_SENSORS = (_S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3
                    | _S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _S.MAV_SYS_STATUS_AHRS
                    | _S.MAV_SYS_STATUS_PREARM_CHECK)
 
-CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # (empty) mission over the INT messages
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # the mission protocol over the INT messages
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
@@ -292,6 +294,17 @@ class TelemetryBuilder:
             lat, lon = int(round(la * DEG_E7)), int(round(lo * DEG_E7))
         return link.mav.position_target_global_int_encode(self.core.time_boot_ms, mavlink.MAV_FRAME_GLOBAL_INT, mask,
                                                           lat, lon, alt, *f[3:])
+
+    # --- the mission (PX4's MavlinkMissionManager; the schedule: bridge/mavlink/mission_service.py) ---
+    def mission_current(self, link):
+        """MISSION_CURRENT as PX4 sends it: the current item, the mission's length (UINT16_MAX
+        without a mission) and its MISSION_STATE."""
+        core = self.core
+        return link.mav.mission_current_encode(core.mission_current_seq, len(core.mission_items) or NO_MISSION_TOTAL,
+                                               core.mission_state, 0)
+
+    def mission_item_reached(self, link, seq: int):
+        return link.mav.mission_item_reached_encode(seq)
 
     def autopilot_version(self, link):
         major, minor, patch = PX4_VERSION

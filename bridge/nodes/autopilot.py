@@ -2,8 +2,8 @@
 
 Reads (UDP, 127.0.0.1): HEARTBEAT, COMMAND_LONG / COMMAND_INT, SET_MODE, SET_ATTITUDE_TARGET,
 SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT (bridge/mavlink/position_target.py),
-PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, MISSION_REQUEST_LIST / MISSION_COUNT /
-MISSION_CLEAR_ALL / MISSION_REQUEST(_INT), FILE_TRANSFER_PROTOCOL, PING, TIMESYNC,
+PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, the mission protocol's messages (MISSION_*:
+bridge/mavlink/mission_service.py), FILE_TRANSFER_PROTOCOL, PING, TIMESYNC,
 REQUEST_DATA_STREAM (ignored, as PX4 does).
 Publishes (position, velocity and attitude as the core reports them: with sensor noise, its
 estimate, not the truth; the truth goes to the truth log): HEARTBEAT (1 Hz and on every
@@ -11,8 +11,8 @@ mode/arm change), ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSI
 GPS_RAW_INT, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, SYSTEM_TIME, ATTITUDE_TARGET and
 POSITION_TARGET_LOCAL_NED / _GLOBAL_INT (in OFFBOARD; the latter while a position target is
 flown) at per-link rates (MAV_CMD_SET_MESSAGE_INTERVAL sets them on the command's link),
-COMMAND_ACK, PARAM_VALUE, MISSION_COUNT / MISSION_ACK, AUTOPILOT_VERSION, FTP NAKs, PING,
-TIMESYNC, STATUSTEXT (mode changes, failsafes, rejected input).
+COMMAND_ACK, PARAM_VALUE, the mission protocol's answers, MISSION_CURRENT, MISSION_ITEM_REACHED,
+AUTOPILOT_VERSION, FTP NAKs, PING, TIMESYNC, STATUSTEXT (mode changes, failsafes, rejected input).
 
 Links, as PX4's multi-vehicle SITL (bridge/swarm/ports.py): label k is system id k+1, component
 1; the offboard link sends to 127.0.0.1:14540+k, the GCS link to 127.0.0.1:14550. Peers are
@@ -73,10 +73,10 @@ UNSIGNED_ALLOWED = frozenset({
     mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_PING, mavlink.MAVLINK_MSG_ID_TIMESYNC,
     mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
     mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
-})
+    mavlink.MAVLINK_MSG_ID_MISSION_REQUEST, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT})
 # Known messages a GCS sends that PX4 also ignores (not counted as rejections).
 IGNORED = frozenset({"REQUEST_DATA_STREAM", "RADIO_STATUS", "SYSTEM_TIME", "MANUAL_CONTROL",
-                     "COMMAND_ACK", "MISSION_ACK", "STATUSTEXT", "PARAM_VALUE"})
+                     "COMMAND_ACK", "STATUSTEXT", "PARAM_VALUE"})
 HEARTBEAT_PERIOD_S = 1.0
 STATUSTEXT_INTERVAL_S = 1.0  # a rejection reason is announced at most this often
 STATUSTEXT_LEN = 50  # STATUSTEXT's text field
@@ -120,7 +120,7 @@ class AutopilotNode:
         self._last_statustext: dict[str, float] = {}
         self._last_hb_state = None
         self.telemetry = TelemetryBuilder(core, origin)
-        self.services = GcsServices(core, self.telemetry, self.reject, self.log)
+        self.services = GcsServices(core, self.telemetry, self.reject, self.log, self.statustext, wall_clock)
         self._handlers = {**self.services.handlers, "HEARTBEAT": lambda link, m: None,
                           "SET_ATTITUDE_TARGET": self._on_set_attitude_target, "COMMAND_LONG": self._on_command_long,
                           "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target,
@@ -278,7 +278,7 @@ class AutopilotNode:
         """Send what is due on every link; returns the wall time of the next due message."""
         if now >= self._next_hb:
             self.send_heartbeat()
-        nxt = self._next_hb
+        nxt = min(self._next_hb, self.services.mission.send_due(now, self.links))
         offboard = self.core.mode is Mode.OFFBOARD
         for link in self.links:
             if link.remote is None:
