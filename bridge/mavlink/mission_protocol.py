@@ -60,6 +60,7 @@ class Outbox(Protocol):
     def item(self, partner, seq: int, item: WireItem, current: bool, int_mode: bool) -> None: ...
     def ack(self, partner, result: int, mission_type: int) -> None: ...
     def statustext(self, text: str, severity: int) -> None: ...
+    def refused(self, result: int, why: str) -> None: ...  # an upload refused: counted by reason
 
 
 class PlanStore(Protocol):
@@ -231,12 +232,12 @@ class MissionProtocol:
         self._idle()
         result, why = self._store(self.mission_type, self._received, max(self._transfer_current, 0))
         if why is not None:
-            self.out.statustext(f"Mission refused: {why}", CRITICAL)
+            self.out.refused(result, why)
         self._ack(result)
 
     def _end_upload(self, result: int, why: str) -> None:
         self._idle()
-        self.out.statustext(f"Mission upload refused: {why}", CRITICAL)
+        self.out.refused(result, why)
         self._ack(result)
 
     def on_clear_all(self, partner, mission_type: int, now_s: float) -> None:
@@ -273,6 +274,7 @@ class MissionProtocol:
         if self.state is not State.IDLE and now_s - self._last_recv_s > PROTOCOL_TIMEOUT_S:
             self.out.statustext("Operation timeout", CRITICAL)
             if self.state is State.GETLIST:
+                self.out.refused(M.MAV_MISSION_OPERATION_CANCELLED, f"no item {self.transfer_seq} for {PROTOCOL_TIMEOUT_S:g} s")
                 self._ack(M.MAV_MISSION_OPERATION_CANCELLED)
             self._idle()
         elif self.state is State.GETLIST and now_s - self._last_sent_s > RETRY_TIMEOUT_S:

@@ -42,10 +42,15 @@ GLOBAL_COMMAND_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT}) 
 
 
 class LinkOutbox:
-    """The protocol's messages, encoded on the partner's link (partner: link, sysid, compid)."""
+    """The protocol's messages, encoded on the partner's link (partner: link, sysid, compid);
+    a refused upload counted by its MAV_MISSION_RESULT (``reject``)."""
 
-    def __init__(self, statustext: Callable[[str, int], None]) -> None:
+    def __init__(self, statustext: Callable[[str, int], None], reject: Callable[..., None]) -> None:
         self.statustext = statustext
+        self.reject = reject
+
+    def refused(self, result: int, why: str) -> None:
+        self.reject(f"mission upload refused: {M.enums['MAV_MISSION_RESULT'][result].name}", why)
 
     def count(self, partner, count: int, mission_type: int) -> None:
         link, sysid, compid = partner
@@ -110,7 +115,7 @@ class MissionService:
         self.reject = reject
         self.wall_clock = wall_clock
         self.plans = CorePlans(core, telemetry)
-        self.protocol = MissionProtocol(LinkOutbox(statustext), self.plans)
+        self.protocol = MissionProtocol(LinkOutbox(statustext, reject), self.plans)
         self._sent_current: int | None = None
         self._next_current_s = 0.0
         self._last_reached = -1

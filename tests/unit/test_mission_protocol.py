@@ -37,6 +37,9 @@ class Outbox:
     def statustext(self, text, severity):
         self.sent.append(("text", text))
 
+    def refused(self, result, why):
+        self.sent.append(("refused", result, why))
+
     def last(self, kind):
         return next(s for s in reversed(self.sent) if s[0] == kind)
 
@@ -161,7 +164,7 @@ def test_a_bad_item_is_refused_by_reason_and_nothing_stored(proto, bad, result):
     acks = [s for s in out.sent if s[0] == "ack"]
     assert acks[0][2] == result, out.sent
     assert MISSION_TYPE_MISSION not in store.stored
-    assert any(s[0] == "text" and "item 1" in s[1] for s in out.sent)
+    assert out.last("refused")[1] == result and out.last("refused")[2].startswith("item 1: ")
     assert p.state is State.IDLE
 
 
@@ -177,6 +180,7 @@ def test_partial_upload_retried_then_timed_out_and_cancelled(proto):
     p.tick(10.0 + PROTOCOL_TIMEOUT_S + 0.1)
     assert out.last("ack")[2] == M.MAV_MISSION_OPERATION_CANCELLED
     assert ("text", "Operation timeout") in out.sent and p.state is State.IDLE
+    assert out.last("refused")[1] == M.MAV_MISSION_OPERATION_CANCELLED
     assert download(p, out) == [rtl()]
 
 
