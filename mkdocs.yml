@@ -55,6 +55,7 @@ nav:
       - Faults, the network model and campaigns: guide/faults-and-campaigns.md
       - Several machines and security: guide/several-machines.md
       - Disturbances: guide/disturbances.md
+      - Missions: guide/missions.md
       - Your own controller, the Python API and the pytest plugin: guide/controller.md
   - Design:
       - Floors and subpackages: design/layers.md

@@ -50,7 +50,7 @@ class LinkOutbox:
         self.reject = reject
 
     def refused(self, result: int, why: str) -> None:
-        self.reject(f"mission upload refused: {M.enums['MAV_MISSION_RESULT'][result].name}", why)
+        self.reject(f"mission refused: {M.enums['MAV_MISSION_RESULT'][result].name.removeprefix('MAV_MISSION_')}", why)
 
     def count(self, partner, count: int, mission_type: int) -> None:
         link, sysid, compid = partner
