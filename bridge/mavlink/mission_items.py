@@ -58,6 +58,13 @@ FENCE_COMMANDS = FENCE_POLYGONS | {M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, M.MAV_C
 RALLY_COMMANDS = frozenset({M.MAV_CMD_NAV_RALLY_POINT})
 PLAN_COMMANDS = {MISSION_TYPE_FENCE: FENCE_COMMANDS, MISSION_TYPE_RALLY: RALLY_COMMANDS}
 
+# The parameters among param1..param3 each command reads (PX4's parse_mavlink_mission_item and the
+# core, sim/mission.py); the others are unused and may be NaN, as MAVLink has it (MAVSDK sends a
+# takeoff's as NaN). param4 (yaw) may always be NaN: keep the heading.
+READ_PARAMS = {NAV_WAYPOINT: (1, 2, 3), NAV_LOITER_TIME: (1,), NAV_TAKEOFF: (), NAV_LAND: (),
+               NAV_RETURN_TO_LAUNCH: (), DO_CHANGE_SPEED: (1, 2)}
+UNUSED_PARAM = 0.0  # what the core is handed for an unused NaN parameter (the wire item keeps the NaN)
+
 # The result naming each field, in the order they are checked.
 PARAM_RESULTS = (M.MAV_MISSION_INVALID_PARAM1, M.MAV_MISSION_INVALID_PARAM2, M.MAV_MISSION_INVALID_PARAM3,
                  M.MAV_MISSION_INVALID_PARAM4)
@@ -143,15 +150,19 @@ def position_enu_m(item: WireItem, ref: FrameRef) -> tuple[float, float, float]:
 
 
 def core_item(item: WireItem, ref: FrameRef) -> MissionItem:
-    """The item resolved for the core (sim/mission.py), in the swarm's ENU frame."""
-    return MissionItem(item.command, position_enu_m(item, ref), item.param1, item.param2, item.param3,
-                       item.param4, bool(item.autocontinue))
+    """The item resolved for the core (sim/mission.py), in the swarm's ENU frame; a NaN
+    parameter the command does not read handed as UNUSED_PARAM."""
+    read = READ_PARAMS.get(item.command, (1, 2, 3))
+    p1, p2, p3 = (v if i in read or not math.isnan(v) else UNUSED_PARAM
+                  for i, v in enumerate((item.param1, item.param2, item.param3), start=1))
+    return MissionItem(item.command, position_enu_m(item, ref), p1, p2, p3, item.param4, bool(item.autocontinue))
 
 
 def _bad_field(item: WireItem) -> int | None:
     """The result naming the first field that is not a number the core can fly."""
-    for value, result in zip((item.param1, item.param2, item.param3), PARAM_RESULTS):
-        if not math.isfinite(value):
+    read = READ_PARAMS.get(item.command, (1, 2, 3))
+    for i, (value, result) in enumerate(zip((item.param1, item.param2, item.param3), PARAM_RESULTS), start=1):
+        if math.isinf(value) or (math.isnan(value) and i in read):
             return result
     if math.isinf(item.param4):
         return PARAM_RESULTS[3]

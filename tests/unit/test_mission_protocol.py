@@ -144,9 +144,24 @@ def test_a_repeat_of_the_previous_item_is_ignored(proto):
     assert out.last("ack")[2] == M.MAV_MISSION_ACCEPTED and len(store.stored[MISSION_TYPE_MISSION]) == 2
 
 
+def test_nan_in_a_parameter_the_command_does_not_read_is_accepted(proto):
+    """MAVSDK's takeoff item: param1..param4 NaN (MAVLink: unused); DO_CHANGE_SPEED's z NaN."""
+    p, out, store = proto
+    nan = math.nan
+    takeoff = waypoint(cmd=M.MAV_CMD_NAV_TAKEOFF, param1=nan, param2=nan, param3=nan, param4=nan)
+    speed = WireItem(M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 1.0, 2.0, -1.0, 0.0, 0, 0, nan)
+    upload(p, [takeoff, speed, rtl()])
+    assert out.last("ack")[2] == M.MAV_MISSION_ACCEPTED
+    assert store.stored[MISSION_TYPE_MISSION][0].param1 == 0.0
+    assert math.isnan(download(p, out)[0].param1)  # the wire item as it came
+
+
 @pytest.mark.parametrize("bad, result", [
     (waypoint(param1=math.nan), M.MAV_MISSION_INVALID_PARAM1),
     (waypoint(param2=math.inf), M.MAV_MISSION_INVALID_PARAM2),
+    (waypoint(param3=math.nan), M.MAV_MISSION_INVALID_PARAM3),  # a waypoint's pass radius is read
+    (waypoint(cmd=M.MAV_CMD_NAV_LOITER_TIME, param1=math.nan), M.MAV_MISSION_INVALID_PARAM1),
+    (waypoint(cmd=M.MAV_CMD_NAV_TAKEOFF, param2=math.inf), M.MAV_MISSION_INVALID_PARAM2),  # inf never
     (waypoint(param2=-1.0), M.MAV_MISSION_INVALID),  # a negative acceptance radius: the core's refusal
     (waypoint(z=math.nan), M.MAV_MISSION_INVALID_PARAM7),
     (waypoint(d_lat_e7=10**9), M.MAV_MISSION_INVALID_PARAM5_X),  # latitude beyond 90 degrees
