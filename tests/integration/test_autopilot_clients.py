@@ -2,14 +2,11 @@
 from __future__ import annotations
 
 import os
-import queue
-import subprocess
-import sys
-import threading
 import time
 
 import pytest
 
+from mavproxy_driver import MavProxy
 from processes import until
 
 from bridge.lab.autopilot_process import start_autopilot
@@ -70,57 +67,6 @@ def test_mavsdk_ground_station_reads_telemetry_arms_and_flies_offboard_attitude(
         assert until(lambda: not tel.armed())
     log = open(os.path.join(autopilot.log_dir, "vehicle1.log")).read()
     assert "offboard engaged" in log
-
-
-def _reader(stream, q):
-    for line in iter(stream.readline, ""):
-        q.put(line)
-    q.put(None)
-
-
-class MavProxy:
-    """MAVProxy driven through its stdin (its --cmd runs before the link is up), on a GCS port."""
-
-    def __init__(self, port: int, tmp_path) -> None:
-        mp_exe = os.path.join(os.path.dirname(sys.executable), "mavproxy.py")
-        self.proc = subprocess.Popen([sys.executable, mp_exe, f"--master=udpin:127.0.0.1:{port}",
-                                      f"--state-basedir={tmp_path}", "--logfile", str(tmp_path / "mavproxy.tlog")],
-                                     cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True)
-        self.lines: queue.Queue = queue.Queue()
-        threading.Thread(target=_reader, args=(self.proc.stdout, self.lines), daemon=True).start()
-        self.seen: list[str] = []
-
-    def wait_for(self, text, timeout):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            if line is None:
-                break
-            self.seen.append(line)
-            if text in line:
-                return line
-        return None
-
-    def send(self, cmd):
-        self.proc.stdin.write(cmd + "\n")
-        self.proc.stdin.flush()
-
-    def close(self):
-        try:
-            if self.proc.poll() is None:
-                self.send("exit")
-                self.proc.stdin.close()
-                self.proc.wait(timeout=15)
-        except (OSError, subprocess.TimeoutExpired):
-            pass
-        finally:
-            if self.proc.poll() is None:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
 
 
 def test_mavproxy_connects_loads_parameters_and_arms(autopilot, tmp_path):

@@ -138,7 +138,7 @@ def test_a_bad_item_is_refused_by_reason_and_mission_kept(vehicle, bad, result, 
     name = M.enums["MAV_MISSION_RESULT"][result].name.removeprefix("MAV_MISSION_")
     assert wait_msg(conn, "STATUSTEXT", lambda m: f"mission refused: {name}" in m.text, ANSWER_S) is not None
     assert len(download(conn, ap.sysid)) == len(MISSION)
-    log = open(f"{ap.log_dir}/vehicle{ap.sysid}.log").read()
+    log = open(f"{ap.log_dir}/vehicle1.log").read()  # start_autopilot's vehicle 1
     assert words in log.split(f"mission refused: {name}")[-1].splitlines()[0]
 
 
