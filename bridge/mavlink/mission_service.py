@@ -215,7 +215,7 @@ class MissionService:
         return M.MAV_RESULT_ACCEPTED if why is None else self._temporarily_rejected(why)
 
     def _temporarily_rejected(self, why: str) -> int:
-        self.reject("reposition refused", why)
+        self.reject(why, counted=True)  # the core counted it
         return M.MAV_RESULT_TEMPORARILY_REJECTED
 
     # --- periodic ------------------------------------------------------------------------------

@@ -140,9 +140,9 @@ class TelemetryBuilder:
     def __init__(self, core: Autopilot, origin: GeodeticOrigin) -> None:
         self.core = core
         self.origin = origin
-        self._home_enu = tuple(float(v) for v in core.state.p_enu_m)
+        boot_enu = tuple(float(v) for v in core.state.p_enu_m)
         self.origin_changed = False  # a GPS_GLOBAL_ORIGIN is due on every link (the node sends it)
-        self.set_local_origin(*self._geodetic(self._home_enu))  # PX4 SITL: the EKF origin is where it booted
+        self.set_local_origin(*self._geodetic(boot_enu))  # PX4 SITL: the EKF origin is where it booted
         self.origin_changed = False  # the boot origin is sent on request only
 
     # -- the local frame (PX4's EKF2 origin) ------------------------------------------------
@@ -164,7 +164,7 @@ class TelemetryBuilder:
     @property
     def home_up_m(self) -> float:
         """Home's ENU up (m): what MAV_FRAME_GLOBAL_RELATIVE_ALT_INT altitudes are relative to."""
-        return self._home_enu[2]
+        return self.core.home_enu_m[2]
 
     def base_mode(self) -> int:
         M, mode = mavlink, self.core.mode
@@ -234,7 +234,7 @@ class TelemetryBuilder:
         hdg = euler_ned_from_paper(s.att_rad)[2] % (2 * math.pi)
         return link.mav.global_position_int_encode(
             self.core.time_boot_ms, lat, lon, alt,
-            int(round((s.p_enu_m[2] - self._home_enu[2]) * M_TO_MM)), _i16(vn * MPS_TO_CMPS), _i16(ve * MPS_TO_CMPS),
+            int(round((s.p_enu_m[2] - self.home_up_m) * M_TO_MM)), _i16(vn * MPS_TO_CMPS), _i16(ve * MPS_TO_CMPS),
             _i16(vd * MPS_TO_CMPS), int(math.degrees(hdg) * 100) % CDEG_PER_TURN)
 
     def gps_raw_int(self, link):
@@ -257,8 +257,9 @@ class TelemetryBuilder:
         return link.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, int(self.core.landed_state))
 
     def home_position(self, link):
-        lat, lon, alt = self._geodetic(self._home_enu)
-        x, y, z = ned_from_enu_xyz(*local_from_swarm_xyz(*self._home_enu, self.local_origin_enu_m))
+        home = self.core.home_enu_m  # PX4's commander: where it armed (before: where it booted)
+        lat, lon, alt = self._geodetic(home)
+        x, y, z = ned_from_enu_xyz(*local_from_swarm_xyz(*home, self.local_origin_enu_m))
         return link.mav.home_position_encode(lat, lon, alt, x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
                                              int(self.core.t_s * 1e6))
 
