@@ -18,6 +18,9 @@ REL_INT, MISSION_FRAME = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_MISSIO
 FIELDS = ("seq", "frame", "command", "autocontinue", "param1", "param2", "param3", "param4", "x", "y", "z",
           "mission_type")
 ANSWER_S = 3.0  # an answer comes within a few outer periods
+# The vehicle requests in the encoding of the last mission message it had (PX4's _int_mode); an
+# item sent as MISSION_ITEM_INT makes the next request an INT one.
+REQUESTS = ("MISSION_REQUEST_INT", "MISSION_REQUEST")
 
 
 def item(seq, cmd=M.MAV_CMD_NAV_WAYPOINT, frame=REL_INT, x=LAT0_E7, y=LON0_E7, z=2.0, p=(0.0, 0.5, 0.0, math.nan),
@@ -46,14 +49,19 @@ def send_item(conn, sysid, it):
                                    it["mission_type"])
 
 
-def upload(conn, sysid, items, mission_type=M.MAV_MISSION_TYPE_MISSION):
-    """A whole upload as a ground station runs it: each item when it is requested; the MISSION_ACK."""
+def upload(conn, sysid, items, mission_type=M.MAV_MISSION_TYPE_MISSION, texts=None):
+    """A whole upload as a ground station runs it: each item when it is requested; the MISSION_ACK.
+    texts: a list to which the STATUSTEXTs that came meanwhile are added."""
     conn.mav.mission_count_send(sysid, 1, len(items), mission_type)
     while True:
-        m = wait_msg(conn, ("MISSION_REQUEST_INT", "MISSION_ACK"), timeout=ANSWER_S)
+        m = wait_msg(conn, (*REQUESTS, "MISSION_ACK", "STATUSTEXT"), timeout=ANSWER_S)
         assert m is not None, "no answer to the upload"
         if m.get_type() == "MISSION_ACK":
             return m
+        if m.get_type() == "STATUSTEXT":
+            if texts is not None:
+                texts.append(m.text)
+            continue
         send_item(conn, sysid, items[m.seq])
 
 
@@ -96,9 +104,9 @@ def test_out_of_order_upload_refused_and_mission_kept(vehicle):
     ap, conn = vehicle
     assert upload(conn, ap.sysid, MISSION).type == M.MAV_MISSION_ACCEPTED
     conn.mav.mission_count_send(ap.sysid, 1, 3, M.MAV_MISSION_TYPE_MISSION)
-    assert wait_msg(conn, "MISSION_REQUEST_INT", lambda m: m.seq == 0, ANSWER_S) is not None
+    assert wait_msg(conn, REQUESTS, lambda m: m.seq == 0, ANSWER_S) is not None
     send_item(conn, ap.sysid, item(0))
-    assert wait_msg(conn, "MISSION_REQUEST_INT", lambda m: m.seq == 1, ANSWER_S) is not None
+    assert wait_msg(conn, REQUESTS, lambda m: m.seq == 1, ANSWER_S) is not None
     send_item(conn, ap.sysid, item(2))
     ack = wait_msg(conn, "MISSION_ACK", timeout=ANSWER_S)
     assert ack.type == M.MAV_MISSION_INVALID_SEQUENCE
@@ -109,11 +117,11 @@ def test_partial_upload_times_out_cancelled_and_mission_kept(vehicle):
     ap, conn = vehicle
     assert upload(conn, ap.sysid, MISSION).type == M.MAV_MISSION_ACCEPTED
     conn.mav.mission_count_send(ap.sysid, 1, 3, M.MAV_MISSION_TYPE_MISSION)
-    assert wait_msg(conn, "MISSION_REQUEST_INT", lambda m: m.seq == 0, ANSWER_S) is not None
+    assert wait_msg(conn, REQUESTS, lambda m: m.seq == 0, ANSWER_S) is not None
     send_item(conn, ap.sysid, item(0))
     asked, ack = 0, None
     while ack is None:  # then nothing more: the vehicle asks again every RETRY_TIMEOUT_S, then gives up
-        m = wait_msg(conn, ("MISSION_REQUEST_INT", "MISSION_ACK"), timeout=PROTOCOL_TIMEOUT_S + ANSWER_S)
+        m = wait_msg(conn, (*REQUESTS, "MISSION_ACK"), timeout=PROTOCOL_TIMEOUT_S + ANSWER_S)
         assert m is not None
         if m.get_type() == "MISSION_ACK":
             ack = m
@@ -133,10 +141,11 @@ def test_partial_upload_times_out_cancelled_and_mission_kept(vehicle):
 def test_a_bad_item_is_refused_by_reason_and_mission_kept(vehicle, bad, result, words):
     ap, conn = vehicle
     assert upload(conn, ap.sysid, MISSION).type == M.MAV_MISSION_ACCEPTED
-    ack = upload(conn, ap.sysid, [item(0), bad, item(2)])
+    texts = []
+    ack = upload(conn, ap.sysid, [item(0), bad, item(2)], texts=texts)
     assert ack.type == result
     name = M.enums["MAV_MISSION_RESULT"][result].name.removeprefix("MAV_MISSION_")
-    assert wait_msg(conn, "STATUSTEXT", lambda m: f"mission refused: {name}" in m.text, ANSWER_S) is not None
+    assert any(f"mission refused: {name}" in t for t in texts), texts
     assert len(download(conn, ap.sysid)) == len(MISSION)
     log = open(f"{ap.log_dir}/vehicle1.log").read()  # start_autopilot's vehicle 1
     assert words in log.split(f"mission refused: {name}")[-1].splitlines()[0]
