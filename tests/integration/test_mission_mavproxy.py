@@ -45,7 +45,7 @@ def test_mavproxy_wp_load_then_mission_start_flies_it_and_lands_disarmed(tmp_pat
             mp.send(f"param set {name} {value}")
         mp.send("wp load mission.txt")
         assert mp.wait_for(f"Loaded {n} waypoints", 10) is not None, "".join(mp.seen[-20:])
-        assert mp.wait_for("Got MISSION_ACK: MISSION: ACCEPTED", 10) is not None, "".join(mp.seen[-20:])
+        assert mp.wait_for("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 10) is not None, "".join(mp.seen[-20:])
         mp.send("arm throttle")
         assert mp.wait_for("ARMED", 10) is not None, "".join(mp.seen[-20:])
         mp.send("long MISSION_START")
