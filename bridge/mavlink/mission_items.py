@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.frames import enu_from_geodetic, ned_from_enu_xyz
+from agents.frames import enu_from_geodetic, geodetic_from_enu, ned_from_enu_xyz
 from sim.mission import (DO_CHANGE_SPEED, MISSION_TYPE_FENCE, MISSION_TYPE_MISSION, MISSION_TYPE_RALLY, NAV_LAND,
                          NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, NAV_WAYPOINT, MissionItem)
 
@@ -156,6 +156,23 @@ def core_item(item: WireItem, ref: FrameRef) -> MissionItem:
     p1, p2, p3 = (v if i in read or not math.isnan(v) else UNUSED_PARAM
                   for i, v in enumerate((item.param1, item.param2, item.param3), start=1))
     return MissionItem(item.command, position_enu_m(item, ref), p1, p2, p3, item.param4, bool(item.autocontinue))
+
+
+def wire_item(item: MissionItem, ref: FrameRef) -> WireItem:
+    """A core item as the wire carries it, for a mission the link did not upload (a scenario's):
+    MAV_FRAME_GLOBAL_INT (latitude, longitude degE7, altitude AMSL) for a position, MAV_FRAME_MISSION
+    for the positionless commands; a NaN x, y (where the vehicle is) in a MISSION_ITEM's
+    MAV_FRAME_GLOBAL, the only encoding that carries it."""
+    params = (item.param1, item.param2, item.param3, item.param4)
+    auto = int(item.autocontinue)
+    if item.command in FRAMELESS_COMMANDS:
+        return WireItem(M.MAV_FRAME_MISSION, item.command, 0, auto, *params, 0, 0, 0.0)
+    o = ref.origin
+    lat, lon, alt = geodetic_from_enu(item.p_enu_m, o.lat_deg, o.lon_deg, o.alt_m)
+    if math.isnan(lat):
+        return WireItem(M.MAV_FRAME_GLOBAL, item.command, 0, auto, *params, lat, lon, alt, is_int=False)
+    return WireItem(M.MAV_FRAME_GLOBAL_INT, item.command, 0, auto, *params, int(round(lat * DEG_E7)),
+                    int(round(lon * DEG_E7)), alt)
 
 
 def _bad_field(item: WireItem) -> int | None:

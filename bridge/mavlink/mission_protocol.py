@@ -67,6 +67,7 @@ class PlanStore(Protocol):
     """What the plans mean: each item's check, storing a whole plan, the current mission item."""
 
     def check(self, item: WireItem, mission_type: int) -> tuple[int, str | None]: ...
+    def plan(self, mission_type: int, stored: list[WireItem]) -> list[WireItem]: ...  # what a download sends
     def store(self, mission_type: int, items: Sequence[WireItem], current_seq: int) -> tuple[int, str | None]: ...
     def current_seq(self) -> int: ...
     def set_current(self, seq: int) -> str | None: ...
@@ -102,6 +103,11 @@ class MissionProtocol:
     def _ack(self, result: int, partner=None) -> None:
         self.out.ack(self.partner if partner is None else partner, result, self.mission_type)
 
+    def _plan(self, mission_type: int) -> list[WireItem]:
+        """The plan as it is now: the stored one, unless the store's changed elsewhere."""
+        self.plans[mission_type] = list(self.store.plan(mission_type, self.plans[mission_type]))
+        return self.plans[mission_type]
+
     def _store(self, mission_type: int, items: list[WireItem], current_seq: int = 0) -> tuple[int, str | None]:
         result, why = self.store.store(mission_type, items, current_seq)
         if result == M.MAV_MISSION_ACCEPTED:
@@ -121,7 +127,7 @@ class MissionProtocol:
             return
         self.state, self.mission_type, self.partner = State.SENDLIST, mission_type, partner
         self._last_recv_s = now_s
-        self.transfer_seq, self.transfer_count = 0, len(self.plans[mission_type])
+        self.transfer_seq, self.transfer_count = 0, len(self._plan(mission_type))
         self.out.count(partner, self.transfer_count, mission_type)
 
     def on_request(self, partner, seq: int, mission_type: int, int_mode: bool, now_s: float) -> None:
@@ -260,7 +266,7 @@ class MissionProtocol:
         if self.state is not State.IDLE:
             self.out.statustext("WPM: IGN WP CURR CMD: Busy", CRITICAL)
             return
-        if not 0 <= seq < len(self.plans[MISSION_TYPE_MISSION]):
+        if not 0 <= seq < len(self._plan(MISSION_TYPE_MISSION)):
             self.out.statustext("WPM: WP CURR CMD: Not in list", CRITICAL)
             return
         why = self.store.set_current(seq)

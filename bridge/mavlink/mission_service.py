@@ -26,7 +26,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from agents.frames import enu_from_geodetic
 from bridge.mavlink.link import COMP_ID
-from bridge.mavlink.mission_items import DEG_E7, RELATIVE_FRAMES, FrameRef, WireItem, check_item, core_item
+from bridge.mavlink.mission_items import (DEG_E7, RELATIVE_FRAMES, FrameRef, WireItem, check_item, core_item,
+                                          wire_item)
 from bridge.mavlink.mission_protocol import MissionProtocol
 from bridge.mavlink.telemetry import TelemetryBuilder
 from sim.autopilot import Autopilot
@@ -75,11 +76,13 @@ class LinkOutbox:
 
 class CorePlans:
     """The plans on the autopilot core: a mission is the core's, resolved against the telemetry's
-    frames; geofence and rally plans only need their items' check."""
+    frames; geofence and rally plans only need their items' check. A mission the core was given
+    elsewhere (a scenario's) is downloaded as ``wire_item`` writes it."""
 
     def __init__(self, core: Autopilot, telemetry: TelemetryBuilder) -> None:
         self.core = core
         self.telemetry = telemetry
+        self._uploaded = core.mission_items  # the core's mission when the link last stored one
 
     def frame_ref(self) -> FrameRef:
         tel = self.telemetry
@@ -93,9 +96,19 @@ class CorePlans:
             return M.MAV_MISSION_ACCEPTED, None
         ref = self.frame_ref()
         why = self.core.set_mission([core_item(item, ref) for item in items])
-        if why is None and current_seq > 0:
-            why = self.core.set_mission_current(current_seq)
+        if why is None:
+            self._uploaded = self.core.mission_items
+            if current_seq > 0:
+                why = self.core.set_mission_current(current_seq)
         return (M.MAV_MISSION_ACCEPTED, None) if why is None else (M.MAV_MISSION_ERROR, why)
+
+    def plan(self, mission_type: int, stored: list[WireItem]) -> list[WireItem]:
+        flown = self.core.mission_items
+        if mission_type != MISSION_TYPE_MISSION or flown is self._uploaded:
+            return stored
+        self._uploaded = flown
+        ref = self.frame_ref()
+        return [wire_item(item, ref) for item in flown]
 
     def current_seq(self) -> int:
         return self.core.mission_current_seq

@@ -62,6 +62,9 @@ class Store:
     def current_seq(self):
         return self.current
 
+    def plan(self, mission_type, stored):
+        return stored
+
     def set_current(self, seq):
         self.current = seq
 

@@ -6,6 +6,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.mavlink.mission_service import MISSION_CURRENT_PERIOD_S, REACHED_REPEATS, MissionService
+from sim.mission import NAV_RETURN_TO_LAUNCH, NAV_WAYPOINT, MissionItem
 from bridge.mavlink.telemetry import TelemetryBuilder
 from sim.modes import Mode
 from sim.scenario import GeodeticOrigin
@@ -71,6 +72,11 @@ class Link:
         out = [m.get_type() for m in self.sent]
         self.sent.clear()
         return out
+
+
+def _from_gcs(msg):
+    msg._header.srcSystem, msg._header.srcComponent = 255, 190
+    return msg
 
 
 @pytest.fixture
@@ -171,12 +177,25 @@ def test_reposition_as_command_int_over_home_and_as_command_long_amsl(service):
 def test_mission_messages_for_another_vehicle_are_refused(service):
     svc, core, rejected = service
     gcs = Link()
-    msg = gcs.mav.mission_request_list_encode(7, 1, 0)
-    msg._header.srcSystem, msg._header.srcComponent = 255, 190
-    svc.handlers["MISSION_REQUEST_LIST"](gcs, msg)
+    svc.handlers["MISSION_REQUEST_LIST"](gcs, _from_gcs(gcs.mav.mission_request_list_encode(7, 1, 0)))
     assert rejected == ["wrong target"] and gcs.sent == []
-    ok = gcs.mav.mission_request_list_encode(1, M.MAV_COMP_ID_MISSIONPLANNER, 0)
-    ok._header.srcSystem, ok._header.srcComponent = 255, 190
-    svc.handlers["MISSION_REQUEST_LIST"](gcs, ok)
+    svc.handlers["MISSION_REQUEST_LIST"](gcs, _from_gcs(gcs.mav.mission_request_list_encode(1, M.MAV_COMP_ID_MISSIONPLANNER, 0)))
     (count,) = gcs.sent
     assert count.get_type() == "MISSION_COUNT" and count.count == 0 and count.target_system == 255
+
+
+def test_a_mission_the_core_got_elsewhere_downloads_in_global_int(service):
+    """A scenario's mission (set on the core, not uploaded): MISSION_COUNT and the items as
+    MISSION_ITEM_INT in MAV_FRAME_GLOBAL_INT (AMSL) and MAV_FRAME_MISSION."""
+    svc, core, _ = service
+    gcs = Link()
+    core.mission_items = (MissionItem(NAV_WAYPOINT, (0.0, 10.0, 3.0), param2=0.5), MissionItem(NAV_RETURN_TO_LAUNCH))
+    svc.handlers["MISSION_REQUEST_LIST"](gcs, _from_gcs(gcs.mav.mission_request_list_encode(1, 1, 0)))
+    assert gcs.sent[-1].count == 2
+    svc.handlers["MISSION_REQUEST_INT"](gcs, _from_gcs(gcs.mav.mission_request_int_encode(1, 1, 0, 0)))
+    svc.handlers["MISSION_REQUEST_INT"](gcs, _from_gcs(gcs.mav.mission_request_int_encode(1, 1, 1, 0)))
+    wp, rtl = gcs.sent[-2:]
+    assert (wp.frame, wp.command, wp.param2) == (M.MAV_FRAME_GLOBAL_INT, NAV_WAYPOINT, 0.5)
+    assert wp.x - round(ORIGIN.lat_deg * 1e7) == pytest.approx(898, abs=1)  # 10 m north
+    assert wp.z == pytest.approx(ORIGIN.alt_m + 3.0)
+    assert (rtl.frame, rtl.command) == (M.MAV_FRAME_MISSION, NAV_RETURN_TO_LAUNCH)
