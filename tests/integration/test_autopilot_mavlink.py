@@ -486,7 +486,9 @@ def test_real_time_offboard_link_carries_only_what_the_agent_reads_each_state_on
         from bridge.mavlink.link import STATE_IDS, TELEMETRY_IDS
         assert seen["COMMAND_ACK"] == len(TELEMETRY_IDS) - len(STATE_IDS) and seen["LOCAL_POSITION_NED"] > 0, seen
         late = received(1.0)
-        assert set(late) <= {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"}, late
+        # and MISSION_CURRENT at 1 Hz: PX4's mission manager sends it on every link, no stream of its own
+        assert set(late) <= {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "MISSION_CURRENT"}, late
+        assert late["MISSION_CURRENT"] <= 2, late
         assert 40 <= late["LOCAL_POSITION_NED"] <= 60, late  # its 50 Hz stream, disarmed in HOLD
         tel = link.telemetry
         hover = 1.0 / 2.5
