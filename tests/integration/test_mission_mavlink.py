@@ -100,13 +100,18 @@ def test_upload_then_download_gives_the_same_items(vehicle):
     assert as_float[1].x == pytest.approx((LAT0_E7 + 20) * 1e-7, abs=1e-6)
 
 
+def begin_partial_upload(conn, sysid) -> None:
+    """MISSION stored; then an upload of 3 items begun: item 0 sent, item 1 asked for."""
+    assert upload(conn, sysid, MISSION).type == M.MAV_MISSION_ACCEPTED
+    conn.mav.mission_count_send(sysid, 1, 3, M.MAV_MISSION_TYPE_MISSION)
+    assert wait_msg(conn, REQUESTS, lambda m: m.seq == 0, ANSWER_S) is not None
+    send_item(conn, sysid, item(0))
+    assert wait_msg(conn, REQUESTS, lambda m: m.seq == 1, ANSWER_S) is not None
+
+
 def test_out_of_order_upload_refused_and_mission_kept(vehicle):
     ap, conn = vehicle
-    assert upload(conn, ap.sysid, MISSION).type == M.MAV_MISSION_ACCEPTED
-    conn.mav.mission_count_send(ap.sysid, 1, 3, M.MAV_MISSION_TYPE_MISSION)
-    assert wait_msg(conn, REQUESTS, lambda m: m.seq == 0, ANSWER_S) is not None
-    send_item(conn, ap.sysid, item(0))
-    assert wait_msg(conn, REQUESTS, lambda m: m.seq == 1, ANSWER_S) is not None
+    begin_partial_upload(conn, ap.sysid)
     send_item(conn, ap.sysid, item(2))
     ack = wait_msg(conn, "MISSION_ACK", timeout=ANSWER_S)
     assert ack.type == M.MAV_MISSION_INVALID_SEQUENCE
@@ -115,11 +120,8 @@ def test_out_of_order_upload_refused_and_mission_kept(vehicle):
 
 def test_partial_upload_times_out_cancelled_and_mission_kept(vehicle):
     ap, conn = vehicle
-    assert upload(conn, ap.sysid, MISSION).type == M.MAV_MISSION_ACCEPTED
-    conn.mav.mission_count_send(ap.sysid, 1, 3, M.MAV_MISSION_TYPE_MISSION)
-    assert wait_msg(conn, REQUESTS, lambda m: m.seq == 0, ANSWER_S) is not None
-    send_item(conn, ap.sysid, item(0))
-    asked, ack = 0, None
+    begin_partial_upload(conn, ap.sysid)
+    asked, ack = 1, None
     while ack is None:  # then nothing more: the vehicle asks again every RETRY_TIMEOUT_S, then gives up
         m = wait_msg(conn, (*REQUESTS, "MISSION_ACK"), timeout=PROTOCOL_TIMEOUT_S + ANSWER_S)
         assert m is not None

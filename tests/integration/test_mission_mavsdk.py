@@ -9,6 +9,7 @@ import time
 
 import pytest
 
+from mavsdk_client import mavsdk_autopilot
 from processes import until
 
 from bridge.lab.autopilot_process import start_autopilot
@@ -33,7 +34,6 @@ def latlon(east_m: float, north_m: float) -> tuple[float, float]:
 
 
 def test_mavsdk_mission_example_flies_three_waypoints_and_returns_home_landed_disarmed(tmp_path):
-    from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
     from mavsdk.plugins.param import Param
@@ -42,11 +42,7 @@ def test_mavsdk_mission_example_flies_three_waypoints_and_returns_home_landed_di
     nan = float("nan")
     ap = start_autopilot(str(tmp_path), "--gcs", "off", "--realtime", "--ground-z", str(GROUND_Z_M), vehicle=0)
     try:
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        with Mavsdk(cfg) as mavsdk:
-            assert int(mavsdk.add_any_connection(f"udpin://0.0.0.0:{int(ap.ports['offboard_port'])}")) == 0
-            system = mavsdk.first_autopilot(10.0)
-            assert system is not None
+        with mavsdk_autopilot(int(ap.ports["offboard_port"])) as system:
             tel, action, param, mission = Telemetry(system), Action(system), Param(system), Mission(system)
             assert until(lambda: tel.health().is_armable, 5.0)
             for name, value in PARAMS.items():

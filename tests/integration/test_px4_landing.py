@@ -7,6 +7,7 @@ import time
 
 import pytest
 
+from mavsdk_client import mavsdk_autopilot
 from processes import until
 
 from bridge.lab.autopilot_process import start_autopilot
@@ -19,18 +20,13 @@ ON_GROUND_M = 0.1  # relative altitude on the ground
 def test_mavsdk_takeoff_and_land_ends_on_the_ground_disarmed(tmp_path, extra):
     """Paper's vehicle 1 starts at z = -5 m: on a ground plane there (--ground-z), or with none
     (paper has no ground: LAND ends at its home, docs/design/processes.md)."""
-    from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.param import Param
     from mavsdk.plugins.telemetry import Telemetry
 
     ap = start_autopilot(str(tmp_path), *extra)
     try:
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        with Mavsdk(cfg) as mavsdk:
-            assert int(mavsdk.add_any_connection(f"udpin://0.0.0.0:{int(ap.ports['gcs_port'])}")) == 0
-            system = mavsdk.first_autopilot(10.0)
-            assert system is not None
+        with mavsdk_autopilot(int(ap.ports["gcs_port"])) as system:
             tel, action, param = Telemetry(system), Action(system), Param(system)
             assert until(lambda: tel.health().is_armable, 5.0)
             param.set_param_float("MIS_TAKEOFF_ALT", TAKEOFF_ALT_M)
