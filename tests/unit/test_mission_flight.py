@@ -24,7 +24,7 @@ OUTER_STEPS = 10  # inner steps of one outer period (1 kHz / 100 Hz)
 RADIUS_M = 0.5  # the waypoints' acceptance radius
 
 
-def core(p_enu_m=(0.0, 0.0, 5.0), ground_z_m: float | None = None) -> Autopilot:
+def core(p_enu_m=(0.0, 0.0, 5.0), ground_z_m: float | None = 0.0) -> Autopilot:
     ap = Autopilot(AutopilotConfig(
         params=VehicleParams(), initial=VehicleState(p_enu_m=np.array(p_enu_m, dtype=float)), gains=AttitudeGains(),
         diff=DifferentiatorParams(), inner_rate_hz=1000.0, outer_rate_hz=100.0, thrust_full_scale_n=20.0,
@@ -56,9 +56,13 @@ def hspeed(ap: Autopilot) -> float:
 
 
 def armed_in_mission(ap: Autopilot, items) -> None:
+    """Armed in AUTO.LOITER (one outer tick: the land detector sees it in the air, or on the
+    ground), then the mission started."""
     assert ap.set_mission(items) is None and ap.arm() is None
+    ap.step(OUTER_STEPS)
     assert ap.mission_state == MISSION_STATE_NOT_STARTED and ap.mission_current_seq == 0
-    assert ap.request_mode(Mode.MISSION) is None and ap.mission_state == MISSION_STATE_ACTIVE
+    assert ap.request_mode(Mode.MISSION) is None
+    assert ap.mission_state == MISSION_STATE_NOT_STARTED  # PX4: until the first item is reached
 
 
 def test_three_waypoints_flown_in_order_to_the_end_then_held_at_the_last():
@@ -66,16 +70,20 @@ def test_three_waypoints_flown_in_order_to_the_end_then_held_at_the_last():
     assert ap.mission_state == MISSION_STATE_NO_MISSION
     items = [wp(4.0, 0.0, 5.0), wp(4.0, 4.0, 6.0), wp(0.0, 4.0, 5.0)]
     armed_in_mission(ap, items)
-    seqs, closest = [], [math.inf] * 3
+    seqs, closest, states = [], [math.inf] * 3, []
 
     def watch(a):
         seqs.append(a.mission_current_seq)
+        states.append(a.mission_state)
         for i, item in enumerate(items):
             closest[i] = min(closest[i], float(np.linalg.norm(a.state.p_enu_m - np.array(item.p_enu_m))))
 
     reached = fly(ap, lambda: ap.mission_state == MISSION_STATE_COMPLETE, 30.0, watch)
     assert reached == [0, 1, 2] and ap.drain_mission_reached() == []
     assert seqs == sorted(seqs) and set(seqs) == {0, 1, 2}  # the current item only moves forward
+    assert states == sorted(states) and set(states) == {MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE,
+                                                        MISSION_STATE_COMPLETE}
+    assert states[seqs.index(1)] == MISSION_STATE_ACTIVE  # active from the first item reached on
     assert all(d < RADIUS_M + 0.3 for d in closest)
     assert ap.mode is Mode.MISSION and ap.mission_current_seq == 2
     ap.step(300 * OUTER_STEPS)  # the end: it holds at the last waypoint
@@ -102,22 +110,59 @@ def test_fly_through_goes_on_at_the_radius_and_a_hold_time_holds_there():
     assert 2.0 - 0.011 <= t_in <= 2.5 and v_hold < 0.2 and d < RADIUS_M  # held the hold time at the waypoint
 
 
+def test_a_waypoint_started_on_the_ground_climbs_first_where_it_is():
+    ap = core((0.0, 0.0, 0.0), ground_z_m=0.0)
+    armed_in_mission(ap, [wp(4.0, 0.0, 1.0)])
+    assert ap.landed
+    log = []
+    fly(ap, lambda: ap.mission_state == MISSION_STATE_COMPLETE, 20.0, lambda a: log.append(a.state.p_enu_m.copy()))
+    top = ap.params["MIS_TAKEOFF_ALT"]  # higher than the waypoint: PX4 climbs to it first
+    climbed = next(i for i, p in enumerate(log) if p[2] > top - ap.params["NAV_MC_ALT_RAD"])
+    assert all(abs(p[0]) < 0.01 for p in log[:climbed])  # straight up, then to the waypoint
+    assert ap.state.p_enu_m == pytest.approx([4.0, 0.0, 1.0], abs=RADIUS_M)
+
+
+def test_without_a_ground_plane_a_vehicle_armed_in_the_air_in_auto_mission_flies_straight_on():
+    ap = core((0.0, 0.0, 5.0), ground_z_m=None)  # the paper's vehicles: in the air, no ground
+    assert ap.set_mission([wp(4.0, 0.0, 5.0)]) is None and ap.request_mode(Mode.MISSION) is None
+    assert ap.arm() is None  # armed in AUTO.MISSION: the mission starts at once
+    heights = []
+    fly(ap, lambda: ap.mission_state == MISSION_STATE_COMPLETE, 20.0, lambda a: heights.append(a.state.p_enu_m[2]))
+    assert max(heights) < 5.1  # no vertical takeoff first
+
+
 def test_takeoff_and_land_items_end_landed_and_disarmed_on_a_ground_plane():
     ap = core((0.0, 0.0, 0.0), ground_z_m=0.0)
     assert ap.params.set("NAV_ACC_RAD", 0.5) is None
     items = [MissionItem(NAV_TAKEOFF, (NAN, NAN, 2.0)), wp(3.0, 0.0, 2.0), MissionItem(NAV_LAND, (3.0, 3.0, 0.0))]
     armed_in_mission(ap, items)
     assert ap.landed_state in (LandedState.ON_GROUND, LandedState.TAKEOFF)
-    fly(ap, lambda: ap.mission_current_seq == 1, 10.0)
+    landed_states = []
+    fly(ap, lambda: ap.mission_current_seq == 1, 10.0, lambda a: landed_states.append(a.landed_state))
     assert ap.state.p_enu_m[2] > 2.0 - ap.params["NAV_MC_ALT_RAD"] and abs(ap.state.p_enu_m[0]) < 0.2  # climbed here
+    assert LandedState.TAKEOFF in landed_states
     descents_far = []  # the altitude while still farther than NAV_ACC_RAD from the land point
     fly(ap, lambda: ap.mission_current_seq == 2, 10.0)
-    reached = fly(ap, lambda: not ap.armed, 30.0, lambda a: descents_far.append(a.state.p_enu_m[2]) if
-                  np.linalg.norm(a.state.p_enu_m[:2] - [3.0, 3.0]) > 0.6 and a.mode is Mode.MISSION else None)
+
+    def watch(a):
+        landed_states.append(a.landed_state)
+        if np.linalg.norm(a.state.p_enu_m[:2] - [3.0, 3.0]) > 0.6:
+            descents_far.append(a.state.p_enu_m[2])
+
+    reached = fly(ap, lambda: not ap.armed, 30.0, watch)
     assert reached == [2] and min(descents_far) > 1.0  # to the land point first, then down
+    assert LandedState.LANDING in landed_states
     assert ap.landed and ap.landed_state is LandedState.ON_GROUND and ap.mission_state == MISSION_STATE_COMPLETE
     assert ap.state.p_enu_m == pytest.approx([3.0, 3.0, 0.0], abs=0.3)
     assert any("COM_DISARM_LAND" in text for _, text in ap.drain_events())
+
+
+def test_a_land_item_without_x_y_lands_where_it_is_without_a_ground_plane_at_home_altitude():
+    ap = core((0.0, 0.0, 2.0), ground_z_m=None)
+    armed_in_mission(ap, [wp(2.0, 1.0, 3.0), MissionItem(NAV_LAND)])
+    assert fly(ap, lambda: not ap.armed, 30.0) == [0, 1]
+    assert ap.state.p_enu_m == pytest.approx([2.0, 1.0, 2.0], abs=RADIUS_M)  # home's altitude: PX4 SITL's ground
+    assert ap.state.p_enu_m[2] == pytest.approx(2.0, abs=1e-9)
 
 
 def test_loiter_time_holds_at_the_item_for_param1():
