@@ -11,7 +11,7 @@ them.
   MISSION_CURRENT, REACHED_REPEATS times, for the last one.
 - Commands (COMMAND_LONG / COMMAND_INT): MAV_CMD_MISSION_START (AUTO.MISSION and arm, as PX4's
   commander; param1 the first item), MAV_CMD_DO_SET_MISSION_CURRENT, MAV_CMD_NAV_RETURN_TO_LAUNCH
-  (AUTO.RTL), MAV_CMD_DO_REPOSITION (go to: param1 ground speed m/s (-1: default), param4 yaw deg
+  (AUTO.RTL), MAV_CMD_DO_REPOSITION (go to: param1 ground speed m/s (-1: default), param4 heading deg
   (NaN: keep), latitude / longitude (COMMAND_INT: degE7, COMMAND_LONG: degrees; NaN or INT32_MAX:
   keep) and altitude (AMSL; in COMMAND_INT's GLOBAL_RELATIVE_ALT(_INT) frames over home; NaN: keep)).
 Mission messages must name this vehicle as PX4 checks them (CHECK_SYSID_COMPID_MISSION: its system
@@ -31,6 +31,7 @@ from bridge.mavlink.mission_items import (DEG_E7, RELATIVE_FRAMES, FrameRef, Wir
 from bridge.mavlink.mission_protocol import MissionProtocol
 from bridge.mavlink.telemetry import TelemetryBuilder
 from sim.autopilot import Autopilot
+from sim.goto import yaw_of_heading_deg
 from sim.mission import MISSION_TYPE_MISSION
 from sim.modes import Mode
 
@@ -224,11 +225,11 @@ class MissionService:
         alt = p[6] + (o.alt_m + self.telemetry.home_up_m if frame in RELATIVE_FRAMES else 0.0)
         target = tuple(float(v) for v in enu_from_geodetic(lat, lon, alt, o.lat_deg, o.lon_deg, o.alt_m))
         speed = -1.0 if math.isnan(p[0]) else p[0]
-        why = self.core.request_reposition(target, speed, math.radians(p[3]))
+        why = self.core.request_reposition(target, speed, yaw_of_heading_deg(p[3]))
         return M.MAV_RESULT_ACCEPTED if why is None else self._temporarily_rejected(why)
 
     def _temporarily_rejected(self, why: str) -> int:
-        self.reject(why, counted=True)  # the core counted it
+        self.reject(why, counted=True)  # announced; the core counted it if it was bad input
         return M.MAV_RESULT_TEMPORARILY_REJECTED
 
     # --- periodic ------------------------------------------------------------------------------

@@ -161,7 +161,7 @@ def test_reposition_as_command_int_over_home_and_as_command_long_amsl(service):
     assert svc.command(M.MAV_CMD_DO_REPOSITION, p, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) == M.MAV_RESULT_ACCEPTED
     (target, speed, yaw), = core.repositions
     assert target == pytest.approx((0.0, 10.02, HOME_UP_M + 3.0), abs=0.02)  # 900e-7 degrees north, 3 m over home
-    assert (speed, yaw) == (2.0, pytest.approx(math.pi / 2))
+    assert (speed, yaw) == (2.0, pytest.approx(0.0))  # heading 90 deg (east, from north): the paper's psi 0
     p = [-1.0, 1.0, 0.0, math.nan, math.nan, math.nan, ORIGIN.alt_m + 4.0]
     assert svc.command(M.MAV_CMD_DO_REPOSITION, p, None) == M.MAV_RESULT_ACCEPTED
     target, speed, yaw = core.repositions[-1]
