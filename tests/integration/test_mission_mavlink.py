@@ -180,3 +180,36 @@ def test_set_current_by_message_and_by_command(vehicle):
     assert wait_msg(conn, "MISSION_ACK", timeout=ANSWER_S).type == M.MAV_MISSION_ACCEPTED
     assert wait_msg(conn, "MISSION_CURRENT", lambda m: m.total == 65535, ANSWER_S) is not None  # PX4: no mission
     assert command(conn, ap.sysid, M.MAV_CMD_MISSION_START, 0.0).result == M.MAV_RESULT_DENIED
+
+
+def test_reposition_as_command_int_then_return_to_launch(tmp_path):
+    """Go to (MAV_CMD_DO_REPOSITION in COMMAND_INT, GLOBAL_RELATIVE_ALT_INT) 2 m north at 1.5 m over
+    home, then MAV_CMD_NAV_RETURN_TO_LAUNCH: back home, landed and disarmed."""
+    ap = start_autopilot(str(tmp_path), "--ground-z", "-5.0")  # paper's vehicle 1 rests at z = -5 m
+    try:
+        conn = connect(int(ap.ports["gcs_port"]))
+        assert wait_msg(conn, "HEARTBEAT", lambda m: m.get_srcSystem() == ap.sysid) is not None
+        for name, value in (("RTL_RETURN_ALT", 1.5), ("RTL_DESCEND_ALT", 1.0), ("COM_DISARM_LAND", 0.5)):
+            conn.mav.param_set_send(ap.sysid, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+            assert wait_msg(conn, "PARAM_VALUE", lambda m, n=name: m.param_id == n, ANSWER_S) is not None
+        home = wait_msg(conn, "GLOBAL_POSITION_INT", timeout=ANSWER_S)
+        north_e7 = 180  # 2.0 m of latitude
+        assert command(conn, ap.sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == M.MAV_RESULT_ACCEPTED
+        conn.mav.command_int_send(ap.sysid, 1, REL_INT, M.MAV_CMD_DO_REPOSITION, 0, 0, -1.0,
+                                  M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0.0, math.nan, home.lat + north_e7,
+                                  home.lon, 1.5)
+        ack = wait_msg(conn, "COMMAND_ACK", lambda m: m.command == M.MAV_CMD_DO_REPOSITION, ANSWER_S)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        there = wait_msg(conn, "GLOBAL_POSITION_INT", lambda m: abs(m.lat - home.lat - north_e7) < 2 and abs(m.vx) < 20
+                         and abs(m.relative_alt - 1500) < 150, timeout=15.0)  # within 0.2 m, held (under 0.2 m/s)
+        assert there is not None, "did not get there"
+        assert command(conn, ap.sysid, M.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == M.MAV_RESULT_ACCEPTED
+        hb = wait_msg(conn, "HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=20.0)
+        assert hb is not None, "not disarmed after the return"
+        end = wait_msg(conn, "GLOBAL_POSITION_INT", timeout=ANSWER_S)
+        assert abs(end.lat - home.lat) < 4 and abs(end.lon - home.lon) < 6  # within ~0.4 m of home
+        assert abs(end.relative_alt) < 100  # on the ground
+    finally:
+        ap.stop()
+    log = open(tmp_path / "vehicle1.log").read()
+    assert "AUTO.RTL" in log and "disarmed" in log
