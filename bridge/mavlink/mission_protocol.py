@@ -22,7 +22,9 @@ As PX4:
 Departures (docs/reference/px4-surface.md): an item out of order (neither the expected seq nor a
 repeat of the previous one) ends the upload at once with MAV_MISSION_INVALID_SEQUENCE, where PX4
 ignores it and times out; a timed-out upload is answered MISSION_ACK
-MAV_MISSION_OPERATION_CANCELLED besides PX4's STATUSTEXT, so the partner learns it was refused.
+MAV_MISSION_OPERATION_CANCELLED besides PX4's STATUSTEXT, so the partner learns it was refused;
+a finished download without its ACK (an empty plan's) ends on a MISSION_COUNT as well as on a
+MISSION_REQUEST_LIST, so that an upload may follow at once.
 """
 from __future__ import annotations
 
@@ -115,10 +117,15 @@ class MissionProtocol:
         return result, why
 
     # --- the messages ------------------------------------------------------------------------------
+    def _end_finished_download(self) -> None:
+        """A download whose every item went out is over, its ACK lost or never sent (an empty
+        plan's): PX4 ends it so on a new MISSION_REQUEST_LIST, and here on a MISSION_COUNT too."""
+        if self.state is State.SENDLIST and self.transfer_seq == self.transfer_count:
+            self._idle()
+
     def on_request_list(self, partner, mission_type: int, now_s: float) -> None:
         self._now_s = now_s
-        if self.state is State.SENDLIST and self.transfer_seq == self.transfer_count:
-            self._idle()  # every item went out and the ACK was lost: a new download may begin
+        self._end_finished_download()
         busy = not (self.state is State.IDLE or (self.state is State.SENDLIST and partner == self.partner
                                                   and mission_type == self.mission_type))
         if busy or mission_type not in PLAN_TYPES:
@@ -170,6 +177,7 @@ class MissionProtocol:
 
     def on_count(self, partner, count: int, mission_type: int, now_s: float) -> None:
         self._now_s = now_s
+        self._end_finished_download()
         if self.state is State.GETLIST and partner == self.partner:
             self._last_recv_s = now_s
             if self.transfer_seq == 0:

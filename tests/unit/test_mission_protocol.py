@@ -303,3 +303,17 @@ def test_positions_in_the_swarm_frame():
     enu = WireItem(M.MAV_FRAME_LOCAL_ENU, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, math.nan, 1.0, 2.0, 3.0, is_int=False)
     assert position_enu_m(enu, REF) == pytest.approx((11.0, 22.0, -2.0))
     assert all(math.isnan(v) for v in position_enu_m(rtl(), REF))
+
+
+def test_an_upload_may_follow_an_empty_download_without_its_ack(proto):
+    """A ground station that does not acknowledge an empty plan's MISSION_COUNT: the upload that
+    follows is taken, not refused as busy."""
+    p, out, store = proto
+    p.on_request_list(GCS, MISSION_TYPE_FENCE, 0.0)
+    assert out.last("count")[2] == 0 and p.state is State.SENDLIST
+    upload(p, [rtl(), rtl()], t=0.1)
+    assert out.last("ack")[2] == M.MAV_MISSION_ACCEPTED
+    p.on_request_list(GCS, MISSION_TYPE_MISSION, 0.2)
+    p.on_request(GCS, 0, MISSION_TYPE_MISSION, True, 0.2)  # a download under way (item 1 to go) is not ended
+    p.on_count(OTHER, 1, MISSION_TYPE_MISSION, 0.3)
+    assert out.last("ack")[1:3] == (OTHER, M.MAV_MISSION_ERROR)
