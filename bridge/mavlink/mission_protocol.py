@@ -89,6 +89,7 @@ class MissionProtocol:
         self.transfer_seq = 0
         self.transfer_count = 0
         self._received: list[WireItem] = []
+        self._accepted_last = False  # the last upload was whole and stored
         self._transfer_current = -1
         self._last_recv_s = 0.0
         self._last_sent_s = 0.0
@@ -204,7 +205,7 @@ class MissionProtocol:
             self._ack(self._store(mission_type, [])[0])
             return
         self.state, self.transfer_seq, self.transfer_count = State.GETLIST, 0, count
-        self._received, self._transfer_current = [], -1
+        self._received, self._transfer_current, self._accepted_last = [], -1, False
         self._request()
 
     def on_item(self, partner, seq: int, item: WireItem, now_s: float) -> None:
@@ -217,7 +218,7 @@ class MissionProtocol:
             self._ack(M.MAV_MISSION_ERROR)
             return
         if self.state is State.IDLE:
-            if self.transfer_seq == seq + 1:  # the last item again: our ACK was lost
+            if self._accepted_last and self.transfer_seq == seq + 1:  # the last item again: our ACK was lost
                 self._ack(M.MAV_MISSION_ACCEPTED)
             else:
                 self.out.statustext("IGN MISSION_ITEM: No transfer", CRITICAL)
@@ -245,6 +246,7 @@ class MissionProtocol:
             return
         self._idle()
         result, why = self._store(self.mission_type, self._received, max(self._transfer_current, 0))
+        self._accepted_last = result == M.MAV_MISSION_ACCEPTED
         if why is not None:
             self.out.refused(result, why)
         self._ack(result)

@@ -317,3 +317,16 @@ def test_an_upload_may_follow_an_empty_download_without_its_ack(proto):
     p.on_request(GCS, 0, MISSION_TYPE_MISSION, True, 0.2)  # a download under way (item 1 to go) is not ended
     p.on_count(OTHER, 1, MISSION_TYPE_MISSION, 0.3)
     assert out.last("ack")[1:3] == (OTHER, M.MAV_MISSION_ERROR)
+
+
+def test_the_last_item_again_after_the_ack_is_acknowledged_only_after_a_whole_upload(proto):
+    """PX4 answers a repeat of the last item ACCEPTED (its ACK was lost); a repeat after a
+    refused upload must not look accepted."""
+    p, out, _ = proto
+    upload(p, [waypoint(0), waypoint(1)])
+    p.on_item(GCS, 1, waypoint(1), 1.0)
+    assert out.last("ack")[2] == M.MAV_MISSION_ACCEPTED
+    upload(p, [waypoint(0), waypoint(1, cmd=31337)])
+    assert out.last("ack")[2] == M.MAV_MISSION_UNSUPPORTED
+    p.on_item(GCS, 0, waypoint(0), 2.0)  # the refused upload's first item again
+    assert out.last("ack")[2] == M.MAV_MISSION_ERROR
