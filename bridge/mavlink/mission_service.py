@@ -83,7 +83,7 @@ class CorePlans:
     def __init__(self, core: Autopilot, telemetry: TelemetryBuilder) -> None:
         self.core = core
         self.telemetry = telemetry
-        self._uploaded = core.mission_items  # the core's mission when the link last stored one
+        self._uploaded = None  # the core's mission when the link last stored one (None: none yet; a boot mission is the core's)
 
     def frame_ref(self) -> FrameRef:
         tel = self.telemetry

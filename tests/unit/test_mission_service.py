@@ -199,3 +199,14 @@ def test_a_mission_the_core_got_elsewhere_downloads_in_global_int(service):
     assert wp.x - round(ORIGIN.lat_deg * 1e7) == pytest.approx(898, abs=1)  # 10 m north
     assert wp.z == pytest.approx(ORIGIN.alt_m + 3.0)
     assert (rtl.frame, rtl.command) == (M.MAV_FRAME_MISSION, NAV_RETURN_TO_LAUNCH)
+
+
+def test_a_mission_the_core_holds_from_boot_is_downloaded():
+    """A scenario's mission stored in the core before the service exists: the first download
+    returns it, not an empty plan."""
+    core = Core()
+    core.mission_items = (MissionItem(NAV_RETURN_TO_LAUNCH),)
+    svc = MissionService(core, Telemetry(core), lambda *a, **k: None, lambda text, severity: None, lambda: 0.0)
+    gcs = Link()
+    svc.handlers["MISSION_REQUEST_LIST"](gcs, _from_gcs(gcs.mav.mission_request_list_encode(1, 1, 0)))
+    assert gcs.sent[-1].count == 1
