@@ -49,7 +49,16 @@ def send_item(conn, sysid, it):
                                    it["mission_type"])
 
 
-def upload(conn, sysid, items, mission_type=M.MAV_MISSION_TYPE_MISSION, texts=None):
+def send_float_item(conn, sysid, it):
+    """The item as a MISSION_ITEM: x, y in degrees (MAV_FRAME_GLOBAL_RELATIVE_ALT, not the _INT frame)."""
+    frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT if it["frame"] == REL_INT else it["frame"]
+    scale = 1e-7 if frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT else 1.0
+    conn.mav.mission_item_send(sysid, 1, it["seq"], frame, it["command"], it["current"], it["autocontinue"],
+                               it["param1"], it["param2"], it["param3"], it["param4"], it["x"] * scale,
+                               it["y"] * scale, it["z"], it["mission_type"])
+
+
+def upload(conn, sysid, items, mission_type=M.MAV_MISSION_TYPE_MISSION, texts=None, send=send_item):
     """A whole upload as a ground station runs it: each item when it is requested; the MISSION_ACK.
     texts: a list to which the STATUSTEXTs that came meanwhile are added."""
     conn.mav.mission_count_send(sysid, 1, len(items), mission_type)
@@ -62,7 +71,7 @@ def upload(conn, sysid, items, mission_type=M.MAV_MISSION_TYPE_MISSION, texts=No
             if texts is not None:
                 texts.append(m.text)
             continue
-        send_item(conn, sysid, items[m.seq])
+        send(conn, sysid, items[m.seq])
 
 
 def download(conn, sysid, mission_type=M.MAV_MISSION_TYPE_MISSION, request="MISSION_REQUEST_INT"):
@@ -98,6 +107,20 @@ def test_upload_then_download_gives_the_same_items(vehicle):
     as_float = download(conn, ap.sysid, request="MISSION_REQUEST")  # the float messages: degrees, as PX4
     assert as_float[1].frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT
     assert as_float[1].x == pytest.approx((LAT0_E7 + 20) * 1e-7, abs=1e-6)
+
+
+def test_upload_as_mission_item_in_degrees_then_download_both_ways(vehicle):
+    """MISSION_ITEM (float, degrees), which PX4 still accepts: downloaded as MISSION_ITEM it is the
+    same; as MISSION_ITEM_INT its x, y in degE7 and the _INT frame, as PX4 converts them."""
+    ap, conn = vehicle
+    assert upload(conn, ap.sysid, MISSION, send=send_float_item).type == M.MAV_MISSION_ACCEPTED
+    as_float = download(conn, ap.sysid, request="MISSION_REQUEST")
+    assert [w.frame for w in as_float] == [M.MAV_FRAME_GLOBAL_RELATIVE_ALT] * 2 + [MISSION_FRAME] * 2
+    assert as_float[1].x == pytest.approx((LAT0_E7 + 20) * 1e-7, abs=1e-5)  # float32 degrees on the wire
+    as_int = download(conn, ap.sysid)
+    float32_half_ulp_e7 = 20  # float32 degrees near 47: 3.8e-6 deg apart, 0.4 m
+    assert as_int[1].frame == REL_INT and abs(as_int[1].x - (LAT0_E7 + 20)) <= float32_half_ulp_e7
+    assert [w.command for w in as_int] == [it["command"] for it in MISSION]
 
 
 def begin_partial_upload(conn, sysid) -> None:
