@@ -44,6 +44,7 @@ VEL_MAX_CMPS = 65534  # GPS_RAW_INT's largest ground speed (65535: unknown)
 COURSE_MIN_SPEED_MPS = 0.05  # slower: no course over ground
 BATTERY_MV, BATTERY_REMAINING_PCT, CURRENT_UNKNOWN = 16000, 100, -1  # SYS_STATUS: 16 V, full, current not measured
 CDEG_PER_TURN = 36000  # heading in centidegrees
+NO_MISSION_TOTAL = 65535  # MISSION_CURRENT's total without a mission (UINT16_MAX, as PX4)
 UID_PREFIX = 0x46524D0000000000  # "FRM": with the sysid, a stable uid per vehicle
 
 # The streamed messages' default rates (Hz) on the offboard and the GCS link (the ids:
@@ -67,7 +68,8 @@ HEALTHY_SENSORS = (_S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3
                    | _S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _S.MAV_SYS_STATUS_AHRS
                    | _S.MAV_SYS_STATUS_PREARM_CHECK)
 
-CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # (empty) mission over the INT messages
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # the mission protocol over the INT messages
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
@@ -138,9 +140,9 @@ class TelemetryBuilder:
     def __init__(self, core: Autopilot, origin: GeodeticOrigin) -> None:
         self.core = core
         self.origin = origin
-        self._home_enu = tuple(float(v) for v in core.state.p_enu_m)
+        boot_enu = tuple(float(v) for v in core.state.p_enu_m)
         self.origin_changed = False  # a GPS_GLOBAL_ORIGIN is due on every link (the node sends it)
-        self.set_local_origin(*self._geodetic(self._home_enu))  # PX4 SITL: the EKF origin is where it booted
+        self.set_local_origin(*self._geodetic(boot_enu))  # PX4 SITL: the EKF origin is where it booted
         self.origin_changed = False  # the boot origin is sent on request only
 
     # -- the local frame (PX4's EKF2 origin) ------------------------------------------------
@@ -162,7 +164,7 @@ class TelemetryBuilder:
     @property
     def home_up_m(self) -> float:
         """Home's ENU up (m): what MAV_FRAME_GLOBAL_RELATIVE_ALT_INT altitudes are relative to."""
-        return self._home_enu[2]
+        return self.core.home_enu_m[2]
 
     def base_mode(self) -> int:
         M, mode = mavlink, self.core.mode
@@ -232,7 +234,7 @@ class TelemetryBuilder:
         hdg = euler_ned_from_paper(s.att_rad)[2] % (2 * math.pi)
         return link.mav.global_position_int_encode(
             self.core.time_boot_ms, lat, lon, alt,
-            int(round((s.p_enu_m[2] - self._home_enu[2]) * M_TO_MM)), _i16(vn * MPS_TO_CMPS), _i16(ve * MPS_TO_CMPS),
+            int(round((s.p_enu_m[2] - self.home_up_m) * M_TO_MM)), _i16(vn * MPS_TO_CMPS), _i16(ve * MPS_TO_CMPS),
             _i16(vd * MPS_TO_CMPS), int(math.degrees(hdg) * 100) % CDEG_PER_TURN)
 
     def gps_raw_int(self, link):
@@ -255,8 +257,9 @@ class TelemetryBuilder:
         return link.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, int(self.core.landed_state))
 
     def home_position(self, link):
-        lat, lon, alt = self._geodetic(self._home_enu)
-        x, y, z = ned_from_enu_xyz(*local_from_swarm_xyz(*self._home_enu, self.local_origin_enu_m))
+        home = self.core.home_enu_m  # PX4's commander: where it armed (before: where it booted)
+        lat, lon, alt = self._geodetic(home)
+        x, y, z = ned_from_enu_xyz(*local_from_swarm_xyz(*home, self.local_origin_enu_m))
         return link.mav.home_position_encode(lat, lon, alt, x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
                                              int(self.core.t_s * 1e6))
 
@@ -292,6 +295,17 @@ class TelemetryBuilder:
             lat, lon = int(round(la * DEG_E7)), int(round(lo * DEG_E7))
         return link.mav.position_target_global_int_encode(self.core.time_boot_ms, mavlink.MAV_FRAME_GLOBAL_INT, mask,
                                                           lat, lon, alt, *f[3:])
+
+    # --- the mission (PX4's MavlinkMissionManager; the schedule: bridge/mavlink/mission_service.py) ---
+    def mission_current(self, link):
+        """MISSION_CURRENT as PX4 sends it: the current item, the mission's length (UINT16_MAX
+        without a mission) and its MISSION_STATE."""
+        core = self.core
+        return link.mav.mission_current_encode(core.mission_current_seq, len(core.mission_items) or NO_MISSION_TOTAL,
+                                               core.mission_state, 0)
+
+    def mission_item_reached(self, link, seq: int):
+        return link.mav.mission_item_reached_encode(seq)
 
     def autopilot_version(self, link):
         major, minor, patch = PX4_VERSION
