@@ -29,6 +29,7 @@ from agents.observer import ObserverExchange, ObserverGains
 from agents.position import PositionGains
 from agents.thrust_attitude import ActuatorProfile
 from sim.faults import Fault, FaultError, check_schedule
+from sim.mission import MissionItem, mission_refusal
 from sim.network import ChannelSpec, NetworkModel
 from sim.random_streams import check_seed
 from sim.sensors import SensorNoise
@@ -161,6 +162,10 @@ class Scenario:
     faults: tuple[Fault, ...] = ()  # scheduled faults (sim/faults.py)
     disturbance: Disturbance = Disturbance()  # wind and the seed of the random draws
     controllers: ControllerChoice = ControllerChoice()  # the followers' controllers (default: the paper's)
+    # The leader's mission (sim/mission.py, ENU): with one, the leader on its vehicle flies it
+    # (AUTO.MISSION, armed at t = 0 where it starts, at rest); ``trajectory`` is then that start,
+    # standing still (a helix of radius 0), and a virtual leader is refused (``check_mission``).
+    mission: tuple[MissionItem, ...] = ()
 
     @property
     def profile(self) -> ActuatorProfile:
@@ -265,7 +270,20 @@ class Scenario:
         out = dataclasses.replace(base, **changes)
         check_rates(out.inner_rate_hz, out.outer_rate_hz)
         out.check_faults()
+        out.check_mission()
         return out
+
+    def check_mission(self) -> None:
+        """A mission is flown by the leader's vehicle: refused with a virtual leader, and any
+        item the autopilot core could not fly (``MissionItem.refusal``)."""
+        if not self.mission:
+            return
+        if self.leader_kind != "vehicle":
+            raise ScenarioError("mission: the leader's mission is flown by its vehicle, and this leader is virtual: "
+                                "run with --leader vehicle (or set [leader] kind = \"vehicle\")")
+        why = mission_refusal(self.mission)
+        if why is not None:
+            raise ScenarioError(f"mission: {why}")
 
     def check_faults(self) -> None:
         """The fault schedule, the partitions and the neighbour bound fit the scenario."""

@@ -11,7 +11,8 @@ the file defaults named below.
 (and a vehicle's ``plant`` table, key by key over it) is where the truth differs from it, as a
 ratio or an absolute value; ``[disturbance]`` is the wind and the seed, and
 ``[disturbance.sensor]`` (and a vehicle's ``sensor`` table) the noise on what autopilots report
-(bridge/scenario/vehicles.py). Writing: bridge/scenario/writer.py; the command line's options:
+(bridge/scenario/vehicles.py). ``[mission]`` is the leader's mission (bridge/scenario/mission_table.py;
+a QGroundControl .plan: plan_file.py), the leader then placed by ``[leader] position_m``. Writing: bridge/scenario/writer.py; the command line's options:
 bridge/scenario/overrides.py.
 """
 from __future__ import annotations
@@ -32,6 +33,7 @@ from agents.position import PositionGains
 from agents.thrust_attitude import IDEAL, REALISTIC, ActuatorProfile
 from bridge.scenario.catalogue import SUFFIX, builtin_names, builtin_text
 from bridge.scenario.controller_loader import parse_controller_table
+from bridge.scenario.mission_table import parse_mission
 from bridge.scenario.table import Table
 from bridge.scenario.vehicles import plant_truth, plant_values, sensor_noise, sensor_values, vehicle_params
 from sim.dryden import ALTITUDE_RANGE_M, TURBULENCE_LEVELS
@@ -119,18 +121,14 @@ def parse_scenario(data: dict, base_dir: Path | None = None) -> Scenario:
 
     lt = root.table("leader")
     leader_kind = lt.string("kind", LEADER_KIND, choices=set(LEADER_KINDS))
-    tt = lt.table("trajectory")
-    tt.string("kind", HELIX, choices={HELIX})
-    trajectory = Helix(tt.number("radius_m", nonnegative=True), tt.number("rate_radps"),
-                       tt.number("climb_mps", 0.0), tt.number("phase_rad", 0.0),
-                       tuple(tt.vector("center_m", 3, [0.0, 0.0, 0.0])))
-    tt.done()
+    trajectory = _leader_path(lt, root.has("mission"))
     leader_model = vehicle_params(lt.table("vehicle", {}), base)
     leader_truth, leader_plant = plant_truth(leader_model, plant_values(lt.table("plant", {})), shared_plant,
                                               "leader.plant")
     leader_sensor = sensor_noise(sensor_values(lt.table("sensor", {})), shared_sensor)
     lt.done()
     p0, v0, _ = trajectory.state(0.0)
+    mission = parse_mission(root.table("mission"), base_dir, origin, tuple(p0.tolist())) if root.has("mission") else ()
     leader = VehicleSpec(0, leader_truth, VehicleState(p0, v0), model=leader_model, plant=leader_plant,
                          sensor=leader_sensor)
 
@@ -233,9 +231,29 @@ def parse_scenario(data: dict, base_dir: Path | None = None) -> Scenario:
                  yaw_d, diff, profiles, profile_name, tol_m, tol_rad, ground_z_m, exchange, disturbance=disturbance,
                  network=network,
                  link_network=link_network, neighbour_timeout_s=timeout_s, reengage_offboard=reengage,
-                 readmit_margin_m=readmit, faults=faults, controllers=controllers)
+                 readmit_margin_m=readmit, faults=faults, controllers=controllers, mission=mission)
     s.check_faults()
     return s
+
+
+def _leader_path(lt: Table, has_mission: bool) -> Helix:
+    """[leader.trajectory], the helix; with a [mission], the leader's start instead
+    (``position_m``, at rest): a helix of radius 0 standing there (sim/scenario.py ``mission``)."""
+    if has_mission:
+        if lt.has("trajectory"):
+            raise ScenarioError("leader.trajectory: a leader with a [mission] flies the mission, not a trajectory: "
+                                "give leader.position_m, where it starts, instead")
+        return Helix(0.0, 0.0, 0.0, 0.0, tuple(lt.vector("position_m").tolist()))
+    if lt.has("position_m"):
+        raise ScenarioError("leader.position_m: only a leader with a [mission] is placed by position_m; a trajectory's "
+                            "leader starts on it")
+    tt = lt.table("trajectory")
+    tt.string("kind", HELIX, choices={HELIX})
+    trajectory = Helix(tt.number("radius_m", nonnegative=True), tt.number("rate_radps"),
+                       tt.number("climb_mps", 0.0), tt.number("phase_rad", 0.0),
+                       tuple(tt.vector("center_m", 3, [0.0, 0.0, 0.0])))
+    tt.done()
+    return trajectory
 
 
 def _channel(t: Table) -> ChannelSpec:

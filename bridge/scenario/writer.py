@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from bridge.scenario.controller_loader import controller_table
+from bridge.scenario.mission_table import mission_item_table
 from bridge.scenario.vehicles import MS_PER_S, SENSOR_KEYS, VEHICLE_FIELDS
 from sim.network import CHANNEL_KEYS, ChannelSpec
 from sim.scenario import Disturbance, Scenario, ScenarioError, VehicleSpec
@@ -104,10 +105,16 @@ def scenario_toml(s: Scenario, header: str = "") -> str:
     tr = s.trajectory
     out.append("\n[leader]")
     kv("kind", s.leader_kind)
-    out.append(f"trajectory = {{ kind = \"helix\", radius_m = {_toml_value(tr.radius_m)}, rate_radps = "
-               f"{_toml_value(tr.rate_radps)}, climb_mps = {_toml_value(tr.climb_mps)}, phase_rad = "
-               f"{_toml_value(tr.phase_rad)}, center_m = {_toml_value(list(tr.center_m))} }}")
+    if s.mission:  # the leader starts where the mission's trajectory stands (sim/scenario.py)
+        kv("position_m", list(tr.center_m))
+    else:
+        out.append(f"trajectory = {{ kind = \"helix\", radius_m = {_toml_value(tr.radius_m)}, rate_radps = "
+                   f"{_toml_value(tr.rate_radps)}, climb_mps = {_toml_value(tr.climb_mps)}, phase_rad = "
+                   f"{_toml_value(tr.phase_rad)}, center_m = {_toml_value(list(tr.center_m))} }}")
     own_tables(s.leader)
+    if s.mission:  # a .plan's items too, resolved to ENU
+        out.append("\n[mission]")
+        out.append("items = [\n    " + ",\n    ".join(_toml_value(mission_item_table(i)) for i in s.mission) + ",\n]")
     out.append("\n[graph]                  # [from, to]: to hears from")
     pairs = [f"[{j}, {i}]" for j, i in s.graph.edges]
     rows = [", ".join(pairs[k:k + 10]) for k in range(0, len(pairs), 10)]

@@ -52,7 +52,16 @@ BASE = {
     "faults": [{"t_s": 0.5, "verb": "kill", "target": "agent", "label": 1}],
     "controller": {"class": CONTROLLER, "vehicles": [{"label": 1, "class": CONTROLLER}]},
 }
-ARRAYS = {"followers", "faults", "network.edges", "network.partitions", "controller.vehicles"}
+# The same with a [mission] (one item of each command, a waypoint first: the one that reads the
+# keys with defaults), its leader placed by position_m instead of a trajectory.
+MISSION_BASE = {**BASE, "leader": {"kind": "vehicle", "position_m": [0.0, 0.0, 0.0], "vehicle": {}, "plant": {},
+                                   "sensor": {}},
+                "mission": {"items": [{"command": "waypoint", "position_m": [1.0, 0.0, 1.0]},
+                                      {"command": "takeoff", "z_m": 2.0, "yaw_deg": 0.0},
+                                      {"command": "loiter_time", "z_m": 2.0, "time_s": 1.0},
+                                      {"command": "change_speed", "speed_mps": 2.0},
+                                      {"command": "land", "position_m": [0.0, 0.0]}, {"command": "return"}]}}
+ARRAYS = {"followers", "faults", "network.edges", "network.partitions", "controller.vehicles", "mission.items"}
 # The unit a key's name ends with -> what the unit column must hold
 SUFFIX_UNITS = {"_per_sqrt_s": "", "_hz": "Hz", "_deg": "deg", "_kg": "kg", "_kgm2": "kg·m²", "_mps2": "m/s²", "_radps": "rad/s",
                 "_mps": "m/s", "_ms": "ms", "_rad": "rad", "_m": "m", "_s": "s"}
@@ -73,6 +82,11 @@ class Read:
 
 def parse(doc: dict):
     return parse_scenario(copy.deepcopy(doc), ROOT)
+
+
+def base_for(path: str) -> dict:
+    """The document a table path's keys are tried in: MISSION_BASE for [mission]'s, else BASE."""
+    return MISSION_BASE if path.startswith("mission") else BASE
 
 
 def reader_keys() -> dict[tuple[str, str], Read]:
@@ -107,6 +121,7 @@ def reader_keys() -> dict[tuple[str, str], Read]:
             original, recorded = wrap(name)
             mp.setattr(Table, name, recorded)
         parse(BASE)
+        parse(MISSION_BASE)
     finally:
         mp.undo()
     # [controller]: the key sets parse_controller_table subtracts (the table's, then a vehicle's)
@@ -227,7 +242,7 @@ def test_every_stated_default_is_the_readers(page):
     for r in key_rows(page):
         if not re.fullmatch(r"`(.+)`", r.default):
             continue
-        doc = copy.deepcopy(BASE)
+        doc = copy.deepcopy(base_for(r.path))
         container(doc, r.path).pop(r.key, None)
         left_out = parse(doc)
         container(doc, r.path)[r.key] = literal(r.default)
@@ -242,7 +257,7 @@ def test_every_required_key_is_required(page):
     required = [r for r in key_rows(page) if r.default == "*required*"]
     assert len(required) >= 10
     for r in required:
-        doc = copy.deepcopy(BASE)
+        doc = copy.deepcopy(base_for(r.path))
         container(doc, r.path).pop(r.key)
         with pytest.raises(ScenarioError):
             parse(doc)
@@ -259,7 +274,7 @@ def test_the_sign_checks_are_the_readers(reads, page):
                              f"{'> 0' if read.positive else '>= 0' if read.nonnegative else 'no sign'}")
         for flag, bad in ((positive, 0), (nonnegative, -1)):
             if flag:
-                doc = copy.deepcopy(BASE)
+                doc = copy.deepcopy(base_for(r.path))
                 container(doc, r.path)[r.key] = bad
                 try:
                     parse(doc)
