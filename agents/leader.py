@@ -118,3 +118,33 @@ class LeaderVehicleCore:
         accel = commanded_acceleration_xyz(ux, uy, uz, *v, kx, ky, kz, g)
         msg = leader_message_xyz(k, t_s, p, v, accel)
         return OuterOutput(thrust_n, np.array([theta_d, psi_d, phi_d]), msg, np.array(u), saturated)
+
+
+class ReportedLeader:
+    """The leader flown by its own autopilot (a mission, or whatever a ground station has it fly):
+    its agent steers nothing and publishes its vehicle's state as reported, the paper's virtual
+    leader for the followers (x_0, v_0 of (10)-(12)).
+
+    Its acceleration a_0 is not reported by the autopilot: it is estimated as the difference of
+    the reported velocity over the time between two messages, a_k = (v_k - v_{k-1}) / (t_k - t_{k-1})
+    (one outer step in lockstep and the reference simulator, which compute it alike); the first
+    message, and one no later than the last, repeat the last estimate (0 at first); one earlier
+    than the last is not differenced later."""
+
+    label = 0
+    neighbour_labels: tuple[int, ...] = ()
+
+    def __init__(self) -> None:
+        self._last: tuple[float, tuple[float, float, float]] | None = None  # (t_s, v_mps) of the last message
+        self._accel = (0.0, 0.0, 0.0)
+
+    def message(self, k: int, t_s: float, p_m, v_mps) -> EstimateMessage:
+        """The step-k message at t_s from the reported position and velocity (ENU, m, m/s)."""
+        p, v = floats3(p_m), floats3(v_mps)
+        if self._last is None or t_s >= self._last[0]:
+            if self._last is not None and t_s > self._last[0]:
+                t0, v0 = self._last
+                dt = t_s - t0
+                self._accel = ((v[0] - v0[0]) / dt, (v[1] - v0[1]) / dt, (v[2] - v0[2]) / dt)
+            self._last = (t_s, v)
+        return leader_message_xyz(k, t_s, p, v, self._accel)

@@ -37,6 +37,7 @@ from agents.leader import VirtualLeader
 from agents.messages import FLAT_SIZE, P_EST_SLICE, P_SLICE, PV_SLICE, V_EST_SLICE, V_SLICE
 from agents.trust import NeighbourTrust, formation_error_m
 from sim.controllers import build_controllers
+from sim.mission_leader import MissionLeaderFlight, flies_mission
 from sim.network import StepInbox
 from sim.params import ParamTable, default_param_specs
 from sim.position_control import PositionController, PositionGains, PositionSetpoint, attitude_of_thrust
@@ -134,7 +135,10 @@ class ReferenceSimulator:
         self.n_inner = s.inner_steps_per_outer
         cores = build_controllers(s)  # sim/controllers.py: the paper's, or the scenario's choice
         self.followers = [cores[f.label] for f in s.followers]
-        flown = [f for f in s.vehicles if f.label != 0 or s.leader_kind == "vehicle"]
+        s.check_mission()
+        # A leader with a mission: its autopilot core flies it (sim/mission_leader.py)
+        self.mission = MissionLeaderFlight(s) if flies_mission(s, 0) else None
+        flown = [f for f in s.vehicles if f.label != 0 or (s.leader_kind == "vehicle" and self.mission is None)]
         seed, wind = s.disturbance.seed, s.disturbance.wind
         self.inner = {f.label: build_inner_loop(f.params, f.nominal, f.plant, wind, seed, f.label, s.attitude,
                                                 s.differentiator, f.initial, s.inner_rate_hz, s.outer_rate_hz)
@@ -176,6 +180,8 @@ class ReferenceSimulator:
         virtual = isinstance(self.leader, VirtualLeader)
         if virtual:
             inbox[0] = self.leader.message(-1, 0.0)
+        elif self.mission is not None:
+            inbox[0] = self.mission.message(-1, 0.0)
         else:
             p, v, _ = self.measured(0, 0)
             inbox[0] = self.leader.step(-1, 0.0, p, v).message
@@ -202,6 +208,9 @@ class ReferenceSimulator:
             outbox = {}
             if virtual:
                 outbox[0] = msg0 = self.leader.message(k, t)
+            elif self.mission is not None:
+                rec_leader_x[k] = self.mission.state_vector[0:6]
+                outbox[0] = msg0 = self.mission.message(k, t)
             else:
                 rec_leader_x[k] = self.inner[0].state_vector[0:6]
                 out0 = self.leader.step(k, t, *self.measured(0, k))
@@ -245,6 +254,8 @@ class ReferenceSimulator:
             if k < K - 1:
                 for loop in loops:
                     loop.advance(self.n_inner)
+                if self.mission is not None:
+                    self.mission.advance()
             if progress is not None:
                 progress(k + 1, K)
         # The leader's message: p_m and v_mps, what it read of itself; a follower's: p_est, v_est.

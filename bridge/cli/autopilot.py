@@ -39,7 +39,8 @@ from sim.scenario import ScenarioError
 from bridge.scenario.overrides import apply_overrides
 from bridge.scenario.reader import load_scenario
 from bridge.runs.series import TruthWriter
-from sim.autopilot import Autopilot, AutopilotConfig
+from sim.autopilot import Autopilot
+from sim.mission_leader import build_autopilot
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -98,17 +99,9 @@ def node_config(args: argparse.Namespace) -> AutopilotNodeConfig:
 
 def build_core(scenario, label: int, lockstep: bool = False) -> Autopilot:
     """Vehicle ``label``'s autopilot core: the plant's truth, its wind and its sensor noise, from
-    the scenario's seed (the reference simulator builds the same, sim/plant.py)."""
-    spec = scenario.vehicle(label)
-    cfg = AutopilotConfig(params=spec.params, initial=spec.initial, gains=scenario.attitude,
-                          diff=scenario.differentiator, inner_rate_hz=scenario.inner_rate_hz,
-                          outer_rate_hz=scenario.outer_rate_hz,
-                          thrust_full_scale_n=scenario.mavlink_thrust_full_scale_n(label),
-                          sys_id=label + 1, ground_z_enu_m=scenario.ground_z_m, model=spec.nominal,
-                          plant=spec.plant,
-                          wind=scenario.disturbance.wind, sensor=spec.sensor, seed=scenario.disturbance.seed,
-                          label=label)
-    return Autopilot(cfg)
+    the scenario's seed, and a mission leader's mission stored (sim/mission_leader.py: the
+    reference simulator builds the same)."""
+    return build_autopilot(scenario, label)
 
 
 def serve(cfg: AutopilotNodeConfig, out=sys.stdout) -> int:

@@ -13,7 +13,8 @@ simulator builds it; a controller that fails raises ControllerError (the vehicle
 traceback), which ends the agent (bridge/cli/agent.py).
 
 Kinds: ``follower`` (label >= 1), ``leader`` (label 0 on its own autopilot), ``virtual``
-(label 0, the trajectory alone, no vehicle: bridge/nodes/virtual_leader.py).
+(label 0, the trajectory alone, no vehicle: bridge/nodes/virtual_leader.py), and the leader whose
+vehicle flies a mission (it sends no setpoint: bridge/nodes/mission_leader.py).
 
 Neighbours (docs/design/faults-network.md): the agent steers only by the neighbours it trusts
 now (agents/trust.py): one whose newest message is older than the scenario's bound, or whose
@@ -36,6 +37,7 @@ import numpy as np
 from agents.controller import ControllerError
 from agents.follower import OuterOutput
 from agents.hosted_controller import TargetOutput
+from agents.leader import ReportedLeader
 from agents.messages import EstimateMessage
 from agents.trust import NeighbourTrust, formation_error_m
 from bridge.bus.inbox import BusTimeout
@@ -46,9 +48,11 @@ from bridge.nodes.agent_schedule import (own_faults)
 from bridge.nodes.engagement import Engagement
 from bridge.nodes.lockstep_loop import LockstepLoop, StepGate
 from bridge.nodes.logs import AgentLogs
+from bridge.nodes.mission_leader import MissionLeader
 from bridge.nodes.realtime_loop import RealtimeLoop
 from bridge.nodes.virtual_leader import VirtualLeader
 from sim.controllers import build_controller
+from sim.mission_leader import flies_mission
 from sim.reference import step_error
 from sim.scenario import Scenario
 
@@ -73,7 +77,10 @@ class StampClock:
 
 def build_core(scenario: Scenario, label: int):
     """The controller agent ``label`` steps (sim/controllers.py: the paper's, or the scenario's
-    choice), the same the reference simulator steps."""
+    choice), the same the reference simulator steps; a leader whose vehicle flies a mission steps
+    none: it publishes what its vehicle reports (agents/leader.py ReportedLeader)."""
+    if flies_mission(scenario, label):
+        return ReportedLeader()
     return build_controller(scenario, label)
 
 
@@ -200,6 +207,8 @@ class Agent:
         if self.link is None:
             return VirtualLeader(self).run_lockstep(progress)
         self.map_frame()
+        if isinstance(self.core, ReportedLeader):
+            return MissionLeader(self).run_lockstep(progress)
         return LockstepLoop(self).run(progress)
 
     def run_realtime(self, progress=None) -> None:
@@ -207,6 +216,8 @@ class Agent:
         if self.link is None:
             return VirtualLeader(self).run_realtime(progress)
         self.map_frame()
+        if isinstance(self.core, ReportedLeader):
+            return MissionLeader(self).run_realtime(progress)
         return RealtimeLoop(self).run(progress)
 
     def close(self) -> None:

@@ -17,8 +17,9 @@ from bridge.swarm.config import RunConfig
 from sim.scenario import Scenario
 
 # The scenario options an autopilot applies besides the disturbances: the network and faults (its
-# offboard link's impairment, its own lockstep kill) and the outer period a lockstep setpoint advances.
-AUTOPILOT_OVERRIDES = ("net", "link_net", "partition", "fault", "outer_rate_hz")
+# offboard link's impairment, its own lockstep kill), the outer period a lockstep setpoint advances,
+# and the leader's kind (a leader's vehicle on a mission stores it: sim/mission_leader.py).
+AUTOPILOT_OVERRIDES = ("net", "link_net", "partition", "fault", "outer_rate_hz", "leader_kind")
 LOCALHOST = "127.0.0.1"
 ROLES = ("autopilot", "agent")
 
