@@ -1,11 +1,21 @@
 """The mission leader's message (agents/leader.py ReportedLeader): the reported state as the
-followers' virtual leader, and the acceleration estimated from the velocity's difference."""
+followers' virtual leader, and the acceleration estimated from the velocity's difference; the
+leader's autopilot core on its mission in the reference simulator (sim/mission_leader.py)."""
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
 import pytest
 
 from agents.leader import ReportedLeader
 from agents.messages import A_SLICE, P_EST_SLICE, P_SLICE, V_EST_RATE_SLICE, V_EST_SLICE, V_SLICE
+from bridge.nodes.agent import build_core
+from bridge.scenario.reader import load_scenario
+from sim.controllers import PaperLeader
+from sim.mission_leader import MissionLeaderFlight, build_autopilot
+from sim.modes import Mode
+from sim.reference import ReferenceSimulator
 
 DT_S = 0.004  # one outer step at 250 Hz
 
@@ -33,3 +43,37 @@ def test_a_gap_between_messages_divides_by_the_time_between_them():
     assert msg.flat[A_SLICE] == pytest.approx((0.0, 0.0, 0.02 / (2 * DT_S)))
     stale = leader.message(3, 1.0 + DT_S, (0.0, 0.0, 0.0), (9.0, 9.0, 9.0))  # not later than the last: kept
     assert stale.flat[A_SLICE] == msg.flat[A_SLICE]
+
+
+# --- the leader on a mission in the reference simulator (sim/mission_leader.py) ----------------
+def short_mission(duration_s=3.0):
+    return dataclasses.replace(load_scenario("mission"), duration_s=duration_s)
+
+
+def test_the_leaders_autopilot_holds_the_mission_and_flies_it_armed_from_t0():
+    s = short_mission()
+    assert build_autopilot(s, 0).mission_items == s.mission
+    assert build_autopilot(s, 1).mission_items == ()  # a follower's vehicle has none
+    flight = MissionLeaderFlight(s)
+    assert flight.core.mode is Mode.MISSION and flight.core.armed
+    first = flight.message(0, 0.0)
+    assert first.flat[P_SLICE] == tuple(s.leader.initial.p_enu_m.tolist())
+    for _ in range(50):
+        flight.advance()
+    m = flight.core.measured_state
+    msg = flight.message(50, 50 * 0.01)
+    assert msg.flat[P_SLICE] == tuple(m.p_enu_m.tolist()) and msg.flat[V_SLICE] == tuple(m.v_enu_mps.tolist())
+    assert m.v_enu_mps[0] > 0.1  # on its way to the first waypoint, (10, 0, 5)
+
+
+def test_the_reference_simulator_flies_the_mission_leader_and_the_followers_keep_formation():
+    r = ReferenceSimulator(short_mission(4.0)).run()
+    assert r.leader_p_m[-1][0] > 3.0  # the leader's true position: it flew
+    err = np.linalg.norm(r.formation_error_m, axis=2)
+    assert err[r.t_s >= 2.0].max() < 0.05
+
+
+def test_the_mission_leaders_agent_steps_a_reported_leader():
+    s = short_mission()
+    assert isinstance(build_core(s, 0), ReportedLeader)
+    assert isinstance(build_core(dataclasses.replace(s, mission=()), 0), PaperLeader)

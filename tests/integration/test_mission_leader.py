@@ -1,0 +1,108 @@
+"""`formation run SCENARIO --leader vehicle` on a scenario with a mission: the leader's own
+autopilot flies it (AUTO.MISSION, no setpoint from its agent), the followers form around the
+moving leader, lockstep reproduces the reference simulator, and two lockstep runs write the
+same logs. The mission comes from a QGroundControl .plan file next to the scenario, so every
+process reads it the same way (free ports, 127.0.0.1 only)."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from agents.frames import geodetic_from_enu
+from bridge.runs.run_dir import load_record
+from bridge.scenario.reader import load_scenario
+from bridge.scenario.writer import scenario_toml
+from processes import alive
+from sim.mission import DO_CHANGE_SPEED, NAV_WAYPOINT
+
+pytestmark = pytest.mark.integration
+
+FORMATION = [sys.executable, "-m", "bridge.cli"]
+DURATION_S = 4.0
+START = (0.0, 0.0, 5.0)  # the built-in mission scenario's leader start (ENU, m)
+WAYPOINTS = [(4.0, 0.0, 5.0), (4.0, 3.0, 6.0)]  # the plan's waypoints (ENU, m)
+SPEED_MPS = 2.0
+
+
+def plan_file(origin) -> dict:
+    """A QGroundControl plan: change speed, then the waypoints (relative altitudes, above the start)."""
+    items = [{"type": "SimpleItem", "command": DO_CHANGE_SPEED, "frame": 2, "autoContinue": True,
+              "params": [1, SPEED_MPS, -1, 0, 0, 0, 0]}]
+    for x, y, z in WAYPOINTS:
+        lat, lon, _ = geodetic_from_enu((x, y, 0.0), origin.lat_deg, origin.lon_deg, origin.alt_m)
+        items.append({"type": "SimpleItem", "command": NAV_WAYPOINT, "frame": 3, "autoContinue": True,
+                      "params": [0, 0.5, 0, None, lat, lon, z - START[2]], "AltitudeMode": 1})
+    return {"fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
+            "mission": {"version": 2, "items": items, "plannedHomePosition": [origin.lat_deg, origin.lon_deg, 0]}}
+
+
+@pytest.fixture(scope="module")
+def scenario_file(tmp_path_factory):
+    """The built-in mission scenario, shortened, its leader virtual in the file (so that
+    --leader vehicle is what flies it), its mission a .plan beside it."""
+    d = tmp_path_factory.mktemp("scenario")
+    base = load_scenario("mission")
+    (d / "leader.plan").write_text(json.dumps(plan_file(base.origin)))
+    text = scenario_toml(dataclasses.replace(base, name="short-mission", swarm_id="short-mission",
+                                             duration_s=DURATION_S, leader_kind="virtual"))
+    head, _, rest = text.partition("\n[mission]\n")
+    text = head + '\n[mission]\nplan = "leader.plan"\n' + rest.split("\n]\n", 1)[1]
+    (d / "short.toml").write_text(text)
+    return d / "short.toml"
+
+
+def run(scenario, out, *args, timeout=300):
+    return subprocess.run(FORMATION + ["run", str(scenario), "--port-base", "0", "--no-gcs", "--out", str(out),
+                                       "--json", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def lockstep_runs(scenario_file, tmp_path_factory):
+    outs = []
+    for n in range(2):
+        out = tmp_path_factory.mktemp(f"lockstep{n}")
+        proc = run(scenario_file, out, "--lockstep", "--leader", "vehicle")
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        outs.append((out, json.loads(proc.stdout)))
+    return outs
+
+
+def test_the_mission_is_refused_with_a_virtual_leader(scenario_file, tmp_path):
+    proc = run(scenario_file, tmp_path / "run", "--lockstep")
+    assert proc.returncode != 0
+    assert "mission" in proc.stderr and "--leader vehicle" in proc.stderr
+
+
+def test_the_leader_flies_its_mission_and_the_followers_form_around_it(lockstep_runs):
+    out, summary = lockstep_runs[0]
+    record = load_record(out)
+    moved = np.linalg.norm(record.leader_p_m[-1] - np.array(START))
+    assert moved > 4.0, record.leader_p_m[-1]  # past the first waypoint, on to the second
+    speed = np.linalg.norm(record.leader_v_mps, axis=1)
+    assert 0.9 * SPEED_MPS < speed.max() < 1.2 * SPEED_MPS  # the plan's DO_CHANGE_SPEED
+    err = np.linalg.norm(record.formation_error_m, axis=2)  # (K, N)
+    assert np.all(err[record.t_s >= 2.0] < 0.05), err[record.t_s >= 2.0].max()  # formed, and kept while it moves
+    assert max(summary["final_position_error_m"].values()) < 0.05
+    log = (out / "vehicle0.log").read_text()
+    assert "AUTO.LOITER -> AUTO.MISSION (commanded)" in log and "armed in AUTO.MISSION" in log
+    assert "accepted setpoints 0" in log  # its agent sent no setpoint: the autopilot flew the mission
+    assert "OFFBOARD" not in log
+    pids = json.loads((out / "run.json").read_text())["pids"]
+    assert len(pids) == 8 and not [p for p in pids if alive(p)]
+
+
+def test_lockstep_reproduces_the_reference_simulator(lockstep_runs):
+    _, summary = lockstep_runs[0]
+    # The followers read the leader's state as float32 telemetry, the reference as float64: about 5e-6 m
+    assert summary["max_deviation_from_reference_m"] < 1e-4
+
+
+def test_two_lockstep_runs_write_the_same_logs(lockstep_runs):
+    (a, _), (b, _) = lockstep_runs
+    for name in [f"agent{k}.csv" for k in range(4)] + [f"vehicle{k}_truth.csv" for k in range(4)]:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
