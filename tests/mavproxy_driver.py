@@ -19,10 +19,12 @@ def _reader(stream, q):
 class MavProxy:
     """MAVProxy driven through its stdin (its --cmd runs before the link is up), on a GCS port."""
 
-    def __init__(self, port: int, tmp_path) -> None:
+    def __init__(self, port: int, tmp_path, *options: str) -> None:
+        """options: more of MAVProxy's command-line options (e.g. --target-system 1)."""
         mp_exe = os.path.join(os.path.dirname(sys.executable), "mavproxy.py")
         self.proc = subprocess.Popen([sys.executable, mp_exe, f"--master=udpin:127.0.0.1:{port}",
-                                      f"--state-basedir={tmp_path}", "--logfile", str(tmp_path / "mavproxy.tlog")],
+                                      f"--state-basedir={tmp_path}", "--logfile", str(tmp_path / "mavproxy.tlog"),
+                                      *options],
                                      cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True)
         self.lines: queue.Queue = queue.Queue()

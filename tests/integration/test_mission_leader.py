@@ -2,13 +2,15 @@
 autopilot flies it (AUTO.MISSION, no setpoint from its agent), the followers form around the
 moving leader, lockstep reproduces the reference simulator, and two lockstep runs write the
 same logs. The mission comes from a QGroundControl .plan file next to the scenario, so every
-process reads it the same way (free ports, 127.0.0.1 only)."""
+process reads it the same way (free ports, 127.0.0.1 only). In real time, MAVProxy's `wp load`
+uploads another mission to the leader while the swarm runs, and the followers follow it."""
 from __future__ import annotations
 
 import dataclasses
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -17,6 +19,8 @@ from agents.frames import geodetic_from_enu
 from bridge.runs.run_dir import load_record
 from bridge.scenario.reader import load_scenario
 from bridge.scenario.writer import scenario_toml
+from bridge.swarm.ports import free_udp_port
+from mavproxy_driver import MavProxy
 from processes import alive
 from sim.mission import DO_CHANGE_SPEED, NAV_WAYPOINT
 
@@ -106,3 +110,66 @@ def test_two_lockstep_runs_write_the_same_logs(lockstep_runs):
     (a, _), (b, _) = lockstep_runs
     for name in [f"agent{k}.csv" for k in range(4)] + [f"vehicle{k}_truth.csv" for k in range(4)]:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+# --- real time: a ground station flies the leader another mission while the swarm runs ------------
+REALTIME_S = 25.0  # sim seconds of the real-time run: start-up, the plan, the new mission
+# (frame, command, param1..4, ENU x, y or None, relative altitude): MAVProxy sends item 0 as it is
+NEW_MISSION = [(2, DO_CHANGE_SPEED, 1, SPEED_MPS, -1, 0, None, 0.0),
+               (3, NAV_WAYPOINT, 0, 0.5, 0, "nan", (0.0, -5.0), 0.0),  # 5 m south of the start
+               (3, NAV_WAYPOINT, 3, 0.5, 0, "nan", (-2.0, -5.0), 0.0)]  # then 2 m west, and hold
+
+
+def wpl_file(path, origin) -> None:
+    """The new mission as MAVProxy's `wp load` reads it (QGC WPL 110: seq current frame command
+    p1 p2 p3 p4 lat lon alt autocontinue; relative altitudes over home, the leader's start)."""
+    rows = []
+    for seq, (frame, command, p1, p2, p3, p4, xy, alt) in enumerate(NEW_MISSION):
+        lat = lon = 0.0
+        if xy is not None:
+            lat, lon, _ = geodetic_from_enu((*xy, 0.0), origin.lat_deg, origin.lon_deg, origin.alt_m)
+        rows.append((seq, int(seq == 0), frame, command, p1, p2, p3, p4, f"{lat:.8f}", f"{lon:.8f}", alt, 1))
+    path.write_text("QGC WPL 110\n" + "".join("\t".join(str(v) for v in r) + "\n" for r in rows))
+
+
+def _wait_rows(csv, rows: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if csv.exists() and csv.read_text().count("\n") - 1 > rows:
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def test_in_real_time_a_ground_station_uploads_and_starts_another_mission_and_the_followers_follow(
+        scenario_file, tmp_path):
+    wpl_file(tmp_path / "new.txt", load_scenario("mission").origin)
+    gcs_port = free_udp_port()
+    out = tmp_path / "run"
+    swarm = subprocess.Popen(FORMATION + ["run", str(scenario_file), "--realtime", "--leader", "vehicle",
+                                          "--duration", str(REALTIME_S), "--port-base", "0",
+                                          "--gcs", f"127.0.0.1:{gcs_port}", "--out", str(out), "--json"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    mp = MavProxy(gcs_port, tmp_path, "--target-system", "1")  # the leader: label 0, system id 1
+    try:
+        assert _wait_rows(out / "agent0.csv", 300, 90), "the leader's agent did not start stepping"  # t > 3 s
+        mp.send("wp load new.txt")
+        assert mp.wait_for("Loaded 3 waypoints", 20) is not None, "".join(mp.seen[-20:])
+        assert mp.wait_for("MISSION: ACCEPTED", 20) is not None, "".join(mp.seen[-20:])
+        mp.send("long MISSION_START")
+        assert mp.wait_for("waypoint 1", 20) is not None, "".join(mp.seen[-30:])
+        stdout, stderr = swarm.communicate(timeout=120)
+    finally:
+        mp.close()
+        if swarm.poll() is None:
+            swarm.kill()
+            swarm.wait(timeout=10)
+    assert swarm.returncode == 0, stderr[-3000:]
+    summary = json.loads(stdout)
+    record = load_record(out)
+    assert record.leader_p_m[-1][1] < -4.0, record.leader_p_m[-1]  # it flew the new mission, south
+    assert max(summary["final_position_error_m"].values()) < 0.05, summary["machine"]
+    log = (out / "vehicle0.log").read_text()
+    assert log.count("-> AUTO.MISSION") >= 1 and "OFFBOARD" not in log and "accepted setpoints 0" in log
+    inputs = json.loads((out / "agent0_inputs.json").read_text())
+    assert inputs[0]["reengagements"] == 0
