@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.frames import enu_from_geodetic, ned_from_enu_xyz
+from agents.frames import enu_from_geodetic, geodetic_from_enu, ned_from_enu_xyz
 from sim.mission import (DO_CHANGE_SPEED, MISSION_TYPE_FENCE, MISSION_TYPE_MISSION, MISSION_TYPE_RALLY, NAV_LAND,
                          NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, NAV_WAYPOINT, MissionItem)
 
@@ -156,6 +156,24 @@ def core_item(item: WireItem, ref: FrameRef) -> MissionItem:
     p1, p2, p3 = (v if i in read or not math.isnan(v) else UNUSED_PARAM
                   for i, v in enumerate((item.param1, item.param2, item.param3), start=1))
     return MissionItem(item.command, position_enu_m(item, ref), p1, p2, p3, item.param4, bool(item.autocontinue))
+
+
+def wire_item_of(item: MissionItem, ref: FrameRef) -> WireItem:
+    """A core's item as a ground station would have uploaded it: a MISSION_ITEM, latitude and
+    longitude in degrees about the origin (NaN: where the vehicle is), altitude over home
+    (MAV_FRAME_GLOBAL_RELATIVE_ALT; the positionless commands in MAV_FRAME_MISSION). What a
+    download returns of a mission the vehicle was given otherwise (a scenario's leader's, at boot:
+    sim/mission_leader.py); ``core_item`` of it is the item again (to float rounding)."""
+    if item.command in FRAMELESS_COMMANDS:
+        frame, x, y, z = M.MAV_FRAME_MISSION, 0.0, 0.0, 0.0
+    else:
+        o = ref.origin
+        e, n, u = item.p_enu_m
+        lat, lon, _ = geodetic_from_enu((e, n, 0.0), o.lat_deg, o.lon_deg, o.alt_m)
+        frame, z = M.MAV_FRAME_GLOBAL_RELATIVE_ALT, u - ref.home_up_m
+        x, y = (math.nan, math.nan) if math.isnan(e) else (lat, lon)
+    return WireItem(frame, item.command, 0, int(item.autocontinue), item.param1, item.param2, item.param3,
+                    item.param4, x, y, z, MISSION_TYPE_MISSION, is_int=False)
 
 
 def _bad_field(item: WireItem) -> int | None:

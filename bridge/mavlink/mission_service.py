@@ -26,7 +26,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from agents.frames import enu_from_geodetic
 from bridge.mavlink.link import COMP_ID
-from bridge.mavlink.mission_items import DEG_E7, RELATIVE_FRAMES, FrameRef, WireItem, check_item, core_item
+from bridge.mavlink.mission_items import (DEG_E7, RELATIVE_FRAMES, FrameRef, WireItem, check_item, core_item,
+                                         wire_item_of)
 from bridge.mavlink.mission_protocol import MissionProtocol
 from bridge.mavlink.telemetry import TelemetryBuilder
 from sim.autopilot import Autopilot
@@ -116,6 +117,8 @@ class MissionService:
         self.wall_clock = wall_clock
         self.plans = CorePlans(core, telemetry)
         self.protocol = MissionProtocol(LinkOutbox(statustext, reject), self.plans)
+        ref = self.plans.frame_ref()  # a mission the core holds from boot (a scenario's leader's) is the stored one
+        self.protocol.plans[MISSION_TYPE_MISSION] = [wire_item_of(item, ref) for item in core.mission_items]
         self._sent_current: int | None = None
         self._next_current_s = 0.0
         self._last_reached = -1

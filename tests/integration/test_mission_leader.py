@@ -14,8 +14,10 @@ import time
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from agents.frames import geodetic_from_enu
+from bridge.lab.autopilot_process import connect, start_autopilot, wait_msg
 from bridge.runs.run_dir import load_record
 from bridge.scenario.reader import load_scenario
 from bridge.scenario.writer import scenario_toml
@@ -173,3 +175,30 @@ def test_in_real_time_a_ground_station_uploads_and_starts_another_mission_and_th
     assert log.count("-> AUTO.MISSION") >= 1 and "OFFBOARD" not in log and "accepted setpoints 0" in log
     inputs = json.loads((out / "agent0_inputs.json").read_text())
     assert inputs[0]["reengagements"] == 0
+
+
+def test_the_leaders_autopilot_holds_the_scenarios_mission_and_a_ground_station_downloads_it(tmp_path):
+    s = load_scenario("mission")
+    ap = start_autopilot(str(tmp_path), vehicle=0, scenario="mission")
+    conn = connect(int(ap.ports["gcs_port"]))
+    try:
+        assert wait_msg(conn, "HEARTBEAT", lambda m: m.get_srcSystem() == 1) is not None
+        conn.mav.mission_request_list_send(1, 1, mavlink.MAV_MISSION_TYPE_MISSION)
+        count = wait_msg(conn, "MISSION_COUNT", timeout=3.0)
+        assert count is not None and count.count == len(s.mission)
+        items = []
+        for seq in range(count.count):
+            conn.mav.mission_request_int_send(1, 1, seq, mavlink.MAV_MISSION_TYPE_MISSION)
+            items.append(wait_msg(conn, "MISSION_ITEM_INT", lambda m, seq=seq: m.seq == seq, 3.0))
+        conn.mav.mission_ack_send(1, 1, mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_TYPE_MISSION)
+    finally:
+        conn.close()
+        ap.stop()
+    assert [m.command for m in items] == [i.command for i in s.mission]
+    o = s.origin
+    for m, item in zip(items, s.mission):
+        if item.command == NAV_WAYPOINT:  # latitude and longitude about the origin, altitude over home (the start)
+            lat, lon, _ = geodetic_from_enu(item.p_enu_m, o.lat_deg, o.lon_deg, o.alt_m)
+            assert (m.x, m.y) == (round(lat * 1e7), round(lon * 1e7))
+            assert m.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+            assert m.z == pytest.approx(item.p_enu_m[2] - s.leader.initial.p_enu_m[2])

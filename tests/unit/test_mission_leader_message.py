@@ -4,15 +4,21 @@ leader's autopilot core on its mission in the reference simulator (sim/mission_l
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from agents.leader import ReportedLeader
 from agents.messages import A_SLICE, P_EST_SLICE, P_SLICE, V_EST_RATE_SLICE, V_EST_SLICE, V_SLICE
+from bridge.mavlink.mission_items import core_item
+from bridge.mavlink.mission_service import MissionService
+from bridge.mavlink.telemetry import TelemetryBuilder
 from bridge.nodes.agent import build_core
 from bridge.scenario.reader import load_scenario
 from sim.controllers import PaperLeader
+from sim.mission import MISSION_TYPE_MISSION, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, MissionItem
 from sim.mission_leader import MissionLeaderFlight, build_autopilot
 from sim.modes import Mode
 from sim.reference import ReferenceSimulator
@@ -77,3 +83,21 @@ def test_the_mission_leaders_agent_steps_a_reported_leader():
     s = short_mission()
     assert isinstance(build_core(s, 0), ReportedLeader)
     assert isinstance(build_core(dataclasses.replace(s, mission=()), 0), PaperLeader)
+
+
+def test_the_mission_the_leader_boots_with_is_the_stored_one_a_download_returns():
+    s = dataclasses.replace(load_scenario("mission"), mission=load_scenario("mission").mission + (
+        MissionItem(NAV_TAKEOFF, (math.nan, math.nan, 8.0)), MissionItem(NAV_RETURN_TO_LAUNCH)))
+    core = build_autopilot(s, 0)
+    service = MissionService(core, TelemetryBuilder(core, s.origin), lambda *a, **k: None, lambda *a: None,
+                             lambda: 0.0)
+    stored = service.protocol.plans[MISSION_TYPE_MISSION]
+    assert len(stored) == len(s.mission) and all(not w.current for w in stored)
+    back = [core_item(w, service.plans.frame_ref()) for w in stored]
+    for item, again in zip(s.mission, back):
+        assert again.command == item.command and again.autocontinue == item.autocontinue
+        assert (again.param1, again.param2, again.param3) == (item.param1, item.param2, item.param3)
+        assert np.allclose(again.p_enu_m, item.p_enu_m, atol=1e-6, equal_nan=True), (item, again)
+    assert stored[0].frame == mavlink.MAV_FRAME_MISSION  # DO_CHANGE_SPEED
+    assert stored[1].frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT and stored[1].z == pytest.approx(0.0)
+    assert build_autopilot(s, 1).mission_items == ()
