@@ -48,7 +48,7 @@ from bridge.nodes.agent_schedule import (own_faults)
 from bridge.nodes.engagement import Engagement
 from bridge.nodes.lockstep_loop import LockstepLoop, StepGate
 from bridge.nodes.logs import AgentLogs
-from bridge.nodes.mission_leader import MissionLeader
+from bridge.nodes.mission_leader import MissionLeaderLockstep, MissionLeaderRealtime
 from bridge.nodes.realtime_loop import RealtimeLoop
 from bridge.nodes.virtual_leader import VirtualLeader
 from sim.controllers import build_controller
@@ -208,7 +208,7 @@ class Agent:
             return VirtualLeader(self).run_lockstep(progress)
         self.map_frame()
         if isinstance(self.core, ReportedLeader):
-            return MissionLeader(self).run_lockstep(progress)
+            return MissionLeaderLockstep(self).run(progress)
         return LockstepLoop(self).run(progress)
 
     def run_realtime(self, progress=None) -> None:
@@ -217,7 +217,7 @@ class Agent:
             return VirtualLeader(self).run_realtime(progress)
         self.map_frame()
         if isinstance(self.core, ReportedLeader):
-            return MissionLeader(self).run_realtime(progress)
+            return MissionLeaderRealtime(self).run(progress)
         return RealtimeLoop(self).run(progress)
 
     def close(self) -> None:

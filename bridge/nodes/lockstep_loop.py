@@ -131,6 +131,21 @@ class LockstepLoop:
         (observer from the neighbours, OFFBOARD again). Returns (None, None, None) for a
         replacement that never joins (it only keeps the clock, to the end of the run)."""
         a = self.a
+        tel = self._catch_up(start, progress)
+        if tel is None:
+            return None, None, None
+        t = start * self.dt
+        inbox = a.trusted(t, a.step_inbox(start))
+        a.join_estimate(t, inbox)
+        out = a.compute(start, t, tel, inbox)
+        a.engagement.check_mode_lockstep(start, t, "joining")
+        return tel, inbox, out
+
+    def _catch_up(self, start: int, progress) -> Telemetry | None:
+        """A replacement keeps the vehicle on the swarm's clock (ticks from the step it is at)
+        until the join step; returns the vehicle's state there, or None for a replacement that
+        never joins (it only keeps the clock, to the end of the run)."""
+        a = self.a
         try:
             tel = self.link.wait_telemetry(None, self.opt.link_timeout_s)
         except LinkError as exc:
@@ -153,14 +168,7 @@ class LockstepLoop:
                 log.warning("agent %d: step %d: the neighbours did not reach it within %g s; the vehicle's "
                             "clock goes on", a.label, k, self.opt.link_timeout_s)
             tel = self._silent_step(k, tel, progress)
-        if not joins:
-            return None, None, None
-        t = start * self.dt
-        inbox = a.trusted(t, a.step_inbox(start))
-        a.join_estimate(t, inbox)
-        out = a.compute(start, t, tel, inbox)
-        a.engagement.check_mode_lockstep(start, t, "joining")
-        return tel, inbox, out
+        return tel if joins else None
 
     def _silent_step(self, k: int, tel: Telemetry, progress) -> Telemetry:
         """A step with nothing sent to neighbours or as a setpoint: the vehicle's clock goes on."""

@@ -7,7 +7,8 @@ the reported position and velocity, the acceleration from the velocity's differe
 Lockstep: the vehicle keeps to the swarm's clock by ticks (LOCKSTEP_TICK, as a stopped agent's
 does: bridge/nodes/lockstep_loop.py), one outer period each, answered with the state the next
 step reads; the leader paces on its children's messages as any agent on a vehicle does. A
-scheduled kill ends it at its step, a stop leaves it silent while the ticks go on.
+scheduled kill ends it at its step, a stop leaves it silent while the ticks go on, a replacement
+ticks the vehicle up to its join step (its mission went on meanwhile) and publishes again.
 Real time: the agent subscribes to its vehicle's state at the outer rate
 (MAV_CMD_SET_MESSAGE_INTERVAL) and publishes each new state, stamped with its sample time on the
 swarm clock. It never selects OFFBOARD again, nor AUTO.MISSION: a ground station may upload and
@@ -26,7 +27,7 @@ from bridge.mavlink.offboard_endpoint import LinkError
 from bridge.mavlink.offboard_telemetry import Telemetry
 from bridge.nodes.agent_options import AgentError
 from bridge.nodes.engagement import SETPOINT_PERIOD_S, check_clock_skew
-from bridge.nodes.lockstep_loop import die
+from bridge.nodes.lockstep_loop import LockstepLoop, die
 from bridge.nodes.realtime_loop import LATE_PUSH_PERIODS, joins_late, step_index, swarm_clock
 from sim.modes import Mode
 
@@ -35,9 +36,72 @@ log = logging.getLogger("formation.agent")
 US_PER_S = 1e6  # MAV_CMD_SET_MESSAGE_INTERVAL's interval is in microseconds
 
 
-class MissionLeader:
-    """Runs ``agent`` (bridge/nodes/agent.py, label 0 on a vehicle with a mission, its core a
-    ReportedLeader) in either clock."""
+def start_mission(link, label: int) -> None:
+    """AUTO.MISSION, then arm (the vehicle holds its mission already)."""
+    try:
+        link.command(mavlink.MAV_CMD_DO_SET_MODE, (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.MISSION.main_mode,
+                                                   Mode.MISSION.sub_mode))
+        link.arm()
+    except LinkError as exc:
+        raise AgentError(f"agent {label}: starting the mission: {exc}") from None
+    log.info("agent %d: the vehicle flies its mission (AUTO.MISSION, armed)", label)
+
+
+def reported_step(a, k: int, t: float, tel: Telemetry, publish: bool = True) -> None:
+    """Step k at t of agent ``a`` (its core a ReportedLeader): the message of the state read,
+    logged and (if publish) published."""
+    msg = a.core.message(k, t, tel.p_enu_m, tel.v_enu_mps)
+    a.logs.step_clock(k, t)
+    a.logs.row(k, t, tel.p_enu_m, tel.v_enu_mps, tel.att_rad, None, tel.time_boot_ms)
+    if publish:
+        a.publish(msg)
+
+
+def wait_state(link, timeout_s: float) -> Telemetry:
+    """The vehicle's state now (asked for: nothing streams to the agent in lockstep)."""
+    try:
+        return link.wait_telemetry(None, timeout_s)
+    except LinkError as exc:
+        raise AgentError(str(exc)) from None
+
+
+class MissionLeaderLockstep(LockstepLoop):
+    """Runs ``agent`` (label 0 on a vehicle with a mission, its core a ReportedLeader) in lockstep:
+    the vehicle on by ticks (``LockstepLoop._tick``), a replacement catching up as a follower's
+    does (``LockstepLoop._catch_up``: the vehicle flew on, its mission too, while no agent ticked it)."""
+
+    def run(self, progress=None) -> None:
+        a, faults = self.a, self.a.faults
+        start = self.opt.join_step
+        if start:
+            tel = self._catch_up(start, progress)
+            if tel is None:
+                return
+            a.step_inbox(start)
+        else:
+            tel = wait_state(self.link, self.opt.link_timeout_s)
+            a.publish(a.core.message(-1, 0.0, tel.p_enu_m, tel.v_enu_mps))
+            a.step_inbox(0)  # its children are up and have published their initial messages
+            start_mission(self.link, a.label)
+        for k in range(start, a.n_steps + 1):
+            t = k * self.dt
+            if k == faults.exit_step:
+                die(a.label, k)
+            if k > start:
+                a.step_inbox(k)
+            if faults.silent(k):
+                tel = self._silent_step(k, tel, progress)
+                continue
+            reported_step(a, k, t, tel)
+            a.step = k
+            if progress:
+                progress(k, a.n_steps)
+            if k < a.n_steps:
+                tel = self._tick(k)
+
+
+class MissionLeaderRealtime:
+    """Runs ``agent`` (label 0 on a vehicle with a mission, its core a ReportedLeader) in real time."""
 
     def __init__(self, agent) -> None:
         self.a = agent
@@ -45,73 +109,12 @@ class MissionLeader:
         self.opt = agent.opt
         self.dt = agent.dt
 
-    def start_mission(self) -> None:
-        """AUTO.MISSION, then arm (the vehicle holds its mission already)."""
-        try:
-            self.link.command(mavlink.MAV_CMD_DO_SET_MODE, (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                                            Mode.MISSION.main_mode, Mode.MISSION.sub_mode))
-            self.link.arm()
-        except LinkError as exc:
-            raise AgentError(f"agent {self.a.label}: starting the mission: {exc}") from None
-        log.info("agent %d: the vehicle flies its mission (AUTO.MISSION, armed)", self.a.label)
-
-    def _step(self, k: int, t: float, tel: Telemetry, publish: bool = True) -> None:
-        """Step k at t: the message of the state read, logged and (if publish) published."""
-        a = self.a
-        msg = a.core.message(k, t, tel.p_enu_m, tel.v_enu_mps)
-        a.logs.step_clock(k, t)
-        a.logs.row(k, t, tel.p_enu_m, tel.v_enu_mps, tel.att_rad, None, tel.time_boot_ms)
-        if publish:
-            a.publish(msg)
-
-    # -- lockstep ----------------------------------------------------------------------------------
-    def run_lockstep(self, progress=None) -> None:
-        a, faults = self.a, self.a.faults
-        if self.opt.join_step:
-            raise AgentError(f"agent {a.label}: a mission leader's agent is not restarted in lockstep")
-        tel = self._wait_state()
-        a.publish(a.core.message(-1, 0.0, tel.p_enu_m, tel.v_enu_mps))
-        a.step_inbox(0)  # its children are up and have published their initial messages
-        self.start_mission()
-        for k in range(a.n_steps + 1):
-            t = k * self.dt
-            if k == faults.exit_step:
-                die(a.label, k)
-            if k > 0:
-                a.step_inbox(k)
-            if faults.silent(k):
-                a.logs.step_clock(k, t)
-                a.logs.row(k, t, tel.p_enu_m, tel.v_enu_mps, tel.att_rad, None, tel.time_boot_ms)
-            else:
-                self._step(k, t, tel)
-            a.step = k
-            if progress:
-                progress(k, a.n_steps)
-            if k < a.n_steps:
-                tel = self._tick(k)
-
-    def _wait_state(self) -> Telemetry:
-        """The vehicle's state now (asked for: nothing streams to the agent in lockstep)."""
-        try:
-            return self.link.wait_telemetry(None, self.opt.link_timeout_s)
-        except LinkError as exc:
-            raise AgentError(str(exc)) from None
-
-    def _tick(self, k: int) -> Telemetry:
-        """The vehicle one outer period on (no setpoint); its state at step k + 1."""
-        ms, nxt = int(round(k * self.dt * 1000)), int(round((k + 1) * self.dt * 1000))
-        try:
-            return self.link.exchange(lambda: self.link.send_tick(ms), nxt, self.opt.resend_s,
-                                      self.opt.link_timeout_s)
-        except LinkError as exc:
-            raise AgentError(str(exc)) from None
-
     # -- real time ---------------------------------------------------------------------------------
-    def run_realtime(self, progress=None) -> None:
+    def run(self, progress=None) -> None:
         a, link = self.a, self.link
         now = swarm_clock(self.opt)
         a.now_s = now()
-        tel = self._wait_state()
+        tel = wait_state(link, self.opt.link_timeout_s)
         link.stop_unread_streams()
         self._subscribe_state()
         if not joins_late(now(), a.label):
@@ -120,7 +123,7 @@ class MissionLeader:
                 a.publish(initial)
                 link.poll(SETPOINT_PERIOD_S if now() < -SETPOINT_PERIOD_S else max(-now(), 0.0))
             check_clock_skew(a.label, getattr(a.feed, "clock_offset_s", None), self.opt.max_clock_skew_s)
-            self.start_mission()
+            start_mission(link, a.label)
         last_stamp, last_new_wall = None, time.monotonic()
         while True:
             give_up = now() + LATE_PUSH_PERIODS * self.dt
@@ -139,7 +142,7 @@ class MissionLeader:
                 break
             k, publish = step_index(t, self.dt, a.step)
             a.now_s = t
-            self._step(k, t, tel, publish)
+            reported_step(a, k, t, tel, publish)
             a.step = k
             if progress:
                 progress(min(k, a.n_steps), a.n_steps)

@@ -202,3 +202,18 @@ def test_the_leaders_autopilot_holds_the_scenarios_mission_and_a_ground_station_
             assert (m.x, m.y) == (round(lat * 1e7), round(lon * 1e7))
             assert m.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
             assert m.z == pytest.approx(item.p_enu_m[2] - s.leader.initial.p_enu_m[2])
+
+
+def test_a_killed_and_restarted_leader_agent_catches_its_vehicle_up_and_the_swarm_forms_again(scenario_file, tmp_path):
+    out = tmp_path / "run"
+    proc = run(scenario_file, out, "--lockstep", "--leader", "vehicle", "--fault", "t=1 kill agent 0",
+               "--fault", "t=2 restart agent 0")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout)
+    n = int(round(DURATION_S * load_scenario("mission").outer_rate_hz))
+    steps = np.loadtxt(out / "agent0.csv", delimiter=",", skiprows=1, usecols=0)
+    assert steps.tolist() == list(range(n + 1))  # the replacement's catch-up rows, then its own steps
+    record = load_record(out)
+    assert np.linalg.norm(record.leader_p_m[-1] - np.array(START)) > 4.0  # the mission went on
+    assert max(summary["final_position_error_m"].values()) < 0.05
+    assert "accepted setpoints 0" in (out / "vehicle0.log").read_text()
