@@ -217,3 +217,5 @@ def test_a_killed_and_restarted_leader_agent_catches_its_vehicle_up_and_the_swar
     assert np.linalg.norm(record.leader_p_m[-1] - np.array(START)) > 4.0  # the mission went on
     assert max(summary["final_position_error_m"].values()) < 0.05
     assert "accepted setpoints 0" in (out / "vehicle0.log").read_text()
+    trust = (out / "agent1_trust.csv").read_text().splitlines()[1:]
+    assert [row.split(",")[1:3] for row in trust] == [["0", "0"], ["0", "1"]]  # the leader dropped, taken back
