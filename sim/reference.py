@@ -17,6 +17,9 @@ the SET_POSITION_TARGET_LOCAL_NED it becomes (sim/autopilot.py in OFFBOARD): by 
 position controller (sim/position_control.py) on the reported state, with the parameters an
 autopilot of this vehicle starts with (sim/params.py: MPC_*), its integrator started afresh
 whenever the vehicle comes to position targets from attitude setpoints (``TargetFlight``).
+A leader with a mission (``Scenario.mission``) is its autopilot core flying it
+(sim/mission_leader.py), stepped one outer period at a time as its agent's lockstep ticks step
+it, its message the state that core reports.
 The setpoint is handed over as the outer loop's Euler triple. On MAVLink it travels as a
 float32 quaternion, which the autopilot decodes to the same triple for any tilt below 90
 degrees (the realistic profile); a lockstep run and this simulator then differ only by

@@ -49,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", dest="duration_s", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
     p.add_argument("--profile", default=DEFAULT_PROFILE,
                    help="actuator profile (default realistic: MAVLink's normalized thrust cannot carry the ideal one)")
-    p.add_argument("--leader", dest="leader_kind", choices=LEADER_KINDS, help="the leader: the trajectory alone, or flown on a vehicle")
+    p.add_argument("--leader", dest="leader_kind", choices=LEADER_KINDS, help="the leader: the trajectory alone, or flown on a vehicle (a scenario's [mission] is flown by its autopilot: vehicle)")
     p.add_argument("--outer-rate", dest="outer_rate_hz", type=float, metavar="HZ", help="override time.outer_rate_hz")
     p.add_argument("--exchange", choices=EXCHANGES,
                    help="override observer.exchange: how followers exchange the observer's rates")

@@ -22,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="built-in name (e.g. paper) or a TOML file")
     p.add_argument("--profile", help="actuator profile: ideal or realistic (default: the scenario's)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
-    p.add_argument("--leader", choices=("virtual", "vehicle"), help="the leader: the trajectory alone, or flown on a vehicle")
+    p.add_argument("--leader", choices=("virtual", "vehicle"), help="the leader: the trajectory alone, or flown on a vehicle (a scenario's [mission] is flown by its autopilot: vehicle)")
     p.add_argument("--outer-rate", type=float, metavar="HZ", help="override time.outer_rate_hz")
     p.add_argument("--inner-rate", type=float, metavar="HZ", help="override time.inner_rate_hz")
     p.add_argument("--exchange", choices=("jacobi", "pipelined"),
