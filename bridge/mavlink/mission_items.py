@@ -158,22 +158,21 @@ def core_item(item: WireItem, ref: FrameRef) -> MissionItem:
     return MissionItem(item.command, position_enu_m(item, ref), p1, p2, p3, item.param4, bool(item.autocontinue))
 
 
-def wire_item_of(item: MissionItem, ref: FrameRef) -> WireItem:
-    """A core's item as a ground station would have uploaded it: a MISSION_ITEM, latitude and
-    longitude in degrees about the origin (NaN: where the vehicle is), altitude over home
-    (MAV_FRAME_GLOBAL_RELATIVE_ALT; the positionless commands in MAV_FRAME_MISSION). What a
-    download returns of a mission the vehicle was given otherwise (a scenario's leader's, at boot:
-    sim/mission_leader.py); ``core_item`` of it is the item again (to float rounding)."""
+def wire_item(item: MissionItem, ref: FrameRef) -> WireItem:
+    """A core item as the wire carries it, for a mission the link did not upload (a scenario's):
+    MAV_FRAME_GLOBAL_INT (latitude, longitude degE7, altitude AMSL) for a position, MAV_FRAME_MISSION
+    for the positionless commands; a NaN x, y (where the vehicle is) in a MISSION_ITEM's
+    MAV_FRAME_GLOBAL, the only encoding that carries it."""
+    params = (item.param1, item.param2, item.param3, item.param4)
+    auto = int(item.autocontinue)
     if item.command in FRAMELESS_COMMANDS:
-        frame, x, y, z = M.MAV_FRAME_MISSION, 0.0, 0.0, 0.0
-    else:
-        o = ref.origin
-        e, n, u = item.p_enu_m
-        lat, lon, _ = geodetic_from_enu((e, n, 0.0), o.lat_deg, o.lon_deg, o.alt_m)
-        frame, z = M.MAV_FRAME_GLOBAL_RELATIVE_ALT, u - ref.home_up_m
-        x, y = (math.nan, math.nan) if math.isnan(e) else (lat, lon)
-    return WireItem(frame, item.command, 0, int(item.autocontinue), item.param1, item.param2, item.param3,
-                    item.param4, x, y, z, MISSION_TYPE_MISSION, is_int=False)
+        return WireItem(M.MAV_FRAME_MISSION, item.command, 0, auto, *params, 0, 0, 0.0)
+    o = ref.origin
+    lat, lon, alt = geodetic_from_enu(item.p_enu_m, o.lat_deg, o.lon_deg, o.alt_m)
+    if math.isnan(lat):
+        return WireItem(M.MAV_FRAME_GLOBAL, item.command, 0, auto, *params, lat, lon, alt, is_int=False)
+    return WireItem(M.MAV_FRAME_GLOBAL_INT, item.command, 0, auto, *params, int(round(lat * DEG_E7)),
+                    int(round(lon * DEG_E7)), alt)
 
 
 def _bad_field(item: WireItem) -> int | None:

@@ -11,7 +11,7 @@ them.
   MISSION_CURRENT, REACHED_REPEATS times, for the last one.
 - Commands (COMMAND_LONG / COMMAND_INT): MAV_CMD_MISSION_START (AUTO.MISSION and arm, as PX4's
   commander; param1 the first item), MAV_CMD_DO_SET_MISSION_CURRENT, MAV_CMD_NAV_RETURN_TO_LAUNCH
-  (AUTO.RTL), MAV_CMD_DO_REPOSITION (go to: param1 ground speed m/s (-1: default), param4 yaw deg
+  (AUTO.RTL), MAV_CMD_DO_REPOSITION (go to: param1 ground speed m/s (-1: default), param4 heading deg
   (NaN: keep), latitude / longitude (COMMAND_INT: degE7, COMMAND_LONG: degrees; NaN or INT32_MAX:
   keep) and altitude (AMSL; in COMMAND_INT's GLOBAL_RELATIVE_ALT(_INT) frames over home; NaN: keep)).
 Mission messages must name this vehicle as PX4 checks them (CHECK_SYSID_COMPID_MISSION: its system
@@ -27,10 +27,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from agents.frames import enu_from_geodetic
 from bridge.mavlink.link import COMP_ID
 from bridge.mavlink.mission_items import (DEG_E7, RELATIVE_FRAMES, FrameRef, WireItem, check_item, core_item,
-                                         wire_item_of)
+                                          wire_item)
 from bridge.mavlink.mission_protocol import MissionProtocol
 from bridge.mavlink.telemetry import TelemetryBuilder
 from sim.autopilot import Autopilot
+from sim.goto import yaw_of_heading_deg
 from sim.mission import MISSION_TYPE_MISSION
 from sim.modes import Mode
 
@@ -76,11 +77,13 @@ class LinkOutbox:
 
 class CorePlans:
     """The plans on the autopilot core: a mission is the core's, resolved against the telemetry's
-    frames; geofence and rally plans only need their items' check."""
+    frames; geofence and rally plans only need their items' check. A mission the core was given
+    elsewhere (a scenario's) is downloaded as ``wire_item`` writes it."""
 
     def __init__(self, core: Autopilot, telemetry: TelemetryBuilder) -> None:
         self.core = core
         self.telemetry = telemetry
+        self._uploaded = None  # the core's mission when the link last stored one (None: none yet; a boot mission is the core's)
 
     def frame_ref(self) -> FrameRef:
         tel = self.telemetry
@@ -94,9 +97,19 @@ class CorePlans:
             return M.MAV_MISSION_ACCEPTED, None
         ref = self.frame_ref()
         why = self.core.set_mission([core_item(item, ref) for item in items])
-        if why is None and current_seq > 0:
-            why = self.core.set_mission_current(current_seq)
+        if why is None:
+            self._uploaded = self.core.mission_items
+            if current_seq > 0:
+                why = self.core.set_mission_current(current_seq)
         return (M.MAV_MISSION_ACCEPTED, None) if why is None else (M.MAV_MISSION_ERROR, why)
+
+    def plan(self, mission_type: int, stored: list[WireItem]) -> list[WireItem]:
+        flown = self.core.mission_items
+        if mission_type != MISSION_TYPE_MISSION or flown is self._uploaded:
+            return stored
+        self._uploaded = flown
+        ref = self.frame_ref()
+        return [wire_item(item, ref) for item in flown]
 
     def current_seq(self) -> int:
         return self.core.mission_current_seq
@@ -117,8 +130,6 @@ class MissionService:
         self.wall_clock = wall_clock
         self.plans = CorePlans(core, telemetry)
         self.protocol = MissionProtocol(LinkOutbox(statustext, reject), self.plans)
-        ref = self.plans.frame_ref()  # a mission the core holds from boot (a scenario's leader's) is the stored one
-        self.protocol.plans[MISSION_TYPE_MISSION] = [wire_item_of(item, ref) for item in core.mission_items]
         self._sent_current: int | None = None
         self._next_current_s = 0.0
         self._last_reached = -1
@@ -214,11 +225,11 @@ class MissionService:
         alt = p[6] + (o.alt_m + self.telemetry.home_up_m if frame in RELATIVE_FRAMES else 0.0)
         target = tuple(float(v) for v in enu_from_geodetic(lat, lon, alt, o.lat_deg, o.lon_deg, o.alt_m))
         speed = -1.0 if math.isnan(p[0]) else p[0]
-        why = self.core.request_reposition(target, speed, math.radians(p[3]))
+        why = self.core.request_reposition(target, speed, yaw_of_heading_deg(p[3]))
         return M.MAV_RESULT_ACCEPTED if why is None else self._temporarily_rejected(why)
 
     def _temporarily_rejected(self, why: str) -> int:
-        self.reject(why, counted=True)  # the core counted it
+        self.reject(why, counted=True)  # announced; the core counted it if it was bad input
         return M.MAV_RESULT_TEMPORARILY_REJECTED
 
     # --- periodic ------------------------------------------------------------------------------

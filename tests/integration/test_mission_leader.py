@@ -197,11 +197,10 @@ def test_the_leaders_autopilot_holds_the_scenarios_mission_and_a_ground_station_
     assert [m.command for m in items] == [i.command for i in s.mission]
     o = s.origin
     for m, item in zip(items, s.mission):
-        if item.command == NAV_WAYPOINT:  # latitude and longitude about the origin, altitude over home (the start)
-            lat, lon, _ = geodetic_from_enu(item.p_enu_m, o.lat_deg, o.lon_deg, o.alt_m)
+        if item.command == NAV_WAYPOINT:  # latitude and longitude about the origin, altitude AMSL
+            lat, lon, alt = geodetic_from_enu(item.p_enu_m, o.lat_deg, o.lon_deg, o.alt_m)
             assert (m.x, m.y) == (round(lat * 1e7), round(lon * 1e7))
-            assert m.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-            assert m.z == pytest.approx(item.p_enu_m[2] - s.leader.initial.p_enu_m[2])
+            assert m.frame == mavlink.MAV_FRAME_GLOBAL_INT and m.z == pytest.approx(alt)
 
 
 def test_a_killed_and_restarted_leader_agent_catches_its_vehicle_up_and_the_swarm_forms_again(scenario_file, tmp_path):

@@ -91,13 +91,13 @@ def test_the_mission_the_leader_boots_with_is_the_stored_one_a_download_returns(
     core = build_autopilot(s, 0)
     service = MissionService(core, TelemetryBuilder(core, s.origin), lambda *a, **k: None, lambda *a: None,
                              lambda: 0.0)
-    stored = service.protocol.plans[MISSION_TYPE_MISSION]
+    stored = service.plans.plan(MISSION_TYPE_MISSION, [])
     assert len(stored) == len(s.mission) and all(not w.current for w in stored)
     back = [core_item(w, service.plans.frame_ref()) for w in stored]
     for item, again in zip(s.mission, back):
         assert again.command == item.command and again.autocontinue == item.autocontinue
         assert (again.param1, again.param2, again.param3) == (item.param1, item.param2, item.param3)
-        assert np.allclose(again.p_enu_m, item.p_enu_m, atol=1e-6, equal_nan=True), (item, again)
+        assert np.allclose(again.p_enu_m, item.p_enu_m, atol=0.02, equal_nan=True), (item, again)  # degE7: ~1 cm
     assert stored[0].frame == mavlink.MAV_FRAME_MISSION  # DO_CHANGE_SPEED
-    assert stored[1].frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT and stored[1].z == pytest.approx(0.0)
+    assert stored[1].frame == mavlink.MAV_FRAME_GLOBAL_INT
     assert build_autopilot(s, 1).mission_items == ()
