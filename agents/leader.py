@@ -129,7 +129,8 @@ class ReportedLeader:
     the reported velocity over the time between two messages, a_k = (v_k - v_{k-1}) / (t_k - t_{k-1})
     (one outer step in lockstep and the reference simulator, which compute it alike); the first
     message, and one no later than the last, repeat the last estimate (0 at first); one earlier
-    than the last is not differenced later."""
+    than the last is not differenced later. It carries the velocity's noise: white noise of
+    sigma_v on the reported velocity (sim/sensors.py) is sqrt(2) sigma_v / dt on it."""
 
     label = 0
     neighbour_labels: tuple[int, ...] = ()
