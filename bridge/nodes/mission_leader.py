@@ -109,7 +109,6 @@ class MissionLeaderRealtime:
         self.opt = agent.opt
         self.dt = agent.dt
 
-    # -- real time ---------------------------------------------------------------------------------
     def run(self, progress=None) -> None:
         a, link = self.a, self.link
         now = swarm_clock(self.opt)
@@ -119,9 +118,10 @@ class MissionLeaderRealtime:
         self._subscribe_state()
         if not joins_late(now(), a.label):
             initial = a.core.message(-1, 0.0, tel.p_enu_m, tel.v_enu_mps)
-            while now() < 0.0:  # until t = 0: the initial message
+            while now() < 0.0:  # until t = 0: the initial message; the stamps' clock offset learnt meanwhile
                 a.publish(initial)
                 link.poll(SETPOINT_PERIOD_S if now() < -SETPOINT_PERIOD_S else max(-now(), 0.0))
+                a.clock.state_time(link.telemetry.time_boot_ms, now())
             check_clock_skew(a.label, getattr(a.feed, "clock_offset_s", None), self.opt.max_clock_skew_s)
             start_mission(link, a.label)
         last_stamp, last_new_wall = None, time.monotonic()
