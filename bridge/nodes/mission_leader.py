@@ -28,7 +28,7 @@ from bridge.mavlink.offboard_telemetry import Telemetry
 from bridge.nodes.agent_options import AgentError
 from bridge.nodes.engagement import SETPOINT_PERIOD_S, check_clock_skew
 from bridge.nodes.lockstep_loop import LockstepLoop, die
-from bridge.nodes.realtime_loop import LATE_PUSH_PERIODS, joins_late, step_index, swarm_clock
+from bridge.nodes.realtime_loop import LATE_PUSH_PERIODS, RealtimeLoop, joins_late, step_index, swarm_clock
 from sim.modes import Mode
 
 log = logging.getLogger("formation.agent")
@@ -100,14 +100,9 @@ class MissionLeaderLockstep(LockstepLoop):
                 tel = self._tick(k)
 
 
-class MissionLeaderRealtime:
-    """Runs ``agent`` (label 0 on a vehicle with a mission, its core a ReportedLeader) in real time."""
-
-    def __init__(self, agent) -> None:
-        self.a = agent
-        self.link = agent.link
-        self.opt = agent.opt
-        self.dt = agent.dt
+class MissionLeaderRealtime(RealtimeLoop):
+    """Runs ``agent`` (label 0 on a vehicle with a mission, its core a ReportedLeader) in real time:
+    a silent autopilot is asked again, then ends the agent, as a follower's (``RealtimeLoop``)."""
 
     def run(self, progress=None) -> None:
         a, link = self.a, self.link
@@ -132,9 +127,7 @@ class MissionLeaderRealtime:
             link.drain()  # a backlog: the newest state
             tel = link.telemetry
             if tel.time_boot_ms == last_stamp:
-                if time.monotonic() - last_new_wall > self.opt.link_timeout_s:
-                    raise AgentError(f"agent {a.label}: vehicle {a.label}'s autopilot stopped answering: no "
-                                     f"telemetry for {self.opt.link_timeout_s:g} s")
+                self._autopilot_silent(time.monotonic() - last_new_wall)
                 continue
             last_stamp, last_new_wall = tel.time_boot_ms, time.monotonic()
             t = a.clock.state_time(tel.time_boot_ms, now())
