@@ -17,6 +17,7 @@ BLOCK = 256  # rows per generator
 STREAM_TURBULENCE = 1
 STREAM_TURBULENCE_INITIAL = 2
 STREAM_SENSOR = 3
+STREAM_PERTURBATION = 4  # a Monte Carlo run's perturbed initial state (sim/perturbation.py)
 
 
 def check_seed(seed: int) -> int:

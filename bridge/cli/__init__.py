@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "router": ("bridge.cli.router", "the swarm's Zenoh router (TLS, user/password, access control from a scenario)"),
     "certs": ("bridge.cli.certs", "make a throw-away CA and per-host TLS certificates for the router"),
     "campaign": ("bridge.cli.campaign", "run a scenario under a matrix of faults, network conditions or disturbances"),
+    "montecarlo": ("bridge.cli.montecarlo", "many runs of a scenario from perturbed initial states: the settling times' distribution"),
 }
 
 

@@ -12,9 +12,11 @@ from bridge.scenario.flags import DISTURBANCE_OPTIONS as OPTIONS
 from sim.dryden import TURBULENCE_LEVELS
 
 
-def add_disturbance_arguments(p: argparse.ArgumentParser) -> None:
+def add_disturbance_arguments(p: argparse.ArgumentParser, seed_help: str | None = None) -> None:
+    """The disturbance options; seed_help: what --seed means to this command, if not the default."""
     g = p.add_argument_group("disturbances (on top of the scenario's [plant] and [disturbance])")
     for flag, key, kind, metavar, text in OPTIONS:
+        text = seed_help if flag == "--seed" and seed_help else text
         if flag == "--turbulence":
             g.add_argument(flag, dest=key, choices=TURBULENCE_LEVELS, default=None, help=text)
         else:

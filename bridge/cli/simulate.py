@@ -12,9 +12,11 @@ from agents.controller import ControllerError
 from bridge.cli.disturbance_args import add_disturbance_arguments, disturbance_overrides
 from bridge.runs.report import format_report, summarize
 from bridge.cli.options import add_controller_arguments, add_network_arguments, controller_options, network_options
+from bridge.cli.spread_args import add_spread_arguments, spread_of
 from sim.scenario import ScenarioError
 from bridge.scenario.overrides import apply_overrides
 from bridge.scenario.reader import load_scenario
+from sim.perturbation import perturbed
 from sim.reference import ReferenceSimulator
 
 
@@ -33,21 +35,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     p.add_argument("--no-bounds", action="store_true", help="skip the settling-time bounds")
     add_disturbance_arguments(p)
+    add_spread_arguments(p, replay=True)
 
 
 def simulate(scenario_name: str, profile: str | None = None, duration_s: float | None = None,
              outer_rate_hz: float | None = None, inner_rate_hz: float | None = None, progress=None,
              with_bounds: bool = True, leader_kind: str | None = None, exchange: str | None = None,
-             disturbances: dict | None = None, **options):
+             disturbances: dict | None = None, spread=None, **options):
     """Run the reference simulator; returns (record, summary dict). disturbances: keywords of
     ``Scenario.with_overrides`` (wind_mps, turbulence, mass_ratio, thrust_lag_ms, pos_noise_m, seed,
     ...); options: the other options of the command line, as bridge.scenario.overrides.apply_overrides
     takes them (net, partition, controller: MODULE:CLASS, controller_param: ["KEY=VALUE", ...]).
+    spread (sim/perturbation.py Spread): the initial states perturbed with the draw of the
+    scenario's seed, as run ``--seed`` of `formation montecarlo` is (its replay).
     A controller that fails raises agents.controller.ControllerError."""
     named = dict(profile=profile, duration_s=duration_s, leader_kind=leader_kind, outer_rate_hz=outer_rate_hz,
                  inner_rate_hz=inner_rate_hz, exchange=exchange)
     s = apply_overrides(load_scenario(scenario_name),
                         {k: v for k, v in {**named, **options, **(disturbances or {})}.items() if v is not None})
+    if spread is not None:
+        s, _ = perturbed(s, spread)
     wall0 = time.perf_counter()
     record = ReferenceSimulator(s).run(progress=progress)
     record.wall_s = time.perf_counter() - wall0
@@ -74,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         record, summary = simulate(args.scenario, args.profile, args.duration, args.outer_rate, args.inner_rate,
                                    progress, not args.no_bounds, args.leader, args.exchange,
-                                   disturbance_overrides(args), **network_options(args), **controller_options(args))
+                                   disturbance_overrides(args), spread_of(args), **network_options(args),
+                                   **controller_options(args))
     except ScenarioError as exc:
         print(f"formation simulate: {exc}", file=sys.stderr)
         return 2

@@ -134,3 +134,42 @@ def write_campaign_plot(rows: list[dict], conditions, path) -> Path | None:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def write_montecarlo_plots(rows: list[dict], out_dir: str | Path, title: str) -> list[Path]:
+    """A Monte Carlo study's figures (bridge/runs/montecarlo.py): the histogram and the empirical
+    CDF of the observer and formation settling times over the runs that settled (the share that
+    never did in each panel's legend). montecarlo_histogram.png, montecarlo_cdf.png."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    done = [r for r in rows if not r.get("error")]
+    series = [(name, np.array([r[key] for r in done], dtype=float))
+              for name, key in (("observer", "observer_settling_s"), ("formation", "formation_settling_s"))]
+    paths = []
+    for kind in ("histogram", "cdf"):
+        fig, axs = plt.subplots(1, 2, figsize=(9, 3.5))
+        for ax, (name, values) in zip(axs, series):
+            finite = np.sort(values[np.isfinite(values)])
+            never = values.size - finite.size
+            label = f"{finite.size} settled, {never} never"
+            if kind == "histogram":
+                ax.hist(finite, bins=max(1, min(50, finite.size)), label=label)
+                ax.set_ylabel("runs")
+            else:  # a run that never settles keeps the CDF below 1
+                ax.step(finite, np.arange(1, finite.size + 1) / max(values.size, 1), where="post", label=label)
+                ax.set_ylim(0.0, 1.02)
+                ax.set_ylabel("share of runs settled")
+            ax.set_xlabel(f"{name} settling time, s")
+            ax.legend(fontsize=8)
+            ax.grid(alpha=0.3)
+        fig.suptitle(f"{title}: {'histogram' if kind == 'histogram' else 'CDF'} of the settling times")
+        fig.tight_layout()
+        path = out / f"montecarlo_{kind}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths

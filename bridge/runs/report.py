@@ -65,13 +65,19 @@ def _json_number(x: float):
     return None if not math.isfinite(x) else round(float(x), 6)
 
 
+def observer_bound_s(s: Scenario) -> np.ndarray:
+    """Bound (15) on each follower's observer settling time, per axis, (N, 3) s, from the
+    scenario's initial estimates (agents/bounds.py)."""
+    est0 = np.array([f.observer_p0_m for f in s.followers])
+    p0 = s.leader.initial.p_enu_m
+    return np.array([bounds.observer_bounds_s(s.graph, est0[:, a], p0[a], s.observer.eta[a], s.observer.alpha[a])
+                     for a in range(3)]).T
+
+
 def compute_bounds(s: Scenario, record, rng: np.random.Generator) -> dict:
     """Bounds (15), (33), (43) for the scenario's initial conditions (see agents/bounds.py)."""
     labels = [f.label for f in s.followers]
-    est0 = np.array([f.observer_p0_m for f in s.followers])
-    p0 = s.leader.initial.p_enu_m
-    per_axis = np.array([bounds.observer_bounds_s(s.graph, est0[:, a], p0[a], s.observer.eta[a], s.observer.alpha[a])
-                         for a in range(3)]).T  # (N, 3)
+    per_axis = observer_bound_s(s)
     c1 = bounds.position_lyapunov_constant(s.graph, s.position.k1, s.position.k2, s.position.alpha1, rng)
     c2 = bounds.attitude_lyapunov_constant(s.attitude.k3, s.attitude.k4, s.attitude.alpha3, rng)
     # Estimates (not bounds): the nominal error systems (23) and (40) from the initial errors.
