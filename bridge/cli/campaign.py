@@ -10,7 +10,8 @@ import tempfile
 import tomllib
 from pathlib import Path
 
-from bridge.runs.campaign import ENGINES, CampaignSpec, default_jobs, format_table, run_campaign
+from bridge.runs.cluster import ClusterError
+from bridge.runs.campaign import DASK_ENGINE_REFUSAL, ENGINES, CampaignSpec, default_jobs, format_table, run_campaign
 from bridge.runs.conditions import FAULT_MATRIX, ROBUSTNESS_TABLE, SWEEPS, Condition
 from bridge.cli.options import add_controller_arguments, controller_options
 
@@ -27,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="swarm: each condition a real lockstep swarm (default); reference: the reference simulator "
                         "(same network model, far faster; no process faults)")
     p.add_argument("--jobs", type=int, default=None, help="conditions run at once (default: what the machine allows)")
+    p.add_argument("--dask", metavar="ADDRESS",
+                   help="--engine reference only: run the conditions on the Dask cluster whose scheduler is at ADDRESS "
+                        "(needs the cluster extra: pip install 'formation-sitl[cluster]')")
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
     p.add_argument("--profile", default="realistic", help="actuator profile (default realistic)")
     p.add_argument("--out", metavar="DIR", help="where the table, the figure and the runs go (default: a temporary dir)")
@@ -90,11 +94,14 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:  # before any condition runs: one bad controller, not a table of failed rows
         print(f"formation campaign: {exc}", file=sys.stderr)
         return 2
+    if args.dask and args.engine != "reference":
+        print(f"formation campaign: {DASK_ENGINE_REFUSAL}", file=sys.stderr)
+        return 2
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="campaign-"))
     out.mkdir(parents=True, exist_ok=True)
     spec = CampaignSpec(args.scenario, conditions, args.engine, out, args.duration, args.profile,
                         args.jobs or default_jobs(args.engine), controller.get("controller"),
-                        tuple(controller.get("controller_param", ())))
+                        tuple(controller.get("controller_param", ())), args.dask)
     err = sys.stderr
     tty = err.isatty()
 
@@ -106,8 +113,13 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"campaign: {len(conditions)} conditions on {args.scenario}"
           + (f" with controller {spec.controller}" if spec.controller else "")
-          + f", engine {args.engine}, {spec.jobs} at a time, in {out}", file=err)
-    rows = run_campaign(spec, progress)
+          + f", engine {args.engine}, " + (f"on the Dask cluster at {args.dask}" if args.dask else f"{spec.jobs} at a time")
+          + f", in {out}", file=err)
+    try:
+        rows = run_campaign(spec, progress)
+    except ClusterError as exc:
+        print(f"formation campaign: {exc}", file=sys.stderr)
+        return 2
     if tty:
         err.write("\n")
     table = format_table(rows)

@@ -5,7 +5,9 @@ Engines: ``swarm`` (the default) runs each condition as a real lockstep swarm (`
 --lockstep`, its own run directory under the campaign's); ``reference`` runs it in the
 in-process reference simulator, which has the same network model on whole steps (a lockstep
 run reproduces it), far faster, for wide sweeps. Process faults (kills, hangs, restarts) and a
-lossy MAVLink link need the processes: the reference engine marks those rows "n/a".
+lossy MAVLink link need the processes: the reference engine marks those rows "n/a". The
+reference engine's conditions run on local cores, or, with ``dask`` (``--dask ADDRESS``), on a Dask
+cluster (bridge/runs/cluster.py); the swarm engine stays on this machine.
 
 A row: whether the formation formed, when it settled (position and observer, the worst
 follower), the largest formation error after settling, the largest while the faults lasted
@@ -32,6 +34,8 @@ from sim.faults import Fault
 ENGINES = ("swarm", "reference")
 COLUMNS = ("condition", "formed", "formation_s", "observer_s", "steady_max_m", "fault_max_m", "failsafes",
            "neighbour_changes", "messages_lost", "processes_left", "logs_complete", "wall_s", "exit")
+DASK_ENGINE_REFUSAL = ("--dask spreads only --engine reference: the process swarm (--engine swarm) runs on this "
+                       "machine, or on the --vehicles hosts of `formation run`")
 
 
 @dataclass(frozen=True)
@@ -45,6 +49,7 @@ class CampaignSpec:
     jobs: int = 1
     controller: str | None = None  # every follower runs this MODULE:CLASS (formation run --controller)
     controller_params: tuple[str, ...] = ()  # its KEY=VALUE params (--controller-param)
+    dask: str | None = None  # the reference engine's conditions spread over this Dask scheduler (bridge/runs/cluster.py)
 
     def controller_overrides(self) -> dict:
         """The controller as scenario overrides (bridge/scenario/overrides.py apply_overrides)."""
@@ -173,7 +178,25 @@ def run_campaign(spec: CampaignSpec, progress=None) -> list[dict]:
     """Every condition's row, in the matrix's order. progress(done, total, row) after each."""
     if spec.engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {spec.engine!r}")
+    if spec.dask and spec.engine != "reference":
+        raise ValueError(DASK_ENGINE_REFUSAL)
     rows: dict[str, dict] = {}
+
+    def finished(c: Condition, fut) -> None:
+        try:
+            row = fut.result()
+        except Exception as exc:  # noqa: BLE001 - one condition's failure is its row, not the campaign's
+            row = {"condition": c.name, "label": c.label, "formed": False, "exit": f"error: {exc}"}
+        rows[c.name] = row
+        if progress is not None:
+            progress(len(rows), len(spec.conditions), row)
+
+    if spec.dask:
+        from bridge.runs.cluster import run_on_dask
+
+        for i, fut in run_on_dask(spec.dask, run_reference_condition, [(spec, c) for c in spec.conditions]):
+            finished(spec.conditions[i], fut)
+        return [rows[c.name] for c in spec.conditions]
     work = run_swarm_condition if spec.engine == "swarm" else run_reference_condition
     # A lockstep swarm keeps about two cores busy; the reference simulator one.
     pool_cls = ThreadPoolExecutor if spec.engine == "swarm" else ProcessPoolExecutor
@@ -182,14 +205,7 @@ def run_campaign(spec: CampaignSpec, progress=None) -> list[dict]:
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
-                c = pending.pop(fut)
-                try:
-                    row = fut.result()
-                except Exception as exc:  # noqa: BLE001 - one condition's failure is its row, not the campaign's
-                    row = {"condition": c.name, "label": c.label, "formed": False, "exit": f"error: {exc}"}
-                rows[c.name] = row
-                if progress is not None:
-                    progress(len(rows), len(spec.conditions), row)
+                finished(pending.pop(fut), fut)
     return [rows[c.name] for c in spec.conditions]
 
 
