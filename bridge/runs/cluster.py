@@ -23,7 +23,7 @@ def _client(address: str):
     except ImportError:
         raise ClusterError(f"--dask needs dask.distributed: {INSTALL_HINT}") from None
     try:
-        return Client(address, set_as_default=False)
+        return Client(address)
     except (OSError, TimeoutError, ValueError) as exc:
         raise ClusterError(f"--dask {address}: cannot reach the scheduler: {exc}") from None
 
