@@ -8,7 +8,7 @@ options and spreads (``StudySpec.replay_argv``) runs the same scenario alone. A 
 depend on its index alone: the same study gives the same rows whatever the number of jobs and
 wherever they run.
 
-Fan-out: the kernels are compiled or loaded (sim/reference.py ``load_kernels``) once, in this
+Fan-out: the kernels are compiled or loaded (sim/engine.py ``load``) once, in this
 process, before the runs start; local workers are then forked from it (they inherit the loaded
 kernels), a Dask worker loads them once, with its first batch. The runs go out in contiguous
 batches, BATCHES_PER_JOB per job, not one task per run.
@@ -27,8 +27,8 @@ from bridge.runs.report import observer_bound_s, summarize
 from bridge.scenario.flags import override_flags
 from bridge.scenario.overrides import apply_overrides, parse_channel_spec
 from bridge.scenario.reader import load_scenario
+from sim import engine
 from sim.perturbation import Spread, perturbed, run_seed
-from sim.reference import ReferenceSimulator, load_kernels
 from sim.scenario import Scenario
 
 BATCHES_PER_JOB = 4  # batches per worker: short enough tails, few enough tasks
@@ -101,8 +101,9 @@ class StudySpec:
 
 
 def run_one(s: Scenario):
-    """One run of the study's engine: the reference simulator, to the scenario's duration."""
-    return ReferenceSimulator(s).run()
+    """One run, to the scenario's duration, on the engine (sim/engine.py: the compiled loop when
+    it covers the scenario, else the general loop)."""
+    return engine.simulate(s)
 
 
 def run_index(spec: StudySpec, index: int) -> dict:
@@ -127,7 +128,7 @@ def load_study_kernels(spec: StudySpec) -> float:
     if spec in _loaded_in_process:
         return 0.0
     t0 = time.perf_counter()
-    load_kernels(spec.scenario_of(0)[0])
+    engine.load(spec.scenario_of(0)[0])
     _loaded_in_process.add(spec)
     return time.perf_counter() - t0
 
