@@ -55,6 +55,7 @@ nav:
       - Faults, the network model and campaigns: guide/faults-and-campaigns.md
       - Several machines and security: guide/several-machines.md
       - Disturbances: guide/disturbances.md
+      - Monte Carlo studies and Dask clusters: guide/montecarlo.md
       - Your own controller, the Python API and the pytest plugin: guide/controller.md
   - Design:
       - Floors and subpackages: design/layers.md
@@ -76,5 +77,6 @@ nav:
       - Overview: results/index.md
       - Performance and scale: results/performance.md
       - Robustness: results/robustness.md
+      - Monte Carlo studies: results/montecarlo.md
       - Fidelity: results/fidelity.md
       - Security and faults: results/security-and-faults.md

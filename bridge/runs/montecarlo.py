@@ -15,6 +15,7 @@ batches, BATCHES_PER_JOB per job, not one task per run.
 """
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import os
 import time
@@ -58,6 +59,13 @@ def with_network_seed(spec_text: str, seed: int) -> str:
     return ",".join(f"{k}={v}" for k, v in values.items())
 
 
+@functools.lru_cache(maxsize=8)
+def _loaded(name: str) -> Scenario:
+    """The scenario as read, once per process (a Scenario is immutable: each run's overrides make
+    a copy); reading it is a tenth of a short run."""
+    return load_scenario(name)
+
+
 @dataclass(frozen=True)
 class StudySpec:
     """What a study runs: the scenario (a built-in name or a file every worker can read), the
@@ -92,7 +100,7 @@ class StudySpec:
     def scenario_of(self, index: int):
         """Run ``index``'s scenario, as `formation simulate` builds it from the replay's flags,
         and its perturbation."""
-        return perturbed(apply_overrides(load_scenario(self.scenario), self.run_overrides(index)), self.spread)
+        return perturbed(apply_overrides(_loaded(self.scenario), self.run_overrides(index)), self.spread)
 
     def replay_argv(self, index: int) -> list[str]:
         """The `formation simulate` command that runs run ``index`` alone."""

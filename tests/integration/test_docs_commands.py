@@ -54,6 +54,8 @@ SKIP = [
     (r"^formation router\b", "a Zenoh router serves until stopped, on a lab host's address "
                              "(tests/integration/test_zenoh_security.py starts one)"),
     (r"^formation report (\S*host|.*\$)", "merges the directories of the several-hosts runs, which are not run here"),
+    (r"--dask\b", "a Dask cluster at the page's own address (tests/integration/test_montecarlo_dask.py starts a "
+                  "local one of two workers)"),
     (r"^formation campaign (?!.*--engine reference)",
      "a swarm campaign is one real lockstep swarm per condition (the default matrix: 14, about 2 minutes at "
      "any duration); tests/integration/test_campaign.py runs the swarm engine"),
