@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=int, required=True, metavar="N", help="how many runs")
     add_spread_arguments(p)
     p.add_argument("--jobs", type=int, default=None, metavar="J",
-                   help="local worker processes (default: the cores); with --dask, batches per worker are sized by it")
+                   help="local worker processes (default: the cores); with --dask, the runs go out in 4 x J batches")
     p.add_argument("--dask", metavar="ADDRESS",
                    help="spread the runs over the Dask cluster whose scheduler is at ADDRESS (e.g. tcp://host:8786; "
                         "needs the cluster extra: pip install 'formation-sitl[cluster]')")
