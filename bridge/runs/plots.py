@@ -136,6 +136,21 @@ def write_campaign_plot(rows: list[dict], conditions, path) -> Path | None:
     return path
 
 
+MAX_BINS = 50
+
+
+def _step_bins(values: np.ndarray) -> np.ndarray | int:
+    """Histogram edges for times on the outer steps' grid: a whole number of steps wide (the
+    step: the smallest gap between two values), centred on the steps, so that no bin holds one
+    step more than its neighbour by aliasing."""
+    distinct = np.unique(values)
+    if distinct.size < 2:
+        return 1
+    step = float(np.min(np.diff(distinct)))
+    width = step * max(1, int(np.ceil((distinct[-1] - distinct[0]) / step / MAX_BINS)))
+    return np.arange(distinct[0] - step / 2, distinct[-1] + width, width)
+
+
 def write_montecarlo_plots(rows: list[dict], out_dir: str | Path, title: str) -> list[Path]:
     """A Monte Carlo study's figures (bridge/runs/montecarlo.py): the histogram and the empirical
     CDF of the observer and formation settling times over the runs that settled (the share that
@@ -157,7 +172,7 @@ def write_montecarlo_plots(rows: list[dict], out_dir: str | Path, title: str) ->
             never = values.size - finite.size
             label = f"{finite.size} settled, {never} never"
             if kind == "histogram":
-                ax.hist(finite, bins=max(1, min(50, finite.size)), label=label)
+                ax.hist(finite, bins=_step_bins(finite), label=label)
                 ax.set_ylabel("runs")
             else:  # a run that never settles keeps the CDF below 1
                 ax.step(finite, np.arange(1, finite.size + 1) / max(values.size, 1), where="post", label=label)

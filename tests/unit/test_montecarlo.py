@@ -182,3 +182,18 @@ def test_the_swarm_engine_refuses_dask(capsys):
         run_campaign(spec)
     assert main(["campaign", "paper", "--dask", "tcp://127.0.0.1:1"]) == 2
     assert "--engine swarm" in capsys.readouterr().err
+
+
+def test_histogram_bins_are_whole_outer_steps_centred_on_the_steps():
+    from bridge.runs.plots import MAX_BINS, _step_bins
+
+    step = 0.004
+    values = np.round(np.arange(100, 260) * step, 6)
+    edges = _step_bins(values)
+    widths = np.diff(edges)
+    assert np.allclose(widths, widths[0]) and np.isclose(widths[0] / step, round(widths[0] / step))
+    assert len(edges) - 1 <= MAX_BINS + 1
+    assert edges[0] < values.min() and edges[-1] > values.max()
+    # no value sits on an edge (each bin holds whole steps)
+    assert not np.isclose(values[:, None], edges[None, :]).any()
+    assert _step_bins(np.array([1.0])) == 1
