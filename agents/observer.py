@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.finite_time import decay_rate_scalar, finite_time_decay_plan
+from agents.decay_kernel import decay_plan_rates
+from agents.finite_time import decay_rate_scalar
 from agents.jit import kernel
 
 
@@ -219,10 +220,11 @@ def pipelined_rates(delta, d_i, b_i, nb_w, nb_plan, src0, src1, eta, alpha, dt_s
     gamma, w_hb, beta_hb = weights[0], weights[1], weights[2]
     omega = weights[3:]
     s = np.empty((M + 1, 3))
-    for m in range(M + 1):
-        for a in range(3):
-            s[m, a] = (b_i * (src0[a] + m * dt_s * src1[a])
-                       + finite_time_decay_plan(delta[a], eta[a], alpha[a], dt_s, m))
+    decay = np.empty(M + 1)  # (14)'s mean rates over steps 0..M (finite_time_decay_plan, all at once)
+    for a in range(3):
+        decay_plan_rates(delta[a], eta[a], alpha[a], dt_s, decay)
+        for m in range(M + 1):
+            s[m, a] = b_i * (src0[a] + m * dt_s * src1[a]) + decay[m]
     plan = np.empty((M + 1, 3))
     inn0 = np.empty(3)
     for m in range(M + 1):

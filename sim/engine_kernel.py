@@ -278,6 +278,8 @@ def run_steps(k0, k1, cfg, lc, labels, offsets, fc, nbc, nbw, nb_agent, deg, lid
     att = np.empty(3)
     used = np.empty(3)
     m9 = np.empty(9)
+    p3 = np.empty(3)  # the position and velocity handed to the follower's step (it keeps neither)
+    v3 = np.empty(3)
     inbox = np.empty(nbc.shape[1], dtype=np.bool_)
     for k in range(k0, k1):
         t = k * dt
@@ -317,29 +319,41 @@ def run_steps(k0, k1, cfg, lc, labels, offsets, fc, nbc, nbw, nb_agent, deg, lid
             else:
                 for q in range(d):
                     j = nb_agent[i, q]
-                    rows[i, q, :] = ring[prev, j]
+                    for c in range(ROW_SIZE):
+                        rows[i, q, c] = ring[prev, j, c]
                     if pipelined and j != 0:
                         take_plan(ring_plan[prev, j], plan_lateness(t, ring[prev, j, 0], dt, m_steps), m_steps,
                                   plans[i, q])
             x = istate[ai]
             measure(x, sens, has_sens, ai, k, m9)
             if has_sens[ai]:
-                rec_meas[k, i, :] = m9
-            out = outer_step_kernel(fc[i], nbc[i, :d], fstate[i], rows[i, :d], t, m9[0:3].copy(), m9[3:6].copy(),
-                                    m9[7], plans[i, :d], memory[i], pipe[i])
+                for q in range(9):
+                    rec_meas[k, i, q] = m9[q]
+            for a in range(3):
+                p3[a] = m9[a]
+                v3[a] = m9[3 + a]
+            out = outer_step_kernel(fc[i], nbc[i, :d], fstate[i], rows[i, :d], t, p3, v3, m9[7], plans[i, :d],
+                                    memory[i], pipe[i])
             row = ring[cur, ai]
             row[0] = out[0]
-            row[1:] = out[O_MSG:O_MSG + FLAT_SIZE]
-            ring_plan[cur, ai, :] = out[OUT_SIZE:]
-            if not finite_message(row, ring_plan[cur, ai]):
+            for q in range(FLAT_SIZE):
+                row[1 + q] = out[O_MSG + q]
+            plan = ring_plan[cur, ai]
+            for q in range(plan.shape[0]):
+                plan[q] = out[OUT_SIZE + q]
+            if not finite_message(row, plan):
                 return k
-            hold_setpoint(istate[ai], out[O_ATT_D:O_ATT_D + 3], out[O_THRUST], used)
-            rec_x[k, i, :] = x[0:12]
-            rec_att_d[k, i, :] = used
+            for a in range(3):
+                att[a] = out[O_ATT_D + a]
+            hold_setpoint(istate[ai], att, out[O_THRUST], used)
+            for q in range(12):
+                rec_x[k, i, q] = x[q]
+            for a in range(3):
+                rec_att_d[k, i, a] = used[a]
+                rec_est[k, i, a] = out[O_MSG + M_P_EST + a]
+                rec_est[k, i, 3 + a] = out[O_MSG + M_V_EST + a]
             rec_thrust[k, i] = out[O_THRUST]
             rec_sat[k, i] = out[O_SATURATED] != 0.0
-            rec_est[k, i, 0:3] = out[O_MSG + M_P_EST:O_MSG + M_P_EST + 3]
-            rec_est[k, i, 3:6] = out[O_MSG + M_V_EST:O_MSG + M_V_EST + 3]
         if virtual:
             for a in range(6):
                 rec_leader[k, a] = ring[cur, 0, 1 + M_P + a]  # its message's p_m, then v_mps
@@ -350,3 +364,28 @@ def run_steps(k0, k1, cfg, lc, labels, offsets, fc, nbc, nbw, nb_agent, deg, lid
                         istate[a, S_WIND + c] = wind[a, k, c]
                 advance_kernel(ic[a], istate[a], n_inner)
     return OK
+
+
+@kernel
+def kernels_alone(n_steps, n_inner, fc, nbc, deg, fstate, rows, plans, memory, pipe, ic, istate, first_vehicle):
+    """The kernels of a run and nothing else, for the benchmark's limit: per outer step every
+    follower's ``outer_step_kernel`` (on the inbox as it stands) and every flown vehicle's
+    ``advance_kernel`` of n_inner steps. Returns a checksum (so nothing is optimised away)."""
+    dt = 1.0 / 250.0 if fc.shape[1] == 0 else fc[0, 0]
+    total = 0.0
+    p = np.zeros(3)
+    v = np.zeros(3)
+    for k in range(n_steps):
+        t = k * dt
+        for i in range(fc.shape[0]):
+            d = deg[i]
+            x = istate[i + 1]
+            for a in range(3):
+                p[a] = x[a]
+                v[a] = x[3 + a]
+            out = outer_step_kernel(fc[i], nbc[i, :d], fstate[i], rows[i, :d], t, p.copy(), v.copy(), x[7],
+                                    plans[i, :d], memory[i], pipe[i])
+            total += out[O_THRUST]
+        for a in range(first_vehicle, istate.shape[0]):
+            advance_kernel(ic[a], istate[a], n_inner)
+    return total

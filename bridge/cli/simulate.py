@@ -1,10 +1,16 @@
-"""`formation simulate SCENARIO`: the in-process reference simulator and the paper's tables."""
+"""`formation simulate SCENARIO`: the in-process reference simulator and the paper's tables.
+
+The run goes through sim/engine.py ``simulate``: the compiled whole-run loop when it covers the
+scenario, else the general loop (docs/design/two-loops.md); ``--json`` names it (``engine``) and
+gives the kernels' load or compile time (``compile_s``) apart from the run's (``wall_s``). A
+first run on a machine compiles the kernels and says so on stderr."""
 from __future__ import annotations
 
 import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -15,7 +21,10 @@ from bridge.cli.options import add_controller_arguments, add_network_arguments, 
 from sim.scenario import ScenarioError
 from bridge.scenario.overrides import apply_overrides
 from bridge.scenario.reader import load_scenario
-from sim.reference import ReferenceSimulator
+from sim import engine
+from sim.engine_kernel import run_steps
+from agents.follower_kernel import outer_step_kernel
+from sim.inner_kernel import advance_kernel
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,10 +57,32 @@ def simulate(scenario_name: str, profile: str | None = None, duration_s: float |
                  inner_rate_hz=inner_rate_hz, exchange=exchange)
     s = apply_overrides(load_scenario(scenario_name),
                         {k: v for k, v in {**named, **options, **(disturbances or {})}.items() if v is not None})
+    loop = engine.engine_for(s)
+    if not kernels_cached(loop):
+        print(f"formation simulate: compiling the {loop} loop's kernels (once per machine and version of the code; "
+              f"a minute or so)", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    engine.load(s)
+    compile_s = time.perf_counter() - t0
     wall0 = time.perf_counter()
-    record = ReferenceSimulator(s).run(progress=progress)
+    record = engine.simulate(s, progress=progress)
     record.wall_s = time.perf_counter() - wall0
-    return record, summarize(record, record.wall_s, np.random.default_rng(0), with_bounds=with_bounds)
+    summary = summarize(record, record.wall_s, np.random.default_rng(0), with_bounds=with_bounds)
+    summary["engine"] = record.extra["engine"]
+    summary["compile_s"] = compile_s
+    return record, summary
+
+
+def kernels_cached(loop: str) -> bool:
+    """Whether numba's on-disk cache holds the kernels this loop runs (else the first call compiles
+    them): the index file of each, in its cache directory (agents/jit.py)."""
+    kernels = (run_steps,) if loop == engine.COMPILED else (outer_step_kernel, advance_kernel)
+    for k in kernels:
+        fn = k.py_func
+        stem = f"{fn.__module__.rsplit('.', 1)[-1]}.{fn.__qualname__}-"
+        if not any(Path(k.stats.cache_path).glob(stem + "*.nbi")):
+            return False
+    return True
 
 
 def _progress_bar(stream):
@@ -91,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print(format_report(summary))
+        print(f"  engine: the {summary['engine']} loop (kernels loaded in {summary['compile_s']:.2f} s)")
         if args.plot:
             print(f"\n  plots: {', '.join(summary['plots'])}")
     return 0

@@ -154,7 +154,7 @@ def run_reference_condition(spec: CampaignSpec, condition: Condition) -> dict:
     from bridge.runs.report import summarize
     from bridge.scenario.overrides import apply_overrides
     from bridge.scenario.reader import load_scenario
-    from sim.reference import ReferenceSimulator
+    from sim.engine import simulate
 
     if condition.has_process_faults:
         return {"condition": condition.name, "label": condition.label, "formed": None,
@@ -163,7 +163,7 @@ def run_reference_condition(spec: CampaignSpec, condition: Condition) -> dict:
                **spec.controller_overrides()}
     s = apply_overrides(apply_overrides(load_scenario(spec.scenario), options), condition.overrides)
     t0 = time.monotonic()
-    record = ReferenceSimulator(s).run()
+    record = simulate(s)  # the compiled loop where it covers the condition, else the general loop
     wall = time.monotonic() - t0
     summary = summarize(record, wall, with_bounds=False)
     return row_from(condition, summary, record, wall, "completed", True)
