@@ -1,11 +1,19 @@
-"""Sim seconds per wall second of the reference simulator (one core).
+"""Sim seconds per wall second of `formation simulate` (sim/engine.py: the compiled loop where it
+covers the scenario), warm, on one core, each beside the kernels-alone limit it measures in the
+same run.
 
     python benchmarks/bench_simulate.py [--repeat 3] [--json FILE]
 
-Prints the median over repeats for `paper` (both profiles, default rates) and for 10 and 30
-followers on generated connected topologies, and the split between inner and outer loop.
+Cases: `paper` (both profiles, and at an outer rate of 100 Hz) over 5 s, the built-in `paper`,
+`swarm16` and `swarm50` over their full duration, and 10 and 30 followers on generated connected
+topologies over 1 s. The limit: the scenario's kernels and nothing else, the follower's
+outer_step_kernel for each follower and the inner loop's advance_kernel for each flown vehicle,
+called in a compiled loop for the run's step count (sim/engine_kernel.py ``kernels_alone``, on
+the inbox as it stood at the start); the share is the run's speed over the limit's (1.0: the
+loop costs nothing beyond its kernels). A fall in the share is the loop slowing down around the
+kernels. Then what one step costs, piece by piece, in the general loop's objects.
 --json FILE also writes these figures, with the command, date, commit and machine
-(benchmarks/results_data.py), for docs/results/performance.md.
+(benchmarks/results_data.py), for docs/results/engine.md.
 """
 from __future__ import annotations
 
@@ -19,9 +27,14 @@ from results_data import Provenance
 
 from agents.follower_kernel import outer_step_kernel
 from bridge.scenario.reader import load_scenario
+from sim import engine
+from sim.engine_kernel import kernels_alone
+from sim.engine_pack import PackedRun
 from sim.generator import SwarmRequest, generate
 from sim.reference import ReferenceSimulator
 from sim.scenario import Scenario
+
+CHECK_STEPS = 2  # steps of the limit's loop run first (its kernels loaded)
 
 
 def generated_scenario(n_followers: int, rng: np.random.Generator, base: Scenario) -> Scenario:
@@ -31,44 +44,38 @@ def generated_scenario(n_followers: int, rng: np.random.Generator, base: Scenari
     return generate(base, req)[0]
 
 
-def rate(scenario, duration_s: float, repeat: int) -> float:
-    ReferenceSimulator(scenario).run(0.1)  # compiled kernels loaded (once per process: see main)
+def rate(scenario: Scenario, duration_s: float, repeat: int) -> tuple[float, str]:
+    """(sim s per wall s, median of repeat; the loop that ran), warm."""
+    engine.load(scenario)
+    walls, name = [], ""
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        record = engine.simulate(scenario, duration_s)
+        walls.append(time.perf_counter() - t0)
+        name = record.extra["engine"]
+    return duration_s / statistics.median(walls), name
+
+
+def kernels_limit(scenario: Scenario, duration_s: float, repeat: int) -> float:
+    """Sim s per wall s of the scenario's kernels alone (the module docstring), median of repeat."""
+    n_rec = engine.n_records(scenario, duration_s)
     walls = []
     for _ in range(repeat):
-        sim = ReferenceSimulator(scenario)
+        pk = PackedRun(scenario, n_rec, engine.CHUNK_STEPS)
+        rows = np.array([[pk.ring[0, pk.nb_agent[i, q]] for q in range(pk.rows.shape[1])]
+                         for i in range(pk.fc.shape[0])])
+        args = (scenario.inner_steps_per_outer, pk.fc, pk.nbc, pk.deg, pk.fstate,
+                rows, pk.plans, pk.memory, pk.pipe, pk.ic, pk.istate, 1 if pk.virtual else 0)
+        kernels_alone(CHECK_STEPS, *args)
         t0 = time.perf_counter()
-        sim.run(duration_s)
+        kernels_alone(n_rec - 1, *args)
         walls.append(time.perf_counter() - t0)
     return duration_s / statistics.median(walls)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--json", metavar="FILE", help="also write the figures to FILE (JSON, for docs/results/)")
-    args = ap.parse_args()
-    prov = Provenance()
-    rates: list[list] = []  # [case, sim s / wall s]
-    paper = load_scenario("paper")
-    t0 = time.perf_counter()
-    ReferenceSimulator(paper).run(0.01)
-    first_s = time.perf_counter() - t0
-    print(f"first step in this process (numba loads, or on a new machine compiles, the kernels): "
-          f"{first_s:.2f} s")
-    print(f"reference simulator, inner {paper.inner_rate_hz:g} Hz, outer {paper.outer_rate_hz:g} Hz, median of {args.repeat}")
-    print(f"{'case':32} {'sim s / wall s':>15}")
-    for profile in ("ideal", "realistic"):
-        rates.append([f"paper, {profile}", rate(paper.with_overrides(profile=profile), 5.0, args.repeat)])
-        print(f"{rates[-1][0]:32} {rates[-1][1]:15.1f}")
-    rates.append(["paper, ideal, outer 100 Hz", rate(paper.with_overrides(outer_rate_hz=100.0), 5.0, args.repeat)])
-    print(f"{rates[-1][0]:32} {rates[-1][1]:15.1f}")
-    rng = np.random.default_rng(7)
-    for n in (10, 30):
-        s = generated_scenario(n, rng, paper).with_overrides(profile="realistic")
-        rates.append([f"{n} followers, realistic", rate(s, 1.0, args.repeat)])
-        print(f"{rates[-1][0]:32} {rates[-1][1]:15.1f}")
-    # Where the time goes: inner steps (compiled, called once per outer period) and outer
-    # steps (compiled kernel plus the Python around it: messages, the core's arrays).
+def step_pieces(paper: Scenario) -> dict:
+    """What one step costs in the general loop's objects (us): inner steps, a call of the outer
+    period's inner steps, a follower's outer step through its Python core and its kernel alone."""
     sim = ReferenceSimulator(paper)
     sim.run(0.1)  # compiled kernels loaded
     loop = sim.inner[1]
@@ -81,34 +88,64 @@ def main() -> None:
     inbox = {0: sim.leader.message(0, 0.0), **{c.label: c.initial_message(0.0, np.zeros(3), np.zeros(3))
                                                for c in sim.followers}}
     x = loop.state_vector
-    # as the reference simulator calls it (the controller interface, agents/controller.py)
     outer_us = timeit.timeit(lambda: core.outer_step(0, 0.0, x[0:3], x[3:6], x[6:9], inbox), number=20000) / 20000 * 1e6
     kernel_args = (core._c, core._nbc, core._state, core._rows, 0.0, np.array(x[0:3]), np.array(x[3:6]), float(x[7]),
                    core._plans, core._memory, core._pipe)
     kernel_us = statistics.median(min(timeit.repeat(lambda: outer_step_kernel(*kernel_args), number=20000, repeat=5))
                                   / 20000 * 1e6 for _ in range(5))
-    per_sim_s = paper.outer_rate_hz * len(paper.followers) * (call_us + outer_us) * 1e-6
-    print(f"\none inner step (RK4 + (36)-(38) + differentiator), one vehicle: {inner_us:.2f} us; "
-          f"one call of {n} steps: {call_us:.1f} us")
-    print(f"one outer step (observer, (19)-(21), limits, (34), message), one follower: {outer_us:.1f} us, "
-          f"of which the compiled outer_step_kernel {kernel_us:.2f} us")
-    print(f"the cores alone, paper: {per_sim_s:.3f} s of wall per sim second (limit {1 / per_sim_s:.0f}x real time); "
-          f"the rest is the simulator's own loop (recording, the leader's messages)")
+    return {"inner_step_us": inner_us, "inner_call_us": call_us, "outer_step_us": outer_us, "outer_kernel_us": kernel_us,
+            "inner_steps_per_call": n}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", metavar="FILE", help="also write the figures to FILE (JSON, for docs/results/)")
+    args = ap.parse_args()
+    prov = Provenance()
+    paper = load_scenario("paper")
+    t0 = time.perf_counter()
+    engine.load(paper)
+    first_s = time.perf_counter() - t0
+    print(f"the compiled loop's kernels in this process (numba loads them, or on a new machine compiles them): "
+          f"{first_s:.2f} s")
+    rng = np.random.default_rng(7)
+    cases = [("paper, ideal, 5 s", paper.with_overrides(profile="ideal"), 5.0),
+             ("paper, realistic, 5 s", paper.with_overrides(profile="realistic"), 5.0),
+             ("paper, ideal, outer 100 Hz, 5 s", paper.with_overrides(outer_rate_hz=100.0), 5.0)]
+    for name in ("paper", "swarm16", "swarm50"):
+        s = load_scenario(name)
+        cases.append((f"{name} (built-in, {s.duration_s:g} s)", s, s.duration_s))
+    for n in (10, 30):
+        cases.append((f"generated {n} followers, realistic, 1 s", generated_scenario(n, rng, paper)
+                      .with_overrides(profile="realistic"), 1.0))
+    print(f"median of {args.repeat}; inner {paper.inner_rate_hz:g} Hz, outer {paper.outer_rate_hz:g} Hz unless said")
+    print(f"{'case':40} {'loop':>9} {'sim s / wall s':>15} {'kernels alone':>14} {'share':>6}")
+    rows = []
+    for label, s, duration in cases:
+        r, loop = rate(s, duration, args.repeat)
+        limit = kernels_limit(s, duration, args.repeat)
+        rows.append([label, loop, r, limit, r / limit])
+        print(f"{label:40} {loop:>9} {r:15.1f} {limit:14.1f} {r / limit:6.2f}")
+    pieces = step_pieces(paper)
+    print(f"\nthe general loop's pieces: one inner step, one vehicle {pieces['inner_step_us']:.2f} us; one call of "
+          f"{pieces['inner_steps_per_call']} steps {pieces['inner_call_us']:.1f} us; one follower's outer step through "
+          f"its Python core {pieces['outer_step_us']:.1f} us, of which its kernel {pieces['outer_kernel_us']:.2f} us")
     if args.json:
         tables = [
-            {"name": "rates", "title": f"The reference simulator, sim s per wall s (median of {args.repeat}; inner "
-                                       f"{paper.inner_rate_hz:g} Hz, outer {paper.outer_rate_hz:g} Hz unless said)",
-             "columns": ["case", "sim s / wall s"], "rows": rates, "formats": {"sim s / wall s": ".1f"}},
-            {"name": "steps", "title": "What one step costs",
+            {"name": "rates", "title": f"`formation simulate`'s loop, sim s per wall s, warm, one core (median of "
+                                       f"{args.repeat}), beside its kernels alone",
+             "columns": ["case", "loop", "sim s / wall s", "kernels alone", "share"], "rows": rows,
+             "formats": {"sim s / wall s": ".1f", "kernels alone": ".1f", "share": ".2f"}},
+            {"name": "steps", "title": "What one step costs in the general loop (sim/reference.py)",
              "columns": ["piece", "us"], "formats": {"us": ".2f"},
-             "rows": [["one inner step, one vehicle (RK4, (36)-(38), differentiator)", inner_us],
-                      [f"one call of {n} inner steps", call_us],
-                      ["one outer step, one follower (observer, (19)-(21), limits, (34), message)", outer_us],
-                      ["of which the compiled outer_step_kernel", kernel_us]]},
+             "rows": [["one inner step, one vehicle (RK4, (36)-(38), differentiator)", pieces["inner_step_us"]],
+                      [f"one call of {pieces['inner_steps_per_call']} inner steps", pieces["inner_call_us"]],
+                      ["one outer step, one follower, through its Python core", pieces["outer_step_us"]],
+                      ["of which the compiled outer_step_kernel", pieces["outer_kernel_us"]]]},
         ]
-        prov.write(args.json, tables, repeat=args.repeat, first_step_s=first_s,
-                   rates={case: r for case, r in rates}, inner_step_us=inner_us, inner_call_us=call_us,
-                   outer_step_us=outer_us, outer_kernel_us=kernel_us, cores_wall_per_sim_s=per_sim_s)
+        prov.write(args.json, tables, repeat=args.repeat, first_load_s=first_s,
+                   rates={r[0]: r[2] for r in rows}, limits={r[0]: r[3] for r in rows}, **pieces)
 
 
 if __name__ == "__main__":

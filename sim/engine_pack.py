@@ -121,9 +121,10 @@ class PackedRun:
         # The inner loops: constants and states (the leader's row unused when it is virtual).
         self.ic = np.zeros((A, sim.inner[cores[0].label]._constants.shape[0]))
         self.istate = np.zeros((A, INNER_STATE_SIZE))
-        self.wind = np.zeros((A, K, 3))
+        winds = any(loop.wind is not None for loop in sim.inner.values())
+        self.wind = np.zeros((A, K if winds else 0, 3))  # (A, 0, 3): none to read
         self.has_wind = np.zeros(A, dtype=bool)
-        self.sens = np.zeros((A, K, 9))
+        self.sens = np.zeros((A, K if any(m is not None for m in sim.sensors.values()) else 0, 9))
         self.has_sens = np.zeros(A, dtype=bool)
         for label, loop in sim.inner.items():
             a = agent[label]
