@@ -60,6 +60,7 @@ nav:
       - Floors and subpackages: design/layers.md
       - Processes and their protocol: design/processes.md
       - The time model: design/time.md
+      - The two loops of the reference simulator: design/two-loops.md
       - Frames, ids and ports: design/frames-ids-ports.md
       - The paper's equations in the code: design/equations.md
       - Faults and the network model: design/faults-network.md
@@ -75,6 +76,7 @@ nav:
   - Results:
       - Overview: results/index.md
       - Performance and scale: results/performance.md
+      - The reference simulator's speed: results/engine.md
       - Robustness: results/robustness.md
       - Fidelity: results/fidelity.md
       - Security and faults: results/security-and-faults.md
