@@ -8,8 +8,8 @@ Cases: `paper` (both profiles, and at an outer rate of 100 Hz) over 5 s, the bui
 `swarm16` and `swarm50` over their full duration, and 10 and 30 followers on generated connected
 topologies over 1 s. The limit: the scenario's kernels and nothing else, the follower's
 outer_step_kernel for each follower and the inner loop's advance_kernel for each flown vehicle,
-called in a compiled loop for the run's step count (sim/engine_kernel.py ``kernels_alone``, on
-the inbox as it stood at the start); the share is the run's speed over the limit's (1.0: the
+called in a compiled loop for the run's step count (``kernels_alone``: each follower on its inbox
+as it stood at the start, stamped one step old, its vehicle flying its setpoints); the share is the run's speed over the limit's (1.0: the
 loop costs nothing beyond its kernels). A fall in the share is the loop slowing down around the
 kernels. Then what one step costs, piece by piece, in the general loop's objects.
 --json FILE also writes these figures, with the command, date, commit and machine
@@ -22,16 +22,17 @@ import statistics
 import time
 import timeit
 
+import numba
 import numpy as np
 from results_data import Provenance
 
-from agents.follower_kernel import outer_step_kernel
+from agents.follower_kernel import O_ATT_D, O_THRUST, outer_step_kernel
+from agents.leader import VirtualLeader
 from bridge.scenario.reader import load_scenario
-from sim import engine
-from sim.engine_kernel import kernels_alone
-from sim.engine_pack import PackedRun
 from sim.generator import SwarmRequest, generate
 from sim.reference import ReferenceSimulator
+from sim import engine
+from sim.inner_kernel import S_TARGET, S_THRUST, advance_kernel
 from sim.scenario import Scenario
 
 CHECK_STEPS = 2  # steps of the limit's loop run first (its kernels loaded)
@@ -45,30 +46,79 @@ def generated_scenario(n_followers: int, rng: np.random.Generator, base: Scenari
 
 
 def rate(scenario: Scenario, duration_s: float, repeat: int) -> tuple[float, str]:
-    """(sim s per wall s, median of repeat; the loop that ran), warm."""
+    """(sim s per wall s, median of repeat; the loop that ran), warm, as `formation simulate` runs it."""
     engine.load(scenario)
     walls, name = [], ""
     for _ in range(repeat):
         t0 = time.perf_counter()
-        record = engine.simulate(scenario, duration_s)
+        name = engine.simulate(scenario, duration_s).extra["engine"]
         walls.append(time.perf_counter() - t0)
-        name = record.extra["engine"]
     return duration_s / statistics.median(walls), name
+
+
+@numba.njit
+def kernels_alone(n_steps, n_inner, dt_s, fc, nbc, deg, fstate, rows, plans, memory, pipe, ic, istate, first_vehicle):
+    """The kernels of a run and nothing else: per outer step every follower's outer_step_kernel
+    (on its inbox as it stood at the start, stamped one step old as a run's is), its setpoint held
+    by its vehicle, and every flown vehicle's advance_kernel of n_inner steps (a virtual leader's
+    vehicle row unused; a flown leader's holds its start). Returns a checksum (so that nothing is optimised away)."""
+    total = 0.0
+    p = np.zeros(3)
+    v = np.zeros(3)
+    for k in range(n_steps):
+        t = k * dt_s
+        for i in range(fc.shape[0]):
+            d = deg[i]
+            for q in range(d):
+                rows[i, q, 0] = t - dt_s  # the inbox one step old, as in a run (its values as they stood)
+            x = istate[i + 1]
+            for a in range(3):
+                p[a] = x[a]
+                v[a] = x[3 + a]
+            out = outer_step_kernel(fc[i], nbc[i, :d], fstate[i], rows[i, :d], t, p, v, x[7], plans[i, :d],
+                                    memory[i], pipe[i])
+            for a in range(3):  # the setpoint held (a run's, but for the branch of each angle)
+                x[S_TARGET + a] = out[O_ATT_D + a]
+            x[S_THRUST] = out[O_THRUST]
+            total += out[O_THRUST]
+        for a in range(first_vehicle, istate.shape[0]):
+            advance_kernel(ic[a], istate[a], n_inner)
+    return total
+
+
+def limit_arguments(scenario: Scenario) -> tuple:
+    """kernels_alone's arrays after n_steps, from the general loop's objects at the start of a run
+    (the followers' cores, their inboxes of the initial publications, the inner loops)."""
+    sim = ReferenceSimulator(scenario)
+    cores = sim.followers
+    inbox = {0: sim.leader.message(-1, 0.0) if isinstance(sim.leader, VirtualLeader)
+             else sim.leader.step(-1, 0.0, *sim.measured(0, 0)[:2]).message}
+    inbox.update({c.label: c.initial_message(0.0, *sim.measured(c.label, 0)[:2]) for c in cores})
+    n, d_max = len(cores), max(len(c.neighbour_labels) for c in cores)
+    deg = np.array([len(c.neighbour_labels) for c in cores], dtype=np.int64)
+    nbc = np.zeros((n, d_max, cores[0]._nbc.shape[1]))
+    rows = np.zeros((n, d_max, cores[0]._rows.shape[1]))
+    plans = np.zeros((n, d_max) + cores[0]._plans.shape[1:])
+    for i, c in enumerate(cores):
+        nbc[i, :deg[i]] = c._nbc
+        rows[i, :deg[i]] = [inbox[j].row for j in c.neighbour_labels]
+    labels = [0] + [c.label for c in cores]
+    loops = [sim.inner.get(label, sim.inner[cores[0].label]) for label in labels]  # a virtual leader's row unused
+    return (scenario.inner_steps_per_outer, 1.0 / scenario.outer_rate_hz, np.array([c._c for c in cores]), nbc, deg,
+            np.array([c._state for c in cores]), rows, plans, np.array([c._memory for c in cores]),
+            np.array([c._pipe for c in cores]), np.array([lp._constants for lp in loops]),
+            np.array([lp._s for lp in loops]), 0 if 0 in sim.inner else 1)
 
 
 def kernels_limit(scenario: Scenario, duration_s: float, repeat: int) -> float:
     """Sim s per wall s of the scenario's kernels alone (the module docstring), median of repeat."""
-    n_rec = engine.n_records(scenario, duration_s)
+    n_steps = int(round(duration_s * scenario.outer_rate_hz))
     walls = []
     for _ in range(repeat):
-        pk = PackedRun(scenario, n_rec, engine.CHUNK_STEPS)
-        rows = np.array([[pk.ring[0, pk.nb_agent[i, q]] for q in range(pk.rows.shape[1])]
-                         for i in range(pk.fc.shape[0])])
-        args = (scenario.inner_steps_per_outer, pk.fc, pk.nbc, pk.deg, pk.fstate,
-                rows, pk.plans, pk.memory, pk.pipe, pk.ic, pk.istate, 1 if pk.virtual else 0)
+        args = limit_arguments(scenario)
         kernels_alone(CHECK_STEPS, *args)
         t0 = time.perf_counter()
-        kernels_alone(n_rec - 1, *args)
+        kernels_alone(n_steps, *args)
         walls.append(time.perf_counter() - t0)
     return duration_s / statistics.median(walls)
 
@@ -107,8 +157,7 @@ def main() -> None:
     t0 = time.perf_counter()
     engine.load(paper)
     first_s = time.perf_counter() - t0
-    print(f"the compiled loop's kernels in this process (numba loads them, or on a new machine compiles them): "
-          f"{first_s:.2f} s")
+    print(f"the loop's kernels in this process (numba loads them, or on a new machine compiles them): {first_s:.2f} s")
     rng = np.random.default_rng(7)
     cases = [("paper, ideal, 5 s", paper.with_overrides(profile="ideal"), 5.0),
              ("paper, realistic, 5 s", paper.with_overrides(profile="realistic"), 5.0),

@@ -365,27 +365,3 @@ def run_steps(k0, k1, cfg, lc, labels, offsets, fc, nbc, nbw, nb_agent, deg, lid
                 advance_kernel(ic[a], istate[a], n_inner)
     return OK
 
-
-@kernel
-def kernels_alone(n_steps, n_inner, fc, nbc, deg, fstate, rows, plans, memory, pipe, ic, istate, first_vehicle):
-    """The kernels of a run and nothing else, for the benchmark's limit: per outer step every
-    follower's ``outer_step_kernel`` (on the inbox as it stands) and every flown vehicle's
-    ``advance_kernel`` of n_inner steps. Returns a checksum (so nothing is optimised away)."""
-    dt = 1.0 / 250.0 if fc.shape[1] == 0 else fc[0, 0]
-    total = 0.0
-    p = np.zeros(3)
-    v = np.zeros(3)
-    for k in range(n_steps):
-        t = k * dt
-        for i in range(fc.shape[0]):
-            d = deg[i]
-            x = istate[i + 1]
-            for a in range(3):
-                p[a] = x[a]
-                v[a] = x[3 + a]
-            out = outer_step_kernel(fc[i], nbc[i, :d], fstate[i], rows[i, :d], t, p.copy(), v.copy(), x[7],
-                                    plans[i, :d], memory[i], pipe[i])
-            total += out[O_THRUST]
-        for a in range(first_vehicle, istate.shape[0]):
-            advance_kernel(ic[a], istate[a], n_inner)
-    return total
