@@ -36,7 +36,8 @@ from bridge.cli.options import add_controller_arguments, add_fault_arguments, ad
 from sim.scenario import ScenarioError
 from bridge.scenario.overrides import apply_overrides
 from bridge.scenario.reader import load_scenario
-from sim.reference import ReferenceSimulator, load_swarm_kernels
+from sim.engine import simulate as simulate_reference
+from sim.reference import load_swarm_kernels
 from sim.scenario import Scenario
 
 
@@ -125,7 +126,7 @@ def reference_deviations_m(record) -> tuple[float | None, float | None]:
         return None, None
     s = record.scenario.with_overrides(duration_s=float(record.t_s[-1]) if len(record.t_s) > 1 else 0.0)
     try:
-        ref = ReferenceSimulator(s).run(float(record.t_s[-1]))
+        ref = simulate_reference(s, float(record.t_s[-1]))  # the compiled loop where it covers the run
     except ControllerError:
         return None, None
     n = min(len(ref.t_s), len(record.t_s))
