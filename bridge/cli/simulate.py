@@ -59,7 +59,7 @@ def simulate(scenario_name: str, profile: str | None = None, duration_s: float |
                         {k: v for k, v in {**named, **options, **(disturbances or {})}.items() if v is not None})
     loop = engine.engine_for(s)
     if not kernels_cached(loop):
-        print(f"formation simulate: compiling the {loop} loop's kernels (once per machine and version of the code; "
+        print(f"formation simulate: compiling the kernels of the {loop} loop (once per machine and version of the code; "
               f"a minute or so)", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     engine.load(s)
