@@ -3,8 +3,11 @@ its results unpacked into the general loop's RunRecord.
 
 The packing starts from the general loop's own objects (``ReferenceSimulator``: the cores, the
 inner loops, the sensor models, built as sim/controllers.py and sim/plant.py build them), takes
-their constants and states as they are, and steps -1 (the initial publications) with them: the
-compiled loop then starts from exactly the general loop's state. The random streams (turbulence,
+their constants and states as they are (the arrays their kernels read: FollowerCore's ``_c``,
+``_nbc``, ``_state``, ``_memory``; InnerLoop's ``_constants`` and ``_s``; the blocks a WindField
+and a SensorModel make, ``_samples`` and ``_errors``: this module is their one reader outside
+their classes), and steps -1 (the initial publications) with them: the compiled loop then starts
+from exactly the general loop's state. The random streams (turbulence,
 sensor noise) and the network's per-edge deliveries are functions of (seed, vehicle or edge,
 step), made here for the whole run.
 """
