@@ -61,6 +61,7 @@ nav:
       - Floors and subpackages: design/layers.md
       - Processes and their protocol: design/processes.md
       - The time model: design/time.md
+      - The two loops of the reference simulator: design/two-loops.md
       - Frames, ids and ports: design/frames-ids-ports.md
       - The paper's equations in the code: design/equations.md
       - Faults and the network model: design/faults-network.md
@@ -76,6 +77,7 @@ nav:
   - Results:
       - Overview: results/index.md
       - Performance and scale: results/performance.md
+      - The reference simulator's speed: results/engine.md
       - Robustness: results/robustness.md
       - Monte Carlo studies: results/montecarlo.md
       - Fidelity: results/fidelity.md

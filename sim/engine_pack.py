@@ -3,8 +3,11 @@ its results unpacked into the general loop's RunRecord.
 
 The packing starts from the general loop's own objects (``ReferenceSimulator``: the cores, the
 inner loops, the sensor models, built as sim/controllers.py and sim/plant.py build them), takes
-their constants and states as they are, and steps -1 (the initial publications) with them: the
-compiled loop then starts from exactly the general loop's state. The random streams (turbulence,
+their constants and states as they are (the arrays their kernels read: FollowerCore's ``_c``,
+``_nbc``, ``_state``, ``_memory``; InnerLoop's ``_constants`` and ``_s``; the blocks a WindField
+and a SensorModel make, ``_samples`` and ``_errors``: this module is their one reader outside
+their classes), and steps -1 (the initial publications) with them: the compiled loop then starts
+from exactly the general loop's state. The random streams (turbulence,
 sensor noise) and the network's per-edge deliveries are functions of (seed, vehicle or edge,
 step), made here for the whole run.
 """
@@ -121,9 +124,10 @@ class PackedRun:
         # The inner loops: constants and states (the leader's row unused when it is virtual).
         self.ic = np.zeros((A, sim.inner[cores[0].label]._constants.shape[0]))
         self.istate = np.zeros((A, INNER_STATE_SIZE))
-        self.wind = np.zeros((A, K, 3))
+        winds = any(loop.wind is not None for loop in sim.inner.values())
+        self.wind = np.zeros((A, K if winds else 0, 3))  # (A, 0, 3): none to read
         self.has_wind = np.zeros(A, dtype=bool)
-        self.sens = np.zeros((A, K, 9))
+        self.sens = np.zeros((A, K if any(m is not None for m in sim.sensors.values()) else 0, 9))
         self.has_sens = np.zeros(A, dtype=bool)
         for label, loop in sim.inner.items():
             a = agent[label]
