@@ -56,11 +56,13 @@ nav:
       - Several machines and security: guide/several-machines.md
       - Disturbances: guide/disturbances.md
       - Missions: guide/missions.md
+      - Monte Carlo studies and Dask clusters: guide/montecarlo.md
       - Your own controller, the Python API and the pytest plugin: guide/controller.md
   - Design:
       - Floors and subpackages: design/layers.md
       - Processes and their protocol: design/processes.md
       - The time model: design/time.md
+      - The two loops of the reference simulator: design/two-loops.md
       - Frames, ids and ports: design/frames-ids-ports.md
       - The paper's equations in the code: design/equations.md
       - Faults and the network model: design/faults-network.md
@@ -76,6 +78,8 @@ nav:
   - Results:
       - Overview: results/index.md
       - Performance and scale: results/performance.md
+      - The reference simulator's speed: results/engine.md
       - Robustness: results/robustness.md
+      - Monte Carlo studies: results/montecarlo.md
       - Fidelity: results/fidelity.md
       - Security and faults: results/security-and-faults.md
