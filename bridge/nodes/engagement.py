@@ -1,8 +1,9 @@
 """OFFBOARD for one vehicle: selecting it at the start and again after the vehicle left it.
 
-PX4 enters OFFBOARD only once setpoints stream, and refuses ("temporarily rejected") until its
-own clock has seen more than a second of them: an agent streams first, and asks again while it
-is refused. A vehicle that left OFFBOARD while its agent was away (a failsafe fired while the
+PX4 enters OFFBOARD only while setpoints stream (one no older than COM_OF_LOSS_T, sim/modes.py),
+and refuses it ("temporarily rejected") otherwise; offboard programs written for PX4 stream a
+second or more before asking (older PX4 releases wanted that), and so does an agent: it works
+against either, and asks again while it is refused. A vehicle that left OFFBOARD while its agent was away (a failsafe fired while the
 agent was stopped or hung) is put back when the scenario's ``reengage_offboard`` says so, as
 offboard programs written for PX4 do. Modes are read as sim.autopilot.Mode. See
 docs/design/processes.md.
@@ -26,8 +27,9 @@ log = logging.getLogger("formation.agent")
 # Lockstep: how many rounds of stream_setpoints setpoints an agent streams, each followed by an
 # OFFBOARD request, before a refusal ends it.
 LOCKSTEP_OFFBOARD_ATTEMPTS = 5
-# Real time: PX4 selects OFFBOARD only after more than a second of setpoints (by its own clock):
-# an agent streams at least this long before asking, and asks again while it is refused.
+# Real time: an agent streams at least this long before asking for OFFBOARD (as offboard programs
+# for PX4 do: one fresh setpoint is PX4's rule now, more than a second was its older one), and
+# asks again while it is refused.
 OFFBOARD_STREAM_S = 1.2
 OFFBOARD_RETRY_S = 0.5
 OFFBOARD_ATTEMPTS = 6
@@ -131,8 +133,8 @@ class Engagement:
         log.info("agent %d: engaged in OFFBOARD at t = %.3f s (real time)", self.label, now())
 
     def request_offboard_streaming(self) -> None:
-        """Real time: select OFFBOARD; while the autopilot answers "temporarily rejected" (its
-        clock has not yet seen a second of setpoints: an overloaded machine runs it late), keep
+        """Real time: select OFFBOARD; while the autopilot answers "temporarily rejected" (no
+        setpoint of the stream has reached it yet: an overloaded machine runs it late), keep
         the setpoints streaming (``link.keepalive``) and ask again, up to OFFBOARD_ATTEMPTS times."""
         for attempt in range(1, OFFBOARD_ATTEMPTS + 1):
             try:
@@ -151,7 +153,7 @@ class Engagement:
 
     def watch_mode(self, t_s: float, joined_now: bool) -> None:
         """Real time: a vehicle that left OFFBOARD while this agent was away is put back, once
-        the setpoints stream again (PX4 wants a second of them), asking every REENGAGE_RETRY_S
+        the setpoints stream again, asking every REENGAGE_RETRY_S
         until it is. joined_now: a replacement's first step (it takes the vehicle over)."""
         if joined_now:
             self.engaged = True
