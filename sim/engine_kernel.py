@@ -7,7 +7,7 @@ inner loop's ``advance_kernel`` (sim/inner_kernel.py) and the laws of the flown 
 (messages, the leader's trajectory, the setpoint's branch, the network's deliveries and the
 neighbour trust of agents/trust.py) is written out here on arrays, operation for operation.
 
-Layout (the one place that knows it, with sim/engine.py): agent a = 0 is the leader, a = i + 1
+Layout (the one place that knows it, with sim/engine_pack.py): agent a = 0 is the leader, a = i + 1
 follower i (the scenario's order); a message is a row (t_s, then EstimateMessage.flat); the ring
 holds the rows (and plans) of the last steps, step s in slot (s + 1) % L.
 """
