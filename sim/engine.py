@@ -24,6 +24,7 @@ from sim.scenario import Scenario
 
 COMPILED, GENERAL = "compiled", "general"
 CHUNK_STEPS = 250  # outer steps per call of the compiled loop (progress is reported between calls)
+NOT_FINITE = "a message came out not finite (the general loop raises the error)"
 
 
 def general_reason(s: Scenario) -> str | None:
@@ -68,14 +69,17 @@ def run_compiled(s: Scenario, duration_s: float | None = None, progress=None) ->
 
 def simulate(scenario: Scenario, duration_s: float | None = None, progress=None) -> RunRecord:
     """Run the scenario (for duration_s, default its own) on the compiled loop if it covers it,
-    else on the general loop; ``record.extra["engine"]`` names the loop that ran."""
+    else on the general loop; ``record.extra["engine"]`` names the loop that ran and
+    ``record.extra["engine_reason"]`` why it was the general one."""
     record = None
-    if engine_for(scenario) == COMPILED:
+    reason = general_reason(scenario)
+    if reason is None:
         record = run_compiled(scenario, duration_s, progress)
-    engine = COMPILED if record is not None else GENERAL
+        reason = None if record is not None else NOT_FINITE
     if record is None:
         record = ReferenceSimulator(scenario).run(duration_s, progress)
-    record.extra["engine"] = engine
+    record.extra["engine"] = GENERAL if reason else COMPILED
+    record.extra["engine_reason"] = reason  # why the general loop ran (None: the compiled loop did)
     return record
 
 

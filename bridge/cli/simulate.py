@@ -69,6 +69,7 @@ def simulate(scenario_name: str, profile: str | None = None, duration_s: float |
     record.wall_s = time.perf_counter() - wall0
     summary = summarize(record, record.wall_s, np.random.default_rng(0), with_bounds=with_bounds)
     summary["engine"] = record.extra["engine"]
+    summary["engine_reason"] = record.extra["engine_reason"]
     summary["compile_s"] = compile_s
     return record, summary
 
@@ -122,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print(format_report(summary))
-        print(f"  engine: the {summary['engine']} loop (kernels loaded in {summary['compile_s']:.2f} s)")
+        why = f": {summary['engine_reason']}" if summary["engine_reason"] else ""
+        print(f"  engine: the {summary['engine']} loop{why} (kernels loaded in {summary['compile_s']:.2f} s)")
         if args.plot:
             print(f"\n  plots: {', '.join(summary['plots'])}")
     return 0

@@ -118,3 +118,27 @@ def test_general_loop_where_the_compiled_loop_does_not_reach():
     record = engine.simulate(user)
     assert record.extra["engine"] == engine.GENERAL
     np.testing.assert_array_equal(record.p_m, ReferenceSimulator(user).run().p_m)
+
+
+def test_a_message_not_finite_runs_the_general_loop(monkeypatch):
+    """Where the compiled loop stops (a message not finite), simulate runs the general loop, which
+    raises EstimateMessage's error or, as here, runs: the record says so."""
+    s = load_scenario("paper").with_overrides(duration_s=0.2)
+    monkeypatch.setattr(engine, "run_steps", lambda k0, k1, *arrays: k0)  # every span stops at its first step
+    record = engine.simulate(s)
+    assert record.extra["engine"] == engine.GENERAL and record.extra["engine_reason"] == engine.NOT_FINITE
+    np.testing.assert_array_equal(record.p_m, ReferenceSimulator(s).run().p_m)
+
+
+def test_finite_message_is_what_estimate_message_checks():
+    from sim.engine_kernel import finite_message
+    row, plan = np.ones(22), np.ones(6)
+    assert finite_message(row, plan)
+    for bad in (np.nan, np.inf):
+        for where in ("row", "t", "plan"):
+            r, p = row.copy(), plan.copy()
+            if where == "plan":
+                p[2] = bad
+            else:
+                r[0 if where == "t" else 7] = bad
+            assert not finite_message(r, p), (bad, where)
