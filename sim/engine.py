@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import dataclasses
 
+from agents.follower_kernel import outer_step_kernel
 from sim.engine_kernel import OK, run_steps
 from sim.engine_pack import PackedRun
+from sim.inner_kernel import advance_kernel
 from sim.reference import WARM_UP_STEPS, ReferenceSimulator, RunRecord, load_kernels
 from sim.scenario import Scenario
 
@@ -96,6 +98,7 @@ def load(scenario: Scenario) -> str:
     return engine
 
 
-def compiled_kernels() -> tuple:
-    """The compiled loop's dispatchers (whose on-disk cache tells whether a first run compiles)."""
-    return (run_steps,)
+def kernels_of(loop: str) -> tuple:
+    """The numba dispatchers a loop compiles (their on-disk cache tells whether a first run will):
+    the compiled loop is one kernel holding every other; the general loop's main two."""
+    return (run_steps,) if loop == COMPILED else (outer_step_kernel, advance_kernel)

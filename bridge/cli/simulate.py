@@ -22,9 +22,6 @@ from sim.scenario import ScenarioError
 from bridge.scenario.overrides import apply_overrides
 from bridge.scenario.reader import load_scenario
 from sim import engine
-from sim.engine_kernel import run_steps
-from agents.follower_kernel import outer_step_kernel
-from sim.inner_kernel import advance_kernel
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -77,8 +74,7 @@ def simulate(scenario_name: str, profile: str | None = None, duration_s: float |
 def kernels_cached(loop: str) -> bool:
     """Whether numba's on-disk cache holds the kernels this loop runs (else the first call compiles
     them): the index file of each, in its cache directory (agents/jit.py)."""
-    kernels = (run_steps,) if loop == engine.COMPILED else (outer_step_kernel, advance_kernel)
-    for k in kernels:
+    for k in engine.kernels_of(loop):
         fn = k.py_func
         stem = f"{fn.__module__.rsplit('.', 1)[-1]}.{fn.__qualname__}-"
         if not any(Path(k.stats.cache_path).glob(stem + "*.nbi")):
