@@ -17,13 +17,16 @@ from __future__ import annotations
 
 import dataclasses
 
+from agents.follower_kernel import outer_step_kernel
 from sim.engine_kernel import OK, run_steps
 from sim.engine_pack import PackedRun
+from sim.inner_kernel import advance_kernel
 from sim.reference import WARM_UP_STEPS, ReferenceSimulator, RunRecord, load_kernels
 from sim.scenario import Scenario
 
 COMPILED, GENERAL = "compiled", "general"
 CHUNK_STEPS = 250  # outer steps per call of the compiled loop (progress is reported between calls)
+NOT_FINITE = "a message came out not finite (the general loop raises the error)"
 
 
 def general_reason(s: Scenario) -> str | None:
@@ -68,14 +71,17 @@ def run_compiled(s: Scenario, duration_s: float | None = None, progress=None) ->
 
 def simulate(scenario: Scenario, duration_s: float | None = None, progress=None) -> RunRecord:
     """Run the scenario (for duration_s, default its own) on the compiled loop if it covers it,
-    else on the general loop; ``record.extra["engine"]`` names the loop that ran."""
+    else on the general loop; ``record.extra["engine"]`` names the loop that ran and
+    ``record.extra["engine_reason"]`` why it was the general one."""
     record = None
-    if engine_for(scenario) == COMPILED:
+    reason = general_reason(scenario)
+    if reason is None:
         record = run_compiled(scenario, duration_s, progress)
-    engine = COMPILED if record is not None else GENERAL
+        reason = None if record is not None else NOT_FINITE
     if record is None:
         record = ReferenceSimulator(scenario).run(duration_s, progress)
-    record.extra["engine"] = engine
+    record.extra["engine"] = GENERAL if reason else COMPILED
+    record.extra["engine_reason"] = reason  # why the general loop ran (None: the compiled loop did)
     return record
 
 
@@ -92,6 +98,7 @@ def load(scenario: Scenario) -> str:
     return engine
 
 
-def compiled_kernels() -> tuple:
-    """The compiled loop's dispatchers (whose on-disk cache tells whether a first run compiles)."""
-    return (run_steps,)
+def kernels_of(loop: str) -> tuple:
+    """The numba dispatchers a loop compiles (their on-disk cache tells whether a first run will):
+    the compiled loop is one kernel holding every other; the general loop's main two."""
+    return (run_steps,) if loop == COMPILED else (outer_step_kernel, advance_kernel)

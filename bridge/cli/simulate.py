@@ -23,9 +23,6 @@ from sim.scenario import ScenarioError
 from bridge.scenario.overrides import apply_overrides
 from bridge.scenario.reader import load_scenario
 from sim import engine
-from sim.engine_kernel import run_steps
-from agents.follower_kernel import outer_step_kernel
-from sim.inner_kernel import advance_kernel
 from sim.perturbation import perturbed
 
 
@@ -76,6 +73,7 @@ def simulate(scenario_name: str, profile: str | None = None, duration_s: float |
     record.wall_s = time.perf_counter() - wall0
     summary = summarize(record, record.wall_s, np.random.default_rng(0), with_bounds=with_bounds)
     summary["engine"] = record.extra["engine"]
+    summary["engine_reason"] = record.extra["engine_reason"]
     summary["compile_s"] = compile_s
     return record, summary
 
@@ -83,8 +81,7 @@ def simulate(scenario_name: str, profile: str | None = None, duration_s: float |
 def kernels_cached(loop: str) -> bool:
     """Whether numba's on-disk cache holds the kernels this loop runs (else the first call compiles
     them): the index file of each, in its cache directory (agents/jit.py)."""
-    kernels = (run_steps,) if loop == engine.COMPILED else (outer_step_kernel, advance_kernel)
-    for k in kernels:
+    for k in engine.kernels_of(loop):
         fn = k.py_func
         stem = f"{fn.__module__.rsplit('.', 1)[-1]}.{fn.__qualname__}-"
         if not any(Path(k.stats.cache_path).glob(stem + "*.nbi")):
@@ -130,7 +127,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print(format_report(summary))
-        print(f"  engine: the {summary['engine']} loop (kernels loaded in {summary['compile_s']:.2f} s)")
+        why = f": {summary['engine_reason']}" if summary["engine_reason"] else ""
+        print(f"  engine: the {summary['engine']} loop{why} (kernels loaded in {summary['compile_s']:.2f} s)")
         if args.plot:
             print(f"\n  plots: {', '.join(summary['plots'])}")
     return 0
