@@ -162,8 +162,11 @@ class GcsServices:
 
     def set_mode(self, base_mode: int, main: int, sub: int) -> int:
         if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self.reject("set mode without custom mode flag")
-            return mavlink.MAV_RESULT_DENIED
+            mode = mode_of_base_mode(base_mode)
+            if mode is None:
+                self.reject("unsupported base mode", str(base_mode))
+                return mavlink.MAV_RESULT_DENIED
+            return _mode_result(self.core.request_mode(mode))
         mode = Mode.from_px4(main, sub)
         if mode is None:
             self.reject("unsupported mode", f"{main}/{sub}")
@@ -286,6 +289,19 @@ class GcsServices:
             return
         self.telemetry.set_local_origin(m.latitude, m.longitude, m.altitude)
         self.log(f"local origin set to {m.latitude * 1e-7:.7f}, {m.longitude * 1e-7:.7f}, {m.altitude * 1e-3:.3f} m")
+
+
+def mode_of_base_mode(base_mode: int) -> Mode | None:
+    """The mode a DO_SET_MODE / SET_MODE without MAV_MODE_FLAG_CUSTOM_MODE_ENABLED selects, by
+    PX4's commander ("use base mode"): AUTO_ENABLED is AUTO.MISSION; MANUAL_INPUT_ENABLED alone
+    is MANUAL (with GUIDED or STABILIZE it is POSCTL or STABILIZED, which this autopilot does
+    not fly: None, as for any other base mode)."""
+    if base_mode & mavlink.MAV_MODE_FLAG_AUTO_ENABLED:
+        return Mode.MISSION
+    manual = base_mode & mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    if manual and not base_mode & (mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED):
+        return Mode.MANUAL
+    return None
 
 
 def _mode_result(why: str | None) -> int:

@@ -4,10 +4,13 @@ MISSION_START flies it (take off, a waypoint, return to launch), and it ends lan
 
 MAVProxy names no AUTO mode for a PX4 vehicle (pymavlink's px4_map), and its `mode MISSION` fails
 with MAVProxy 1.8.75 and pymavlink 2.4.50 before sending anything (docs/guide/missions.md); the
-mission is started as pymavlink's own set_mode_auto starts one, with MAV_CMD_MISSION_START."""
+mission is started as pymavlink's own set_mode_auto starts one, with MAV_CMD_MISSION_START, or by
+`mode 4`: the AUTO base mode, which PX4 takes as AUTO.MISSION."""
 from __future__ import annotations
 
 import math
+
+import pytest
 
 from mavproxy_driver import MavProxy
 
@@ -35,7 +38,10 @@ def wpl_file(path) -> int:
     return len(rows)
 
 
-def test_mavproxy_wp_load_then_mission_start_flies_it_and_lands_disarmed(tmp_path):
+@pytest.mark.parametrize("start", ["long MISSION_START", "mode 4"])
+def test_mavproxy_wp_load_then_mission_start_flies_it_and_lands_disarmed(tmp_path, start):
+    """``mode 4``: MAVProxy's DO_SET_MODE with base mode MAV_MODE_FLAG_AUTO_ENABLED and no custom
+    mode, which PX4's commander takes as AUTO.MISSION (the AUTO mode a PX4 vehicle has)."""
     n = wpl_file(tmp_path / "mission.txt")
     ap = start_autopilot(str(tmp_path), "--ground-z", str(GROUND_Z_M))
     mp = MavProxy(int(ap.ports["gcs_port"]), tmp_path)
@@ -48,7 +54,7 @@ def test_mavproxy_wp_load_then_mission_start_flies_it_and_lands_disarmed(tmp_pat
         assert mp.wait_for("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 10) is not None, "".join(mp.seen[-20:])
         mp.send("arm throttle")
         assert mp.wait_for("ARMED", 10) is not None, "".join(mp.seen[-20:])
-        mp.send("long MISSION_START")
+        mp.send(start)
         assert mp.wait_for("waypoint 1", FLIGHT_S) is not None, "".join(mp.seen[-30:])  # takeoff reached
         assert mp.wait_for("waypoint 2", FLIGHT_S) is not None, "".join(mp.seen[-30:])  # the waypoint reached
         assert mp.wait_for("DISARMED", FLIGHT_S) is not None, "".join(mp.seen[-30:])  # RTL landed, disarmed

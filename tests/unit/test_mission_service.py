@@ -210,3 +210,17 @@ def test_a_mission_the_core_holds_from_boot_is_downloaded():
     gcs = Link()
     svc.handlers["MISSION_REQUEST_LIST"](gcs, _from_gcs(gcs.mav.mission_request_list_encode(1, 1, 0)))
     assert gcs.sent[-1].count == 1
+
+
+def test_a_base_mode_without_custom_mode_selects_as_px4_does():
+    """PX4's commander, DO_SET_MODE without MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: AUTO is
+    AUTO.MISSION, manual input alone MANUAL; POSCTL and STABILIZED are not flown here."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from bridge.mavlink.services import mode_of_base_mode
+    from sim.modes import Mode
+    assert mode_of_base_mode(mavlink.MAV_MODE_FLAG_AUTO_ENABLED) is Mode.MISSION
+    assert mode_of_base_mode(mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is Mode.MISSION
+    assert mode_of_base_mode(mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED) is Mode.MANUAL
+    assert mode_of_base_mode(mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED) is None
+    assert mode_of_base_mode(mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is None
