@@ -28,8 +28,8 @@ DURATION_S = "1"
 FAULTS = ["t=0.4 kill agent 2", "t=0.6 restart agent 2"]
 # What the run below does, in the page's "When" words
 RUN_HAS = {"every run", "always", "`formation run`", "`--fault`", "a restart", "`--plot`", "`--signing`"}
-SIMULATE_HAS = {"always"}
-SIMULATE_MAY_HAVE = {"always", "`--plot`"}  # a key of `simulate --json` documented as run-only is an error
+SIMULATE_HAS = {"always", "`formation simulate`"}
+SIMULATE_MAY_HAVE = {"always", "`--plot`", "`formation simulate`"}  # a key of `simulate --json` documented as run-only is an error
 
 
 def tables() -> dict[str, list[list[str]]]:
