@@ -61,12 +61,18 @@ def cache_dir(fn) -> Path:
     return cache_root() / source_hash(_LAWS, package_root(Path(inspect.getfile(fn))))
 
 
+# numpy's error model: a float division by zero gives inf or nan (IEEE 754) instead of raising,
+# so the compiled code carries no zero test before each division; the kernels never divide by
+# zero where a result is used (each divisor is a step, a weight total or a norm checked first).
+ERROR_MODEL = "numpy"
+
+
 def kernel(fn):
-    """``numba.njit(cache=True)`` with the cache in ``cache_dir(fn)`` (numba falls back to
-    its own places if that directory cannot be written)."""
+    """``numba.njit(cache=True, error_model=ERROR_MODEL)`` with the cache in ``cache_dir(fn)``
+    (numba falls back to its own places if that directory cannot be written)."""
     saved = numba.config.CACHE_DIR
     numba.config.CACHE_DIR = str(cache_dir(fn))
     try:
-        return numba.njit(cache=True)(fn)
+        return numba.njit(cache=True, error_model=ERROR_MODEL)(fn)
     finally:
         numba.config.CACHE_DIR = saved
