@@ -109,11 +109,10 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
         _advance_estimates(state, t_s - state[S_T], dt_s, eta, alpha, pipelined, memory)
     state[S_T] = t_s
     state[S_STARTED] = 1.0
-    # The neighbours' messages (of the last step), brought to t (EstimateMessage.predicted).
-    nb_pe = np.empty((n, 3))
-    nb_ve = np.empty((n, 3))
-    nb_p = np.empty((n, 3))
-    nb_v = np.empty((n, 3))
+    # The neighbours' messages (of the last step), brought to t (EstimateMessage.predicted); one
+    # buffer for the four (an allocation costs as much as a neighbour's arithmetic).
+    nb_now = np.empty((4, n, 3))
+    nb_pe, nb_ve, nb_p, nb_v = nb_now[0], nb_now[1], nb_now[2], nb_now[3]
     for j in range(n):
         dt = t_s - nb_t[j] if predict else 0.0
         h = 0.5 * dt * dt
@@ -132,7 +131,6 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
     for j in range(n):
         total += weights[j]
     m_plan = memory.shape[2] - 1 if pipelined else 0
-    plan_p = plan_v = np.zeros((m_plan + 1, 3))
     if total == 0.0:
         # No neighbour trusted (all out of the sums): hold where the vehicle is, with the
         # observer dead-reckoning the leader at its last velocity estimate, until one is back.
@@ -149,6 +147,7 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
         for a in range(3):
             hold[0, a] = state[S_HOLD_P + a]
         zero3, zero13 = np.zeros(3), np.zeros((1, 3))
+        plan_p = plan_v = np.zeros((m_plan + 1, 3))
         u = position_command_xyz(k1, k2, a1, a2, np.ones(1), zero3, zero3, zero3, p_m, v_mps, zero13, zero13,
                                  zero13, hold, zero13, drag, g)
     else:
@@ -161,6 +160,7 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
                                                                      eta, alpha, plans, memory, pipe)
             v_rate = (v_rate_arr[0], v_rate_arr[1], v_rate_arr[2])
         else:  # (10)-(12), their sums kept for a step that comes late (_advance_estimates)
+            plan_p = plan_v = np.zeros((m_plan + 1, 3))
             sp = consensus_sums_xyz(pe, weights, nb_pe, nb[:, M_P_EST_RATE:M_P_EST_RATE + 3])
             sv = consensus_sums_xyz(ve, weights, nb_ve, nb[:, M_V_EST_RATE:M_V_EST_RATE + 3])
             for i in range(N_CONSENSUS_SUMS):
@@ -253,8 +253,8 @@ def _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s, eta, alpha, 
     n = weights.shape[0]
     li = int(c[C_LEADER])
     d_i = 0.0
-    dp = np.zeros(3)
-    dv = np.zeros(3)
+    deltas = np.zeros((CHANNELS, 3))  # the two channels' Delta_i (one allocation for both)
+    dp, dv = deltas[0], deltas[1]
     for j in range(n):
         d_i += weights[j]
         for a in range(3):
@@ -262,8 +262,8 @@ def _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s, eta, alpha, 
             dv[a] += weights[j] * (ve[a] - nb_ve[j, a])
     nf = n - 1 if li >= 0 else n
     nb_w = np.empty(nf)
-    plan_p_in = np.empty((nf, plans.shape[2], 3))
-    plan_v_in = np.empty((nf, plans.shape[2], 3))
+    plans_in = np.empty((CHANNELS, nf, plans.shape[2], 3))
+    plan_p_in, plan_v_in = plans_in[0], plans_in[1]
     f = 0
     for j in range(n):
         if j != li:
@@ -273,9 +273,8 @@ def _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s, eta, alpha, 
             f += 1
     k = int(pipe[P_STEPS])
     b_i = weights[li] if li >= 0 else 0.0
-    src0_p = np.zeros(3)
-    src1_p = np.zeros(3)
-    src1_v = np.zeros(3)
+    sources = np.zeros((3, 3))  # v0, a0 and a0's change
+    src0_p, src1_p, src1_v = sources[0], sources[1], sources[2]
     if li >= 0:
         for a in range(3):
             src0_p[a] = nb_ve[li, a]  # v0 now (the leader's message, brought to t)
