@@ -93,7 +93,7 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
     steps taken; ``pipelined_rates``. Unused (any shape) with the Jacobi exchange.
     """
     n = rows.shape[0]
-    weights = np.ascontiguousarray(nbc[:, NB_A])
+    weights = nbc[:, NB_A]  # views, not copies: an allocation costs as much as a neighbour's arithmetic
     offset_diffs = nbc[:, NB_OFFSET:NB_OFFSET + 3]
     nb_t = rows[:, 0]
     nb = rows[:, 1:]
@@ -180,7 +180,7 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
             p_rate = np.array(rate_from_sums_xyz(sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6], eta, alpha, horizon))
             v_rate = rate_from_sums_xyz(sv[0], sv[1], sv[2], sv[3], sv[4], sv[5], sv[6], eta, alpha, horizon)
             v_rate_arr = np.array(v_rate)
-        law_weights = np.ascontiguousarray(nbc[:, NB_LAW])
+        law_weights = nbc[:, NB_LAW]
         u = position_command_xyz(k1, k2, a1, a2, law_weights, pe, ve, v_rate_arr, p_m, v_mps, offset_diffs,
                                  nb_pe, nb_ve, nb_p, nb_v, drag, g)  # (19)-(21)
     ux, uy, uz, saturated = limit_command_xyz(u[0], u[1], u[2], a_max, a_z_min, tan_tilt, limited)
@@ -260,9 +260,41 @@ def _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s, eta, alpha, 
         for a in range(3):
             dp[a] += weights[j] * (pe[a] - nb_pe[j, a])  # Delta_i = sum_j a_ij (xhat_i - xhat_j)
             dv[a] += weights[j] * (ve[a] - nb_ve[j, a])
-    nf = n - 1 if li >= 0 else n
-    nb_w = np.empty(nf)
-    plans_in = np.empty((CHANNELS, nf, plans.shape[2], 3))
+    k = int(pipe[P_STEPS])
+    sources = np.zeros((3, 3))  # the leader's v0, a0 and a0's change (none without the leader)
+    src0_p, src1_p, src1_v = sources[0], sources[1], sources[2]
+    if li < 0:  # every neighbour a follower: their weights and plans as they stand, not copied
+        b_i = 0.0
+        nb_w = weights
+        plan_p_in, plan_v_in = plans[:, 0], plans[:, 1]
+    else:  # the follower neighbours' weights and plans, the leader's left out
+        b_i = weights[li]
+        nb_w = np.empty(n - 1)
+        plans_in = np.empty((CHANNELS, n - 1, plans.shape[2], 3))
+        plan_p_in, plan_v_in = plans_in[0], plans_in[1]
+        f = 0
+        for j in range(n):
+            if j != li:
+                nb_w[f] = weights[j]
+                plan_p_in[f] = plans[j, 0]
+                plan_v_in[f] = plans[j, 1]
+                f += 1
+        for a in range(3):
+            src0_p[a] = nb_ve[li, a]  # v0 now (the leader's message, brought to t)
+            src1_p[a] = nb[li, M_V_EST_RATE + a]  # a0
+            src1_v[a] = (nb[li, M_V_EST_RATE + a] - pipe[P_A0 + a]) / dt_s if k > 0 else 0.0  # a0's change
+            pipe[P_A0 + a] = nb[li, M_V_EST_RATE + a]
+    weights_hb = c[C_SIZE:]
+    p_rate, plan_p = pipelined_rates(dp, d_i, b_i, nb_w, plan_p_in, src0_p, src1_p, eta, alpha, dt_s, k,
+                                     weights_hb, memory[0, 0], memory[0, 1], memory[0, 2],
+                                     pipe[P_BALL_P:P_BALL_P + 3])
+    v_rate, plan_v = pipelined_rates(dv, d_i, b_i, nb_w, plan_v_in, src1_p, src1_v, eta, alpha, dt_s, k,
+                                     weights_hb, memory[1, 0], memory[1, 1], memory[1, 2],
+                                     pipe[P_BALL_V:P_BALL_V + 3])
+    pipe[P_STEPS] = k + 1
+    return p_rate, v_rate, plan_p, plan_v
+    nb_w = np.empty(n - 1)  # the follower neighbours' weights and plans, the leader's left out
+    plans_in = np.empty((CHANNELS, n - 1, plans.shape[2], 3))
     plan_p_in, plan_v_in = plans_in[0], plans_in[1]
     f = 0
     for j in range(n):
@@ -271,17 +303,14 @@ def _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s, eta, alpha, 
             plan_p_in[f] = plans[j, 0]
             plan_v_in[f] = plans[j, 1]
             f += 1
-    k = int(pipe[P_STEPS])
-    b_i = weights[li] if li >= 0 else 0.0
+    b_i = weights[li]
     sources = np.zeros((3, 3))  # v0, a0 and a0's change
     src0_p, src1_p, src1_v = sources[0], sources[1], sources[2]
-    if li >= 0:
-        for a in range(3):
+    for a in range(3):
             src0_p[a] = nb_ve[li, a]  # v0 now (the leader's message, brought to t)
             src1_p[a] = nb[li, M_V_EST_RATE + a]  # a0
             src1_v[a] = (nb[li, M_V_EST_RATE + a] - pipe[P_A0 + a]) / dt_s if k > 0 else 0.0  # a0's change
             pipe[P_A0 + a] = nb[li, M_V_EST_RATE + a]
-    weights_hb = c[C_SIZE:]
     p_rate, plan_p = pipelined_rates(dp, d_i, b_i, nb_w, plan_p_in, src0_p, src1_p, eta, alpha, dt_s, k,
                                      weights_hb, memory[0, 0], memory[0, 1], memory[0, 2],
                                      pipe[P_BALL_P:P_BALL_P + 3])
