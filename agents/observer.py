@@ -219,14 +219,17 @@ def pipelined_rates(delta, d_i, b_i, nb_w, nb_plan, src0, src1, eta, alpha, dt_s
     M = r1.shape[0] - 1
     gamma, w_hb, beta_hb = weights[0], weights[1], weights[2]
     omega = weights[3:]
-    s = np.empty((M + 1, 3))
-    decay = np.empty(M + 1)  # (14)'s mean rates over steps 0..M (finite_time_decay_plan, all at once)
+    # Two buffers, sliced (an allocation costs as much as a neighbour's arithmetic): the sources s and
+    # the plan (M+1, 3 each); (14)'s mean rates over steps 0..M (finite_time_decay_plan, all at
+    # once), the innovation of step 0 and the rate (3 each).
+    work = np.empty((2, M + 1, 3))
+    s, plan = work[0], work[1]
+    small = np.empty(M + 1 + 6)
+    decay, inn0, rate = small[:M + 1], small[M + 1:M + 4], small[M + 4:]
     for a in range(3):
         decay_plan_rates(delta[a], eta[a], alpha[a], dt_s, decay)
         for m in range(M + 1):
             s[m, a] = b_i * (src0[a] + m * dt_s * src1[a]) + decay[m]
-    plan = np.empty((M + 1, 3))
-    inn0 = np.empty(3)
     for m in range(M + 1):
         mm = m if m < M else M - 1  # the neighbours' plans hold steps 1..M: entry m + 1 is index m
         nn = min(k, M - m)  # sweeps already spent on step k + m
@@ -252,7 +255,6 @@ def pipelined_rates(delta, d_i, b_i, nb_w, nb_plan, src0, src1, eta, alpha, dt_s
                     plan[m, a] = omega[nn] * (g - p2) + p2 + inn
             if m == 0:
                 inn0[a] = inn
-    rate = np.empty(3)
     for a in range(3):
         c[a] = w_hb * inn0[a] + beta_hb * c[a]
         rate[a] = plan[0, a] - inn0[a] + c[a]
