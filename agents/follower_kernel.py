@@ -293,29 +293,3 @@ def _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s, eta, alpha, 
                                      pipe[P_BALL_V:P_BALL_V + 3])
     pipe[P_STEPS] = k + 1
     return p_rate, v_rate, plan_p, plan_v
-    nb_w = np.empty(n - 1)  # the follower neighbours' weights and plans, the leader's left out
-    plans_in = np.empty((CHANNELS, n - 1, plans.shape[2], 3))
-    plan_p_in, plan_v_in = plans_in[0], plans_in[1]
-    f = 0
-    for j in range(n):
-        if j != li:
-            nb_w[f] = weights[j]
-            plan_p_in[f] = plans[j, 0]
-            plan_v_in[f] = plans[j, 1]
-            f += 1
-    b_i = weights[li]
-    sources = np.zeros((3, 3))  # v0, a0 and a0's change
-    src0_p, src1_p, src1_v = sources[0], sources[1], sources[2]
-    for a in range(3):
-            src0_p[a] = nb_ve[li, a]  # v0 now (the leader's message, brought to t)
-            src1_p[a] = nb[li, M_V_EST_RATE + a]  # a0
-            src1_v[a] = (nb[li, M_V_EST_RATE + a] - pipe[P_A0 + a]) / dt_s if k > 0 else 0.0  # a0's change
-            pipe[P_A0 + a] = nb[li, M_V_EST_RATE + a]
-    p_rate, plan_p = pipelined_rates(dp, d_i, b_i, nb_w, plan_p_in, src0_p, src1_p, eta, alpha, dt_s, k,
-                                     weights_hb, memory[0, 0], memory[0, 1], memory[0, 2],
-                                     pipe[P_BALL_P:P_BALL_P + 3])
-    v_rate, plan_v = pipelined_rates(dv, d_i, b_i, nb_w, plan_v_in, src1_p, src1_v, eta, alpha, dt_s, k,
-                                     weights_hb, memory[1, 0], memory[1, 1], memory[1, 2],
-                                     pipe[P_BALL_V:P_BALL_V + 3])
-    pipe[P_STEPS] = k + 1
-    return p_rate, v_rate, plan_p, plan_v
