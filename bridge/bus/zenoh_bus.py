@@ -31,6 +31,8 @@ from sim.network import NetworkModel
 
 log = logging.getLogger(__name__)
 
+LISTEN_POLL_S = 0.001  # ``listen``: a sample is handled (its router stamp compared) this soon after it arrives
+
 
 class EstimateBus:
     """One agent's endpoint of the estimate bus.
@@ -253,6 +255,19 @@ class EstimateBus:
     def wait_alive(self, labels: Iterable[int], timeout_s: float) -> bool:
         """Block until every label's liveliness token is seen (any agent of the swarm)."""
         return self._presence.wait_alive({check_label(j) for j in labels}, timeout_s)
+
+    def listen(self, duration_s: float) -> None:
+        """Spend ``duration_s`` of wall time handling the neighbours' samples as they arrive (a
+        poll every LISTEN_POLL_S): what an agent does instead of sleeping before its first step,
+        so that the router stamps it checks its clock by (``clock_offset_s``) are taken within a
+        poll of their arrival, not when a later step drains them."""
+        deadline = time.monotonic() + max(duration_s, 0.0)
+        while True:
+            self._session.drain(self.neighbours)
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return
+            time.sleep(min(LISTEN_POLL_S, left))
 
     @property
     def clock_offset_s(self) -> float | None:

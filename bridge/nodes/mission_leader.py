@@ -34,6 +34,7 @@ from sim.modes import Mode
 log = logging.getLogger("formation.agent")
 
 US_PER_S = 1e6  # MAV_CMD_SET_MESSAGE_INTERVAL's interval is in microseconds
+CLOCK_LISTEN_S = 2 * SETPOINT_PERIOD_S  # real time, at t = 0: how long it listens to its bus before checking its clock
 
 
 def start_mission(link, label: int) -> None:
@@ -117,7 +118,8 @@ class MissionLeaderRealtime(RealtimeLoop):
                 a.publish(initial)
                 link.poll(SETPOINT_PERIOD_S if now() < -SETPOINT_PERIOD_S else max(-now(), 0.0))
                 a.clock.state_time(link.telemetry.time_boot_ms, now())
-            check_clock_skew(a.label, getattr(a.feed, "clock_offset_s", None), self.opt.max_clock_skew_s)
+            a.feed.listen(CLOCK_LISTEN_S)  # its followers' stamps, handled as they arrive (its waits were the link's)
+            check_clock_skew(a.label, a.feed.clock_offset_s, self.opt.max_clock_skew_s)
             start_mission(link, a.label)
         last_stamp, last_new_wall = None, time.monotonic()
         while True:

@@ -151,8 +151,8 @@ class RealtimeLoop:
                 a.clock.state_time(link.telemetry.time_boot_ms, now())
             link.send_attitude_target(0, hover, a.link_hover_norm())
             sent += 1
-            time.sleep(SETPOINT_PERIOD_S)
-        check_clock_skew(a.label, getattr(a.feed, "clock_offset_s", None), self.opt.max_clock_skew_s)
+            a.feed.listen(SETPOINT_PERIOD_S)
+        check_clock_skew(a.label, a.feed.clock_offset_s, self.opt.max_clock_skew_s)
         a.engagement.engage_realtime(tel.att_rad[1], now)
 
     def _autopilot_silent(self, silent_s: float) -> None:

@@ -72,8 +72,8 @@ class VirtualLeader:
             initial = a.core.message(-1, 0.0)
             while now() < 0.0:  # until t = 0: the initial message
                 a.publish(initial)
-                time.sleep(SETPOINT_PERIOD_S if now() < -SETPOINT_PERIOD_S else max(-now(), 0.0))
-            check_clock_skew(a.label, getattr(a.feed, "clock_offset_s", None), a.opt.max_clock_skew_s)
+                a.feed.listen(SETPOINT_PERIOD_S if now() < -SETPOINT_PERIOD_S else max(-now(), 0.0))
+            check_clock_skew(a.label, a.feed.clock_offset_s, a.opt.max_clock_skew_s)
         next_t = max(now(), 0.0)
         while True:
             while (wait := next_t - now()) > 0:

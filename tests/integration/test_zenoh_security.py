@@ -148,3 +148,24 @@ def test_the_router_stamps_show_how_far_this_hosts_clock_is_off(router):
     finally:
         for bus in (ahead, synced, sender):
             bus.close()
+
+
+def test_an_agent_listening_before_its_first_step_learns_its_clock_offset(router):
+    """An agent checks its clock (bridge/nodes/engagement.py check_clock_skew) before its first
+    step, having read nothing from its bus but listened (``EstimateBus.listen``, in place of
+    its sleeps): the offset is learnt from samples handled as they arrive, to within the
+    delivery (a sample handled late would overstate it by its wait)."""
+    idle = EstimateBus(_agent_config(router, 1), 1, [0, 2, 3], wall_clock=lambda: time.time() + 0.2).open()
+    sender = EstimateBus(_agent_config(router, 2), 2, [1, 3]).open()
+    try:
+        deadline = time.monotonic() + 5.0
+        step = 0
+        while idle.clock_offset_s is None and time.monotonic() < deadline:
+            sender.publish(make_msg(label=2, step=step, t_s=0.004 * step, seed=2.0))
+            step += 1
+            idle.listen(0.02)
+        assert idle.clock_offset_s is not None, "no router stamp counted while listening"
+        assert 0.2 <= idle.clock_offset_s < 0.2 + 0.02
+    finally:
+        for bus in (idle, sender):
+            bus.close()
