@@ -12,13 +12,6 @@ from processes import until
 from bridge.lab.autopilot_process import start_autopilot
 
 
-@pytest.fixture
-def autopilot(tmp_path):
-    ap = start_autopilot(str(tmp_path))
-    yield ap
-    ap.stop()
-
-
 def test_mavsdk_ground_station_reads_telemetry_arms_and_flies_offboard_attitude(autopilot):
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action

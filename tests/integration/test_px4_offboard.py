@@ -12,16 +12,9 @@ from pymavlink.dialects.v20 import common as M
 
 from processes import until
 
-from bridge.lab.autopilot_process import command, connect, start_autopilot, wait_msg
+from bridge.lab.autopilot_process import command, connect, wait_msg
 
 TOLERANCE_M = 0.5
-
-
-@pytest.fixture
-def autopilot(tmp_path):
-    ap = start_autopilot(str(tmp_path))
-    yield ap
-    ap.stop()
 
 
 def mavsdk_system(ap):
