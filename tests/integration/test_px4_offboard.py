@@ -10,6 +10,7 @@ import os
 import pytest
 from pymavlink.dialects.v20 import common as M
 
+from mavsdk_client import mavsdk_autopilot
 from processes import until
 
 from bridge.lab.autopilot_process import command, connect, wait_msg
@@ -17,21 +18,11 @@ from bridge.lab.autopilot_process import command, connect, wait_msg
 TOLERANCE_M = 0.5
 
 
-def mavsdk_system(ap):
-    from mavsdk import ComponentType, Configuration, Mavsdk
-    mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    assert int(mavsdk.add_any_connection(f"udpin://0.0.0.0:{int(ap.ports['gcs_port'])}")) == 0
-    system = mavsdk.first_autopilot(10.0)
-    assert system is not None
-    return mavsdk, system
-
-
 def test_mavsdk_offboard_attitude_starts_right_after_one_setpoint(autopilot):
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.offboard import Attitude, Offboard
     from mavsdk.plugins.telemetry import Telemetry
-    mavsdk, system = mavsdk_system(autopilot)
-    with mavsdk:
+    with mavsdk_autopilot(int(autopilot.ports['gcs_port'])) as system:
         tel, off = Telemetry(system), Offboard(system)
         assert until(lambda: tel.health().is_armable, 5)
         Action(system).arm()
@@ -47,8 +38,7 @@ def test_mavsdk_offboard_position_ned_then_velocity_ned(autopilot):
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.offboard import Offboard, PositionNedYaw, VelocityNedYaw
     from mavsdk.plugins.telemetry import Telemetry
-    mavsdk, system = mavsdk_system(autopilot)
-    with mavsdk:
+    with mavsdk_autopilot(int(autopilot.ports['gcs_port'])) as system:
         tel, off = Telemetry(system), Offboard(system)
         assert until(lambda: tel.health().is_armable, 5)
         start = tel.position_velocity_ned().position
