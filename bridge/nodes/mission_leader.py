@@ -28,7 +28,8 @@ from bridge.mavlink.offboard_telemetry import Telemetry
 from bridge.nodes.agent_options import AgentError
 from bridge.nodes.engagement import SETPOINT_PERIOD_S, check_clock_skew
 from bridge.nodes.lockstep_loop import LockstepLoop, die
-from bridge.nodes.realtime_loop import LATE_PUSH_PERIODS, RealtimeLoop, joins_late, step_index, swarm_clock
+from bridge.nodes.realtime_loop import (JOIN_LISTEN_S, LATE_PUSH_PERIODS, RealtimeLoop, joins_late, runs_ahead,
+                                        step_index, swarm_clock)
 from sim.modes import Mode
 
 log = logging.getLogger("formation.agent")
@@ -112,7 +113,9 @@ class MissionLeaderRealtime(RealtimeLoop):
         tel = wait_state(link, self.opt.link_timeout_s)
         link.stop_unread_streams()
         self._subscribe_state()
-        if not joins_late(now(), a.label):
+        if joins_late(now(), a.label):
+            self.listen(now, JOIN_LISTEN_S)  # the stamps' clock offset learnt before the first step
+        else:
             initial = a.core.message(-1, 0.0, tel.p_enu_m, tel.v_enu_mps)
             while now() < 0.0:  # until t = 0: the initial message; the stamps' clock offset learnt meanwhile
                 a.publish(initial)
@@ -135,6 +138,8 @@ class MissionLeaderRealtime(RealtimeLoop):
             t = a.clock.state_time(tel.time_boot_ms, now())
             if t > self.opt.duration_s + 0.5 * self.dt:
                 break
+            if runs_ahead(t, self.dt, a.step):
+                continue  # this state's index is taken (the stamp clock moved back): the index waits
             k, publish = step_index(t, self.dt, a.step)
             a.now_s = t
             reported_step(a, k, t, tel, publish)

@@ -6,6 +6,13 @@ main input), and stamps the step with that state's sample time; the step index i
 (round(t / dt)). An agent whose vehicle left OFFBOARD while it was away selects OFFBOARD again
 (bridge/nodes/engagement.py). An autopilot silent for link_timeout_s of wall time ends the agent
 with an error naming it: nothing loops forever. See docs/design/time.md.
+
+The state's time is its stamp mapped to the swarm clock by the fastest delivery seen
+(bridge/nodes/agent.py ``StampClock``), which the agent learns before its first step by handling
+each state as it arrives (``listen``): a starting agent while it streams for OFFBOARD, a joining
+one for JOIN_LISTEN_S. A later, faster delivery still moves that clock back; a state whose
+index is then taken is not stepped on (``runs_ahead``), so that the index never runs more than a
+step ahead of its state time (every receiver would refuse such a step's message).
 """
 from __future__ import annotations
 
@@ -26,6 +33,11 @@ JOIN_AFTER_S = 1.0  # an agent started after this swarm time joins the flying sw
 LATE_PUSH_PERIODS = 2.0  # a vehicle's push later than this many outer periods: the step waits no longer
 STALL_S = 0.2  # wall time between two loop turns that means this process was stalled (hung, or starved)
 ASK_STATE_AFTER_S = 1.0  # a silent autopilot is asked for its state after this long, and this often (wall s)
+# A joining agent handles its autopilot's states as they arrive for this long [wall s] before its
+# first step, so that its stamp clock has seen a prompt delivery (its states stream at
+# OFFBOARD_RATES_HZ until it re-selects OFFBOARD: some 25 of each state message).
+JOIN_LISTEN_S = 0.5
+CLOCK_POLL_S = 0.001  # ``listen``: the neighbours' samples are handled this soon after they arrive [wall s]
 
 
 def swarm_clock(options: AgentOptions) -> Callable[[], float]:
@@ -57,6 +69,15 @@ def step_index(t_s: float, dt_s: float, last_step: int) -> tuple[int, bool]:
     return k, abs(t_s - k * dt_s) <= dt_s
 
 
+def runs_ahead(t_s: float, dt_s: float, last_step: int) -> bool:
+    """Whether the next index, last_step + 1, is more than a step ahead of a state at t_s: the
+    stamp clock moved back (a faster delivery seen) after that index was taken. Such a state is
+    not stepped on; the index waits for the time to catch up. Stepped on, it would take the next
+    index, and so would every state after it: none of their messages would be published, until
+    a push the autopilot skipped let the index catch up (at a steady push rate, never)."""
+    return (last_step + 1) * dt_s - t_s > dt_s
+
+
 class RealtimeLoop:
     """Runs ``agent`` (bridge/nodes/agent.py, on a vehicle) in real time to the run's end."""
 
@@ -78,7 +99,9 @@ class RealtimeLoop:
             raise AgentError(str(exc)) from None
         link.stop_unread_streams()
         joining = joins_late(now(), a.label)
-        if not joining:
+        if joining:
+            self.listen(now, JOIN_LISTEN_S)
+        else:
             self._engage(now, tel)
         # The vehicle's agent steps on each new state its autopilot pushes (once per outer
         # period in OFFBOARD), or on the clock when the push is late by LATE_PUSH_PERIODS. A step
@@ -116,6 +139,10 @@ class RealtimeLoop:
             t = a.clock.state_time(tel.time_boot_ms, now())
             if t > self.opt.duration_s + 0.5 * self.dt:
                 break
+            if out is not None and runs_ahead(t, self.dt, a.step):
+                a.setpoint(tel.time_boot_ms, out)  # this state's index is taken: the last setpoint again
+                last_loop_wall = time.monotonic()
+                continue
             k, publish = step_index(t, self.dt, a.step)
             a.now_s = t
             newest = {j: a.feed.latest(j) for j in a.neighbours}
@@ -147,13 +174,23 @@ class RealtimeLoop:
         sent, first_wall = 0, time.monotonic()
         while now() < 0.0 or sent < self.opt.stream_setpoints or time.monotonic() - first_wall < OFFBOARD_STREAM_S:
             a.publish(initial)
-            while link.poll(0.0) is not None:
-                a.clock.state_time(link.telemetry.time_boot_ms, now())
             link.send_attitude_target(0, hover, a.link_hover_norm())
             sent += 1
-            a.feed.listen(SETPOINT_PERIOD_S)
+            self.listen(now, SETPOINT_PERIOD_S)
         check_clock_skew(a.label, a.feed.clock_offset_s, self.opt.max_clock_skew_s)
         a.engagement.engage_realtime(tel.att_rad[1], now)
+
+    def listen(self, now, duration_s: float) -> None:
+        """Spend duration_s [wall s] handling what arrives, instead of sleeping: each of the
+        autopilot's messages at once (its state's stamp and the time it came teach the stamp
+        clock the fastest delivery), and the neighbours' samples within CLOCK_POLL_S
+        (EstimateBus.listen: their router stamps are compared on arrival). now: the swarm clock."""
+        a, link = self.a, self.link
+        deadline = time.monotonic() + duration_s
+        while (left := deadline - time.monotonic()) > 0:
+            if link.poll(min(CLOCK_POLL_S, left)) is not None:
+                a.clock.state_time(link.telemetry.time_boot_ms, now())
+            a.feed.listen(0.0)
 
     def _autopilot_silent(self, silent_s: float) -> None:
         """No new state from the autopilot for silent_s of wall time. Ask for one every
