@@ -11,13 +11,19 @@ outer_step_kernel for each follower and the inner loop's advance_kernel for each
 called in a compiled loop for the run's step count (``kernels_alone``: each follower on its inbox
 as it stood at the start, stamped one step old, its vehicle flying its setpoints); the share is the run's speed over the limit's (1.0: the
 loop costs nothing beyond its kernels). A fall in the share is the loop slowing down around the
-kernels. Then what one step costs, piece by piece, in the general loop's objects.
+kernels. Then what one step costs, piece by piece, in the general loop's objects, and how
+fast the host itself ran meanwhile: a fixed compiled workload (``probe_workload``, PROBE_POWERS
+powers of the C library, the kernels' main cost) timed before each case. On a shared virtual
+machine its time can spread by tens of percent within a minute with nothing else running here
+(the host's other guests); a figure that misses a target by less than the spread printed is
+not a measured shortfall of the loop.
 --json FILE also writes these figures, with the command, date, commit and machine
 (benchmarks/results_data.py), for docs/results/engine.md.
 """
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 import timeit
@@ -36,6 +42,23 @@ from sim.inner_kernel import S_TARGET, S_THRUST, advance_kernel
 from sim.scenario import Scenario
 
 CHECK_STEPS = 2  # steps of the limit's loop run first (its kernels loaded)
+PROBE_POWERS = 2_000_000  # the host probe's workload: this many math.pow calls (some 40 ms)
+
+
+@numba.njit
+def probe_workload(n_powers):
+    """A fixed compiled workload: n_powers powers (what the kernels spend most of their time on)."""
+    total = 0.0
+    for i in range(n_powers):
+        total += math.pow(1.0 + i * 1e-9, 0.7)
+    return total
+
+
+def probe_ms() -> float:
+    """The host probe's wall time [ms] now: PROBE_POWERS powers."""
+    t0 = time.perf_counter()
+    probe_workload(PROBE_POWERS)
+    return (time.perf_counter() - t0) * 1e3
 
 
 def generated_scenario(n_followers: int, rng: np.random.Generator, base: Scenario) -> Scenario:
@@ -170,8 +193,10 @@ def main() -> None:
                       .with_overrides(profile="realistic"), 1.0))
     print(f"median of {args.repeat}; inner {paper.inner_rate_hz:g} Hz, outer {paper.outer_rate_hz:g} Hz unless said")
     print(f"{'case':40} {'loop':>9} {'sim s / wall s':>15} {'kernels alone':>14} {'share':>6}")
-    rows = []
+    rows, probes = [], []
+    probe_workload(CHECK_STEPS)  # compiled
     for label, s, duration in cases:
+        probes.append(probe_ms())
         r, loop = rate(s, duration, args.repeat)
         limit = kernels_limit(s, duration, args.repeat)
         rows.append([label, loop, r, limit, r / limit])
@@ -180,6 +205,11 @@ def main() -> None:
     print(f"\nthe general loop's pieces: one inner step, one vehicle {pieces['inner_step_us']:.2f} us; one call of "
           f"{pieces['inner_steps_per_call']} steps {pieces['inner_call_us']:.1f} us; one follower's outer step through "
           f"its Python core {pieces['outer_step_us']:.1f} us, of which its kernel {pieces['outer_kernel_us']:.2f} us")
+    probes.append(probe_ms())
+    host = {"min": min(probes), "median": statistics.median(probes), "max": max(probes)}
+    spread_pct = 100.0 * (host["max"] / host["min"] - 1.0)
+    print(f"the host over this run: {PROBE_POWERS:,} powers took {host['min']:.1f}-{host['max']:.1f} ms (median "
+          f"{host['median']:.1f}, {len(probes)} probes): the host's speed spread by {spread_pct:.0f}%")
     if args.json:
         tables = [
             {"name": "rates", "title": f"`formation simulate`'s loop, sim s per wall s, warm, one core (median of "
@@ -192,9 +222,14 @@ def main() -> None:
                       [f"one call of {pieces['inner_steps_per_call']} inner steps", pieces["inner_call_us"]],
                       ["one outer step, one follower, through its Python core", pieces["outer_step_us"]],
                       ["of which the compiled outer_step_kernel", pieces["outer_kernel_us"]]]},
+            {"name": "host", "title": f"The host's speed over the run: a fixed workload of {PROBE_POWERS:,} powers, "
+                                      f"timed before each case and at the end",
+             "columns": ["probes", "min ms", "median ms", "max ms", "spread %"],
+             "formats": {"min ms": ".1f", "median ms": ".1f", "max ms": ".1f", "spread %": ".0f"},
+             "rows": [[len(probes), host["min"], host["median"], host["max"], spread_pct]]},
         ]
         prov.write(args.json, tables, repeat=args.repeat, first_load_s=first_s,
-                   rates={r[0]: r[2] for r in rows}, limits={r[0]: r[3] for r in rows}, **pieces)
+                   rates={r[0]: r[2] for r in rows}, limits={r[0]: r[3] for r in rows}, host_probe_ms=probes, **pieces)
 
 
 if __name__ == "__main__":
