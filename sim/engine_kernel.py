@@ -261,11 +261,16 @@ def network_inbox(k, i, cfg, ring, ring_plan, labels, offsets, nb_agent, deg, ar
 @kernel
 def run_steps(k0, k1, cfg, lc, labels, offsets, fc, nbc, nbw, nb_agent, deg, lidx, fstate, rows, plans, memory,
               pipe, core_in, ic, istate, wind, has_wind, sens, has_sens, ring, ring_plan, arrival, newest_step,
-              newest_row, newest_plan, trusted, seen, changes, n_changes, rec_x, rec_att_d, rec_thrust, rec_sat,
+              newest_row, newest_plan, trusted, seen, changes, n_changes, rec_pva, rec_att_d, rec_thrust, rec_sat,
               rec_est, rec_leader, rec_meas):
     """Outer steps k0 .. k1 - 1 of the run (ReferenceSimulator.run's loop body), recording into
     the rec_ arrays. Returns OK, or the step at which a message was not finite (where
-    EstimateMessage raises: sim/engine.py then runs the general loop for its error)."""
+    EstimateMessage raises: sim/engine.py then runs the general loop for its error).
+
+    The records are planes of what RunRecord holds, each (K, N, 3) contiguous, so that the record
+    takes them as they are: rec_pva (3, K, N, 3) the followers' p, v, att; rec_est (2, K, N, 3)
+    their estimates xhat, vhat; rec_leader (2, K, 3) the leader's p, v; rec_meas (3, K or 0, N,
+    3) what the followers' autopilots measured (sensor noise only)."""
     dt = cfg[G_DT]
     n_inner = int(cfg[G_N_INNER])
     virtual = cfg[G_VIRTUAL] != 0.0
@@ -273,7 +278,7 @@ def run_steps(k0, k1, cfg, lc, labels, offsets, fc, nbc, nbw, nb_agent, deg, lid
     pipelined = cfg[G_PIPELINED] != 0.0
     n_f = fc.shape[0]
     big = ring.shape[0]
-    n_rec = rec_x.shape[0]
+    n_rec = rec_pva.shape[1]
     m_steps = plans.shape[3]
     att = np.empty(3)
     used = np.empty(3)
@@ -295,7 +300,7 @@ def run_steps(k0, k1, cfg, lc, labels, offsets, fc, nbc, nbw, nb_agent, deg, lid
                 return k
             hold_setpoint(istate[0], att, thrust, used)
             for a in range(6):
-                rec_leader[k, a] = x[a]
+                rec_leader[a // 3, k, a % 3] = x[a]
         for i in range(n_f):
             ai = i + 1
             d = deg[i]
@@ -328,7 +333,7 @@ def run_steps(k0, k1, cfg, lc, labels, offsets, fc, nbc, nbw, nb_agent, deg, lid
             measure(x, sens, has_sens, ai, k, m9)
             if has_sens[ai]:
                 for q in range(9):
-                    rec_meas[k, i, q] = m9[q]
+                    rec_meas[q // 3, k, i, q % 3] = m9[q]
             for a in range(3):
                 p3[a] = m9[a]
                 v3[a] = m9[3 + a]
@@ -346,17 +351,17 @@ def run_steps(k0, k1, cfg, lc, labels, offsets, fc, nbc, nbw, nb_agent, deg, lid
             for a in range(3):
                 att[a] = out[O_ATT_D + a]
             hold_setpoint(istate[ai], att, out[O_THRUST], used)
-            for q in range(12):
-                rec_x[k, i, q] = x[q]
+            for q in range(9):  # p, v, att: the records' planes (one copy each, no rates)
+                rec_pva[q // 3, k, i, q % 3] = x[q]
             for a in range(3):
                 rec_att_d[k, i, a] = used[a]
-                rec_est[k, i, a] = out[O_MSG + M_P_EST + a]
-                rec_est[k, i, 3 + a] = out[O_MSG + M_V_EST + a]
+                rec_est[0, k, i, a] = out[O_MSG + M_P_EST + a]
+                rec_est[1, k, i, a] = out[O_MSG + M_V_EST + a]
             rec_thrust[k, i] = out[O_THRUST]
             rec_sat[k, i] = out[O_SATURATED] != 0.0
         if virtual:
             for a in range(6):
-                rec_leader[k, a] = ring[cur, 0, 1 + M_P + a]  # its message's p_m, then v_mps
+                rec_leader[a // 3, k, a % 3] = ring[cur, 0, 1 + M_P + a]  # its message's p_m, then v_mps
         if k < n_rec - 1:
             for a in range(0 if not virtual else 1, istate.shape[0]):
                 if has_wind[a]:

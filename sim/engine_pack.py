@@ -26,7 +26,7 @@ from sim.engine_kernel import (
     T_TRUSTED, T_VALUE,
 )
 from sim.engine_network import edge_arrivals, lost_counts, max_lag_steps, reason_text
-from sim.inner_kernel import STATE_SIZE as INNER_STATE_SIZE, X_SIZE
+from sim.inner_kernel import STATE_SIZE as INNER_STATE_SIZE
 from sim.random_streams import BLOCK
 from sim.reference import ReferenceSimulator, RunRecord
 
@@ -170,15 +170,16 @@ class PackedRun:
         self.changes = np.zeros((N * D * chunk_steps if self.emulated else 0, T_SIZE))
         self.n_changes = np.zeros(1, dtype=np.int64)
         self.change_log: list[np.ndarray] = []
-        # The records.
-        self.rec_x = np.zeros((K, N, X_SIZE))
+        # The records: planes of what RunRecord holds, each (K, N, 3) or (K, 3), which it takes as
+        # they are (no copy: for 50 followers a copy was some 30 MB a run, its pages faulted in).
+        self.rec_pva = np.zeros((3, K, N, 3))  # the followers' p, v, att
         self.rec_att_d = np.zeros((K, N, 3))
         self.rec_thrust = np.zeros((K, N))
         self.rec_sat = np.zeros((K, N), dtype=bool)
-        self.rec_est = np.zeros((K, N, 6))
-        self.rec_leader = np.zeros((K, 6))
+        self.rec_est = np.zeros((2, K, N, 3))  # xhat, vhat
+        self.rec_leader = np.zeros((2, K, 3))  # the leader's p, v
         self.noisy = bool(self.has_sens.any())
-        self.rec_meas = np.zeros((K if self.noisy else 0, N, 9))
+        self.rec_meas = np.zeros((3, K if self.noisy else 0, N, 3))  # measured p, v, att
         self.dt_s = dt
 
     def arguments(self) -> tuple:
@@ -187,7 +188,7 @@ class PackedRun:
                 self.lidx, self.fstate, self.rows, self.plans, self.memory, self.pipe, self.core_in, self.ic,
                 self.istate, self.wind, self.has_wind, self.sens, self.has_sens, self.ring, self.ring_plan,
                 self.arrival, self.newest_step, self.newest_row, self.newest_plan, self.trusted, self.seen,
-                self.changes, self.n_changes, self.rec_x, self.rec_att_d, self.rec_thrust, self.rec_sat,
+                self.changes, self.n_changes, self.rec_pva, self.rec_att_d, self.rec_thrust, self.rec_sat,
                 self.rec_est, self.rec_leader, self.rec_meas)
 
     def drain_changes(self) -> None:
@@ -204,16 +205,14 @@ class PackedRun:
         t_axis = np.arange(K) * self.dt_s
         meas = (None, None, None)
         if self.noisy:
-            rec_meas = self.rec_meas
             for n in range(len(followers)):
                 if not self.has_sens[n + 1]:
-                    rec_meas[:, n] = self.rec_x[:, n, 0:9]
-            meas = (rec_meas[:, :, 0:3].copy(), rec_meas[:, :, 3:6].copy(), rec_meas[:, :, 6:9].copy())
-        est = self.rec_est
-        record = RunRecord(s, t_axis, tuple(followers), self.rec_leader[:, 0:3].copy(), self.rec_leader[:, 3:6].copy(),
-                           self.rec_x[:, :, 0:3].copy(), self.rec_x[:, :, 3:6].copy(), self.rec_x[:, :, 6:9].copy(),
-                           self.rec_att_d, self.rec_thrust, self.rec_sat, est[:, :, 0:3].copy(), est[:, :, 3:6].copy(),
-                           p_meas_m=meas[0], v_meas_mps=meas[1], att_meas_rad=meas[2])
+                    self.rec_meas[:, :, n] = self.rec_pva[:, :, n]
+            meas = tuple(self.rec_meas)
+        pva, est, leader = self.rec_pva, self.rec_est, self.rec_leader
+        record = RunRecord(s, t_axis, tuple(followers), leader[0], leader[1], pva[0], pva[1], pva[2], self.rec_att_d,
+                           self.rec_thrust, self.rec_sat, est[0], est[1], p_meas_m=meas[0], v_meas_mps=meas[1],
+                           att_meas_rad=meas[2])
         if self.emulated:
             record.extra["messages_lost"] = {str(l): lost_counts(self.arrival[n, :self.deg[n]])
                                              for n, l in enumerate(followers)}
