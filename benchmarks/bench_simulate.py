@@ -9,9 +9,11 @@ Cases: `paper` (both profiles, and at an outer rate of 100 Hz) over 5 s, the bui
 topologies over 1 s. The limit: the scenario's kernels and nothing else, the follower's
 outer_step_kernel for each follower and the inner loop's advance_kernel for each flown vehicle,
 called in a compiled loop for the run's step count (``kernels_alone``: each follower on its inbox
-as it stood at the start, stamped one step old, its vehicle flying its setpoints); the share is the run's speed over the limit's (1.0: the
-loop costs nothing beyond its kernels). A fall in the share is the loop slowing down around the
-kernels. Then what one step costs, piece by piece, in the general loop's objects, and how
+as it stood at the start, stamped one step old, its vehicle flying its setpoints); the share is the run's speed over the
+limit's (1.0: the loop costs nothing beyond its kernels), each run timed beside its limit and the
+share the median of those pairs'. The limit's inboxes stand still, so its observers settle
+sooner than a run's and take fewer powers: a share under 1.0 holds that difference as well as
+the loop's own cost. A fall in the share is the loop slowing down around the kernels. Then what one step costs, piece by piece, in the general loop's objects, and how
 fast the host itself ran meanwhile: a fixed compiled workload (``probe_workload``, PROBE_POWERS
 powers of the C library, the kernels' main cost) timed before each case. On a shared virtual
 machine its time can spread by tens of percent within a minute with nothing else running here
@@ -68,15 +70,11 @@ def generated_scenario(n_followers: int, rng: np.random.Generator, base: Scenari
     return generate(base, req)[0]
 
 
-def rate(scenario: Scenario, duration_s: float, repeat: int) -> tuple[float, str]:
-    """(sim s per wall s, median of repeat; the loop that ran), warm, as `formation simulate` runs it."""
-    engine.load(scenario)
-    walls, name = [], ""
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        name = engine.simulate(scenario, duration_s).extra["engine"]
-        walls.append(time.perf_counter() - t0)
-    return duration_s / statistics.median(walls), name
+def run_wall_s(scenario: Scenario, duration_s: float) -> tuple[float, str]:
+    """(wall s of one run, the loop that ran), warm, as `formation simulate` runs it."""
+    t0 = time.perf_counter()
+    name = engine.simulate(scenario, duration_s).extra["engine"]
+    return time.perf_counter() - t0, name
 
 
 @numba.njit
@@ -133,17 +131,30 @@ def limit_arguments(scenario: Scenario) -> tuple:
             np.array([lp._s for lp in loops]), 0 if 0 in sim.inner else 1)
 
 
-def kernels_limit(scenario: Scenario, duration_s: float, repeat: int) -> float:
-    """Sim s per wall s of the scenario's kernels alone (the module docstring), median of repeat."""
-    n_steps = int(round(duration_s * scenario.outer_rate_hz))
-    walls = []
+def limit_wall_s(scenario: Scenario, duration_s: float) -> float:
+    """Wall s of the scenario's kernels alone (the module docstring) over duration_s."""
+    args = limit_arguments(scenario)
+    kernels_alone(CHECK_STEPS, *args)
+    t0 = time.perf_counter()
+    kernels_alone(int(round(duration_s * scenario.outer_rate_hz)), *args)
+    return time.perf_counter() - t0
+
+
+def rate_and_limit(scenario: Scenario, duration_s: float, repeat: int) -> tuple[float, float, float, str]:
+    """(sim s per wall s of the run, of its kernels alone, the share; the loop that ran), each the
+    median of repeat. A run and its limit are timed in pairs, one after the other, and the share
+    is the median of the pairs' shares: the host's speed moves over seconds (``probe_ms``), a
+    pair is timed at one speed."""
+    engine.load(scenario)
+    runs, limits, shares, name = [], [], [], ""
     for _ in range(repeat):
-        args = limit_arguments(scenario)
-        kernels_alone(CHECK_STEPS, *args)
-        t0 = time.perf_counter()
-        kernels_alone(n_steps, *args)
-        walls.append(time.perf_counter() - t0)
-    return duration_s / statistics.median(walls)
+        run_s, name = run_wall_s(scenario, duration_s)
+        lim_s = limit_wall_s(scenario, duration_s)
+        runs.append(run_s)
+        limits.append(lim_s)
+        shares.append(lim_s / run_s)
+    return (duration_s / statistics.median(runs), duration_s / statistics.median(limits), statistics.median(shares),
+            name)
 
 
 def step_pieces(paper: Scenario) -> dict:
@@ -197,10 +208,9 @@ def main() -> None:
     probe_workload(CHECK_STEPS)  # compiled
     for label, s, duration in cases:
         probes.append(probe_ms())
-        r, loop = rate(s, duration, args.repeat)
-        limit = kernels_limit(s, duration, args.repeat)
-        rows.append([label, loop, r, limit, r / limit])
-        print(f"{label:40} {loop:>9} {r:15.1f} {limit:14.1f} {r / limit:6.2f}")
+        r, limit, share, loop = rate_and_limit(s, duration, args.repeat)
+        rows.append([label, loop, r, limit, share])
+        print(f"{label:40} {loop:>9} {r:15.1f} {limit:14.1f} {share:6.2f}")
     pieces = step_pieces(paper)
     print(f"\nthe general loop's pieces: one inner step, one vehicle {pieces['inner_step_us']:.2f} us; one call of "
           f"{pieces['inner_steps_per_call']} steps {pieces['inner_call_us']:.1f} us; one follower's outer step through "
