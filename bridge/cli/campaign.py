@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="built-in name (e.g. paper) or a TOML file")
     p.add_argument("--matrix", default="default",
                    help=f"the conditions: {', '.join(BUILTIN)}, or a TOML file of [[conditions]] (name, label, "
-                        "options = {{net = '...', fault = ['...'], wind = ..., ...}}); default: network and faults")
+                        "options = {net = '...', fault = ['...'], wind = ..., ...}); default: network and faults")
     p.add_argument("--engine", choices=ENGINES, default="swarm",
                    help="swarm: each condition a real lockstep swarm (default); reference: the reference simulator "
                         "(same network model, far faster; no process faults)")
