@@ -22,6 +22,7 @@ log = logging.getLogger(__name__)
 
 HISTORY_STEPS = 8  # real time: messages kept per neighbour, for ``get(label, step)`` (lockstep: every step still needed)
 ON_WAIT_PERIOD_S = 0.2  # a lockstep wait calls its on_wait this often [s of wall time]
+LISTEN_POLL_S = 0.001  # real time, before the first step: a sample is handled (its router stamp compared) this soon after it arrives [wall s]
 
 
 class BusTimeout(RuntimeError):

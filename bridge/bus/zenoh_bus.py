@@ -22,7 +22,7 @@ from bridge.bus.admission import Refused, admit
 from bridge.bus.config import BusConfig
 from bridge.bus.counters import BusCounters
 from bridge.bus.emulation import RealtimeNetwork
-from bridge.bus.inbox import HISTORY_STEPS, BusTimeout, LockstepInbox, Mailbox
+from bridge.bus.inbox import HISTORY_STEPS, LISTEN_POLL_S, BusTimeout, LockstepInbox, Mailbox
 from bridge.bus.presence import Presence
 from bridge.bus.session import BusSession
 from bridge.bus.wire import check_label, encode_estimate
@@ -30,8 +30,6 @@ from sim.network import NetworkModel
 
 
 log = logging.getLogger(__name__)
-
-LISTEN_POLL_S = 0.001  # ``listen``: a sample is handled (its router stamp compared) this soon after it arrives
 
 
 class EstimateBus:

@@ -23,6 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from bridge.bus.inbox import LISTEN_POLL_S
 from bridge.mavlink.offboard_endpoint import LinkError
 from bridge.nodes.agent_options import AgentError, AgentOptions
 from bridge.nodes.engagement import OFFBOARD_STREAM_S, SETPOINT_PERIOD_S, check_clock_skew
@@ -37,7 +38,6 @@ ASK_STATE_AFTER_S = 1.0  # a silent autopilot is asked for its state after this 
 # first step, so that its stamp clock has seen a prompt delivery (its states stream at
 # OFFBOARD_RATES_HZ until it re-selects OFFBOARD: some 25 of each state message).
 JOIN_LISTEN_S = 0.5
-CLOCK_POLL_S = 0.001  # ``listen``: the neighbours' samples are handled this soon after they arrive [wall s]
 
 
 def swarm_clock(options: AgentOptions) -> Callable[[], float]:
@@ -183,12 +183,12 @@ class RealtimeLoop:
     def listen(self, now, duration_s: float) -> None:
         """Spend duration_s [wall s] handling what arrives, instead of sleeping: each of the
         autopilot's messages at once (its state's stamp and the time it came teach the stamp
-        clock the fastest delivery), and the neighbours' samples within CLOCK_POLL_S
+        clock the fastest delivery), and the neighbours' samples within LISTEN_POLL_S
         (EstimateBus.listen: their router stamps are compared on arrival). now: the swarm clock."""
         a, link = self.a, self.link
         deadline = time.monotonic() + duration_s
         while (left := deadline - time.monotonic()) > 0:
-            if link.poll(min(CLOCK_POLL_S, left)) is not None:
+            if link.poll(min(LISTEN_POLL_S, left)) is not None:
                 a.clock.state_time(link.telemetry.time_boot_ms, now())
             a.feed.listen(0.0)
 
