@@ -8,17 +8,18 @@ Cases: `paper` (both profiles, and at an outer rate of 100 Hz) over 5 s, the bui
 `swarm16` and `swarm50` over their full duration, and 10 and 30 followers on generated connected
 topologies over 1 s. The limit: the scenario's kernels and nothing else, the follower's
 outer_step_kernel for each follower and the inner loop's advance_kernel for each flown vehicle,
-called in a compiled loop for the run's step count (``kernels_alone``: each follower on its inbox
-as it stood at the start, stamped one step old, its vehicle flying its setpoints); the share is the run's speed over the
-limit's (1.0: the loop costs nothing beyond its kernels), each run timed beside its limit and the
-share the median of those pairs'. The limit's inboxes stand still, so its observers settle
-sooner than a run's and take fewer powers: a share under 1.0 holds that difference as well as
-the loop's own cost. A fall in the share is the loop slowing down around the kernels. Then what one step costs, piece by piece, in the general loop's objects, and how
-fast the host itself ran meanwhile: a fixed compiled workload (``probe_workload``, PROBE_POWERS
-powers of the C library, the kernels' main cost) timed before each case. On a shared virtual
-machine its time can spread by tens of percent within a minute with nothing else running here
-(the host's other guests); a figure that misses a target by less than the spread printed is
-not a measured shortfall of the loop.
+called in a compiled loop for the run's step count (``kernels_alone``: each follower on its
+inbox as it stood at the start, stamped one step old, its vehicle flying its setpoints); the
+share is the run's speed over the limit's (1.0: the loop costs nothing beyond its kernels), each
+run timed beside its limit and the share the median of those pairs'. The limit's inboxes stand
+still, so its observers settle sooner than a run's and take fewer powers: a share under 1.0
+holds that difference as well as the loop's own cost. A fall in the share is the loop slowing
+down around the kernels. Then what one step costs, piece by piece, in the general loop's
+objects, and how fast the host itself ran meanwhile: a fixed compiled workload
+(``probe_workload``, PROBE_POWERS powers of the C library, the kernels' main cost) timed before
+each case. On a shared virtual machine its time can spread by tens of percent within a minute
+with nothing else running here (the host's other guests); a figure that misses a target by less
+than the spread printed is not a measured shortfall of the loop.
 --json FILE also writes these figures, with the command, date, commit and machine
 (benchmarks/results_data.py), for docs/results/engine.md.
 """
