@@ -138,9 +138,8 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
             state[S_HOLDING] = 1.0
             for a in range(3):
                 state[S_HOLD_P + a] = p_m[a]
-        p_rate = np.array((ve[0], ve[1], ve[2]))
+        p_rate = (ve[0], ve[1], ve[2])
         v_rate = (0.0, 0.0, 0.0)
-        v_rate_arr = np.zeros(3)
         # The law (19)-(21) with one neighbour standing still at the hold point: k1 sig(p_hold - p)
         # + k2 sig(-v) + (k/m) v + g e_z.
         hold = np.zeros((1, 3))
@@ -156,9 +155,8 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
             memory[:] = 0.0
             pipe[:] = 0.0
         if pipelined:  # (10)-(12) with the pipelined exchange (agents/observer.py)
-            p_rate, v_rate_arr, plan_p, plan_v = _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s,
-                                                                     eta, alpha, plans, memory, pipe)
-            v_rate = (v_rate_arr[0], v_rate_arr[1], v_rate_arr[2])
+            p_rate, v_rate, plan_p, plan_v = _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s, eta, alpha,
+                                                                 plans, memory, pipe)
         else:  # (10)-(12), their sums kept for a step that comes late (_advance_estimates)
             plan_p = plan_v = np.zeros((m_plan + 1, 3))
             sp = consensus_sums_xyz(pe, weights, nb_pe, nb[:, M_P_EST_RATE:M_P_EST_RATE + 3])
@@ -177,11 +175,10 @@ def outer_step_kernel(c, nbc, state, rows, t_s, p_m, v_mps, yaw_rad, plans, memo
                 if weights[j] > 0.0 and t_s - nb_t[j] > age:
                     age = t_s - nb_t[j]
             horizon = DELAYED_DECAY_SPREAD * age if age >= 2.0 * dt_s * (1.0 - STALE_AGE_REL_TOL) else dt_s
-            p_rate = np.array(rate_from_sums_xyz(sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6], eta, alpha, horizon))
+            p_rate = rate_from_sums_xyz(sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6], eta, alpha, horizon)
             v_rate = rate_from_sums_xyz(sv[0], sv[1], sv[2], sv[3], sv[4], sv[5], sv[6], eta, alpha, horizon)
-            v_rate_arr = np.array(v_rate)
         law_weights = nbc[:, NB_LAW]
-        u = position_command_xyz(k1, k2, a1, a2, law_weights, pe, ve, v_rate_arr, p_m, v_mps, offset_diffs,
+        u = position_command_xyz(k1, k2, a1, a2, law_weights, pe, ve, v_rate, p_m, v_mps, offset_diffs,
                                  nb_pe, nb_ve, nb_p, nb_v, drag, g)  # (19)-(21)
     ux, uy, uz, saturated = limit_command_xyz(u[0], u[1], u[2], a_max, a_z_min, tan_tilt, limited)
     thrust_n, theta_d, psi_d, phi_d = desired_thrust_attitude_xyz(ux, uy, uz, yaw_d, mass, yaw_rad)  # (34)
@@ -249,47 +246,39 @@ def _advance_estimates(state, tau, dt_s, eta, alpha, pipelined, memory):
 @kernel
 def _pipelined_observer(c, weights, pe, ve, nb_pe, nb_ve, nb, dt_s, eta, alpha, plans, memory, pipe):
     """The observer's rates with the pipelined exchange: Delta_i of (10) for both channels,
-    the leader's sources, then ``pipelined_rates``. Returns (p_rate, v_rate, plan_p, plan_v)."""
+    the leader's sources, then ``pipelined_rates``. Returns (p_rate, v_rate, plan_p, plan_v),
+    the plans (M+1, 3) this step's (the memory's, moved on)."""
     n = weights.shape[0]
     li = int(c[C_LEADER])
     d_i = 0.0
-    deltas = np.zeros((CHANNELS, 3))  # the two channels' Delta_i (one allocation for both)
-    dp, dv = deltas[0], deltas[1]
+    dpx = dpy = dpz = dvx = dvy = dvz = 0.0  # Delta_i = sum_j a_ij (xhat_i - xhat_j), both channels
     for j in range(n):
-        d_i += weights[j]
-        for a in range(3):
-            dp[a] += weights[j] * (pe[a] - nb_pe[j, a])  # Delta_i = sum_j a_ij (xhat_i - xhat_j)
-            dv[a] += weights[j] * (ve[a] - nb_ve[j, a])
+        w = weights[j]
+        d_i += w
+        dpx += w * (pe[0] - nb_pe[j, 0])
+        dpy += w * (pe[1] - nb_pe[j, 1])
+        dpz += w * (pe[2] - nb_pe[j, 2])
+        dvx += w * (ve[0] - nb_ve[j, 0])
+        dvy += w * (ve[1] - nb_ve[j, 1])
+        dvz += w * (ve[2] - nb_ve[j, 2])
     k = int(pipe[P_STEPS])
-    sources = np.zeros((3, 3))  # the leader's v0, a0 and a0's change (none without the leader)
-    src0_p, src1_p, src1_v = sources[0], sources[1], sources[2]
-    if li < 0:  # every neighbour a follower: their weights and plans as they stand, not copied
+    if li < 0:  # every neighbour a follower: no leader's sources
         b_i = 0.0
-        nb_w = weights
-        plan_p_in, plan_v_in = plans[:, 0], plans[:, 1]
-    else:  # the follower neighbours' weights and plans, the leader's left out
+        v0 = a0 = da0 = (0.0, 0.0, 0.0)
+    else:  # the leader's v0 now (its message, brought to t), its a0, and a0's change
         b_i = weights[li]
-        nb_w = np.empty(n - 1)
-        plans_in = np.empty((CHANNELS, n - 1, plans.shape[2], 3))
-        plan_p_in, plan_v_in = plans_in[0], plans_in[1]
-        f = 0
-        for j in range(n):
-            if j != li:
-                nb_w[f] = weights[j]
-                plan_p_in[f] = plans[j, 0]
-                plan_v_in[f] = plans[j, 1]
-                f += 1
-        for a in range(3):
-            src0_p[a] = nb_ve[li, a]  # v0 now (the leader's message, brought to t)
-            src1_p[a] = nb[li, M_V_EST_RATE + a]  # a0
-            src1_v[a] = (nb[li, M_V_EST_RATE + a] - pipe[P_A0 + a]) / dt_s if k > 0 else 0.0  # a0's change
-            pipe[P_A0 + a] = nb[li, M_V_EST_RATE + a]
+        v0 = (nb_ve[li, 0], nb_ve[li, 1], nb_ve[li, 2])
+        a0 = (nb[li, M_V_EST_RATE], nb[li, M_V_EST_RATE + 1], nb[li, M_V_EST_RATE + 2])
+        if k > 0:
+            da0 = ((a0[0] - pipe[P_A0]) / dt_s, (a0[1] - pipe[P_A0 + 1]) / dt_s, (a0[2] - pipe[P_A0 + 2]) / dt_s)
+        else:
+            da0 = (0.0, 0.0, 0.0)
+        pipe[P_A0], pipe[P_A0 + 1], pipe[P_A0 + 2] = a0
     weights_hb = c[C_SIZE:]
-    p_rate, plan_p = pipelined_rates(dp, d_i, b_i, nb_w, plan_p_in, src0_p, src1_p, eta, alpha, dt_s, k,
-                                     weights_hb, memory[0, 0], memory[0, 1], memory[0, 2],
-                                     pipe[P_BALL_P:P_BALL_P + 3])
-    v_rate, plan_v = pipelined_rates(dv, d_i, b_i, nb_w, plan_v_in, src1_p, src1_v, eta, alpha, dt_s, k,
-                                     weights_hb, memory[1, 0], memory[1, 1], memory[1, 2],
-                                     pipe[P_BALL_V:P_BALL_V + 3])
+    # The follower neighbours' weights and plans: the neighbours' as they stand, the leader's left out.
+    p_rate = pipelined_rates((dpx, dpy, dpz), d_i, b_i, weights, plans[:, 0], li, v0, a0, eta, alpha, dt_s, k,
+                             weights_hb, memory[0, 0], memory[0, 1], memory[0, 2], pipe[P_BALL_P:P_BALL_P + 3])
+    v_rate = pipelined_rates((dvx, dvy, dvz), d_i, b_i, weights, plans[:, 1], li, a0, da0, eta, alpha, dt_s, k,
+                             weights_hb, memory[1, 0], memory[1, 1], memory[1, 2], pipe[P_BALL_V:P_BALL_V + 3])
     pipe[P_STEPS] = k + 1
-    return p_rate, v_rate, plan_p, plan_v
+    return p_rate, v_rate, memory[0, 0], memory[1, 0]

@@ -203,62 +203,64 @@ def choose_exchange(graph) -> tuple[str, str]:
 
 
 @kernel
-def pipelined_rates(delta, d_i, b_i, nb_w, nb_plan, src0, src1, eta, alpha, dt_s, k, weights, r1, r2, s1, c):
-    """One step of the pipelined exchange for one channel (position or velocity), per axis.
+def pipelined_rates(delta, d_i, b_i, nb_w, nb_plan, skip, src0, src1, eta, alpha, dt_s, k, weights, r1, r2, s1, c):
+    """One step of the pipelined exchange for one channel (position or velocity): the rate to
+    integrate now, as (x, y, z).
 
     delta (3,): Delta_i now; d_i: the follower's total weight, b_i its leader weight; nb_w (n,)
-    and nb_plan (n, M, 3): the follower neighbours' weights and published plans (their
-    planned rates for steps 1..M after their last step); src0, src1 (3,): the leader's rate
-    now and its rate of change (v0, a0 for positions; a0 and its change for velocities), so
-    that the leader's part of the source of step m is b_i (src0 + m dt src1); k: the steps
-    this follower has taken; weights: ``ObserverExchange.weights()``. Memory, updated in
-    place: r1, r2 (M+1, 3) this follower's plans of the last two steps, s1 (M+1, 3) its
-    sources of the last step, c (3,) the heavy ball. Returns (rate (3,), plan (M+1, 3)): the
-    rate to integrate now and the plan to publish (entries 1..M).
+    and nb_plan (n, M, 3): the neighbours' weights and published plans (their planned rates for
+    steps 1..M after their last step), the neighbour ``skip`` left out of the sums (the leader;
+    -1: none); src0, src1 (3,): the leader's rate now and its rate of change (v0, a0 for
+    positions; a0 and its change for velocities), so that the leader's part of the source of
+    step m is b_i (src0 + m dt src1); k: the steps this follower has taken; weights:
+    ``ObserverExchange.weights()``. Memory, updated in place: r1, r2 (M+1, 3) this follower's
+    plans of the last two steps, s1 (M+1, 3) its sources of the last step, c (3,) the heavy
+    ball. After the call r1 holds this step's plan (entries 1..M: the plan to publish).
+
+    Step m of the plan reads the memory's entries m + 1, m + 2 and M only, so each entry m
+    moves on (r2 <- r1 <- the plan, s1 <- the sources) in place once step m is made. The sums
+    are divided by d_i as a product with 1 / d_i: a division costs some five products, and
+    this loop makes (M + 1) x 3 entries per channel each step.
     """
     M = r1.shape[0] - 1
     gamma, w_hb, beta_hb = weights[0], weights[1], weights[2]
     omega = weights[3:]
-    # Two buffers, sliced (an allocation costs as much as a neighbour's arithmetic): the sources s and
-    # the plan (M+1, 3 each); (14)'s mean rates over steps 0..M (finite_time_decay_plan, all at
-    # once), the innovation of step 0 and the rate (3 each).
-    work = np.empty((2, M + 1, 3))
-    s, plan = work[0], work[1]
-    small = np.empty(M + 1 + 6)
-    decay, inn0, rate = small[:M + 1], small[M + 1:M + 4], small[M + 4:]
+    inv_d_i = 1.0 / d_i
+    decay = np.empty(M + 1)  # (14)'s mean rates over steps 0..M of one axis (finite_time_decay_plan)
+    rate = np.empty(3)
     for a in range(3):
         decay_plan_rates(delta[a], eta[a], alpha[a], dt_s, decay)
+        v0, dv0 = src0[a], src1[a]
+        inn0 = 0.0  # the innovation of step 0
         for m in range(M + 1):
-            s[m, a] = b_i * (src0[a] + m * dt_s * src1[a]) + decay[m]
-    for m in range(M + 1):
-        mm = m if m < M else M - 1  # the neighbours' plans hold steps 1..M: entry m + 1 is index m
-        nn = min(k, M - m)  # sweeps already spent on step k + m
-        for a in range(3):
+            s = b_i * (v0 + m * dt_s * dv0) + decay[m]  # the source of step m
+            mm = m if m < M else M - 1  # the neighbours' plans hold steps 1..M: entry m + 1 is index m
+            nn = min(k, M - m)  # sweeps already spent on step k + m
             nbsum = 0.0
             for j in range(nb_w.shape[0]):
-                nbsum += nb_w[j] * nb_plan[j, mm, a]
+                if j != skip:
+                    nbsum += nb_w[j] * nb_plan[j, mm, a]
             own = r1[m + 1, a] if m < M else r1[M, a]
             if k == 0:
-                s_old = s[m, a]
+                s_old = s
             else:
-                s_old = s1[m + 1, a] if m < M else s[M, a]
-            jac = (nbsum + s_old) / d_i
-            inn = (s[m, a] - s_old) / d_i
+                s_old = s1[m + 1, a] if m < M else s
+            jac = (nbsum + s_old) * inv_d_i
+            inn = (s - s_old) * inv_d_i
             if nn == 0:
-                plan[m, a] = (nbsum + s[m, a]) / d_i
+                plan = (nbsum + s) * inv_d_i
             else:
                 g = gamma * jac + (1.0 - gamma) * own
                 if nn == 1:
-                    plan[m, a] = g + inn
+                    plan = g + inn
                 else:
                     p2 = r2[m + 2, a] if m + 2 <= M else r2[M, a]
-                    plan[m, a] = omega[nn] * (g - p2) + p2 + inn
+                    plan = omega[nn] * (g - p2) + p2 + inn
             if m == 0:
-                inn0[a] = inn
-    for a in range(3):
-        c[a] = w_hb * inn0[a] + beta_hb * c[a]
-        rate[a] = plan[0, a] - inn0[a] + c[a]
-    r2[:, :] = r1
-    r1[:, :] = plan
-    s1[:, :] = s
-    return rate, plan
+                inn0 = inn
+            r2[m, a] = r1[m, a]
+            r1[m, a] = plan
+            s1[m, a] = s
+        c[a] = w_hb * inn0 + beta_hb * c[a]
+        rate[a] = r1[0, a] - inn0 + c[a]
+    return rate[0], rate[1], rate[2]
