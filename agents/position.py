@@ -112,15 +112,14 @@ def position_command_xyz(k1, k2, a1, a2, weights, p_est_m, v_est_mps, v_est_rate
     px, py, pz = p_m[0], p_m[1], p_m[2]
     vx, vy, vz = v_mps[0], v_mps[1], v_mps[2]
     fx = fy = fz = 0.0
-    for n in range(weights.shape[0]):
-        d, pe, ve, p, v = offset_diff_m[n], nb_p_est_m[n], nb_v_est_mps[n], nb_p_m[n], nb_v_mps[n]
+    for n in range(weights.shape[0]):  # each neighbour's values read in place (a row view costs two atomic counts)
         w = weights[n]
         # k1 sig^a1(xhat_i - xhat_j - x_i + x_j + d_ij) + k2 sig^a2(vhat_i - vhat_j - v_i + v_j)
-        fx += w * (k1 * sig_scalar((pex - pe[0]) - (px - p[0]) + d[0], a1)
-                   + k2 * sig_scalar((vex - ve[0]) - (vx - v[0]), a2))
-        fy += w * (k1 * sig_scalar((pey - pe[1]) - (py - p[1]) + d[1], a1)
-                   + k2 * sig_scalar((vey - ve[1]) - (vy - v[1]), a2))
-        fz += w * (k1 * sig_scalar((pez - pe[2]) - (pz - p[2]) + d[2], a1)
-                   + k2 * sig_scalar((vez - ve[2]) - (vz - v[2]), a2))
+        fx += w * (k1 * sig_scalar((pex - nb_p_est_m[n, 0]) - (px - nb_p_m[n, 0]) + offset_diff_m[n, 0], a1)
+                   + k2 * sig_scalar((vex - nb_v_est_mps[n, 0]) - (vx - nb_v_mps[n, 0]), a2))
+        fy += w * (k1 * sig_scalar((pey - nb_p_est_m[n, 1]) - (py - nb_p_m[n, 1]) + offset_diff_m[n, 1], a1)
+                   + k2 * sig_scalar((vey - nb_v_est_mps[n, 1]) - (vy - nb_v_mps[n, 1]), a2))
+        fz += w * (k1 * sig_scalar((pez - nb_p_est_m[n, 2]) - (pz - nb_p_m[n, 2]) + offset_diff_m[n, 2], a1)
+                   + k2 * sig_scalar((vez - nb_v_est_mps[n, 2]) - (vz - nb_v_mps[n, 2]), a2))
     return (fx + v_est_rate_mps2[0] + drag_per_s[0] * vx, fy + v_est_rate_mps2[1] + drag_per_s[1] * vy,
             fz + v_est_rate_mps2[2] + drag_per_s[2] * vz + gravity_mps2)  # docs/design/departures.md: +g, not the printed -g
