@@ -25,7 +25,7 @@ from agents.follower_kernel import (
 from agents.jit import kernel
 from agents.messages import FLAT_SIZE, M_A, M_P, M_P_EST, M_P_EST_RATE, M_V, M_V_EST, ROW_SIZE
 from agents.thrust_attitude import desired_thrust_attitude_xyz, limit_command_xyz
-from sim.inner_kernel import S_FF, S_TARGET, S_THRUST, S_USE_FF, S_WIND, advance_kernel
+from sim.inner_kernel import S_FF, S_TARGET, S_THRUST, S_USE_FF, S_WIND, advance_kernel, wrap_pi_scalar
 
 # --- The leader's constants lc, by name ------------------------------------------------------
 L_RADIUS, L_RATE, L_CLIMB, L_PHASE, L_CENTER = 0, 1, 2, 3, 4  # the Helix (centre: 3)
@@ -100,7 +100,7 @@ def hold_setpoint(s, att, thrust_n, used):
     for a in range(3):
         prev = s[S_TARGET + a]
         d = att[a] - prev
-        used[a] = prev + ((d + math.pi) % (2.0 * math.pi) - math.pi)
+        used[a] = prev + wrap_pi_scalar(d)
         s[S_TARGET + a] = used[a]
         s[S_FF + a] = 0.0
     s[S_THRUST] = thrust_n

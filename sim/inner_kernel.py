@@ -46,6 +46,15 @@ def sig_pow(x, b):
 
 
 @kernel
+def wrap_pi_scalar(x):
+    """x wrapped to [-pi, pi): (x + pi) % 2 pi - pi as Python's float % gives it, bit for bit, with
+    the C library's fmod only where x + pi is outside [0, 2 pi) (there the remainder is x + pi
+    itself: the attitude error and the setpoint's branch are almost always so)."""
+    y = x + math.pi
+    return (y if 0.0 <= y < TWO_PI else y % TWO_PI) - math.pi
+
+
+@kernel
 def differentiator_jerk(z1, z2, z3, target, R, R2, nR3, d1, d2, d3, b1, b2, b3):
     """z3' of one channel of the differentiator (Remark 5): -R^3 (a1 sig^b1(z1 - r) + a2
     sig^b2(z2 / R) + a3 sig^b3(z3 / R^2)), with nR3 = -R^3 and d = a."""
@@ -56,7 +65,7 @@ def differentiator_jerk(z1, z2, z3, target, R, R2, nR3, d1, d2, d3, b1, b2, b3):
 def attitude_moment(target, angle, rate_ref, rate, z3, inertia, k3, k4, a3, a4, damping):
     """One channel of the attitude law (36)-(38), M = J tau (35): the error (39) wrapped to
     [-pi, pi), the rate error against rate_ref (the differentiator's rate or the feed-forward)."""
-    e = (target - angle + math.pi) % TWO_PI - math.pi
+    e = wrap_pi_scalar(target - angle)
     de = rate_ref - rate
     return inertia * (k3 * sig_pow(e, a3) + k4 * sig_pow(de, a4) + z3 + damping * rate)
 
