@@ -1,9 +1,9 @@
 """The exact decay of (14) over a run of steps, compiled: ``decay_plan_rates`` gives, for steps
 m = 0 .. M, the mean rates ``finite_time_decay_plan`` (agents/finite_time.py) gives one by one,
-bit for bit, with a third of the powers or fewer: |x|^(1 - alpha) is taken once, the end of each
-step is the start of the next (the same expression, so the same float), and none is taken once
-(14) has settled. The pipelined exchange's
-sources (agents/observer.py ``pipelined_rates``) need all of them every step.
+bit for bit, with far fewer powers: |x|^(1 - alpha) is taken once, the start of step 0 is |x|
+itself, the end of each step is the start of the next (the same expression, so the same float),
+and none is taken once (14) has settled (a settled axis costs one power a step). The pipelined
+exchange's sources (agents/observer.py ``pipelined_rates``) need all of them every step.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def decay_plan_rates(x, eta, alpha, dt_s, out):
         return
     a = 1.0 - alpha
     p = abs(x) ** a
-    r0 = max(p - a * eta * 0 * dt_s, 0.0) ** (1.0 / a)
+    r0 = abs(x)  # |x(0)|: x itself
     for m in range(n):
         left = max(p - a * eta * (m + 1) * dt_s, 0.0)
         r1 = left ** (1.0 / a) if left > 0.0 else 0.0  # settled within the step: 0 ** (1 / a) is 0

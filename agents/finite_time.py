@@ -46,18 +46,18 @@ def decay_rate_scalar(x: float, eta: float, alpha: float, dt_s: float) -> float:
     a = 1.0 - alpha
     # |x(dt)|^(1-a) = |x0|^(1-a) - (1-a) eta dt, floored at 0 once (14) has settled inside the step
     remaining = max(abs(x) ** a - a * eta * dt_s, 0.0)
-    x_dt = remaining ** (1.0 / a)  # |x(dt)|
+    x_dt = remaining ** (1.0 / a) if remaining > 0.0 else 0.0  # |x(dt)| (0 ** (1 / a) is 0: no power taken)
     return ((math.copysign(x_dt, x) if x != 0.0 else 0.0) - x) / dt_s
 
 
 @kernel
 def finite_time_decay_plan(x, eta, alpha, dt_s, m):
     """The mean rate of x' = -eta sig^alpha(x) over step m (from m dt to (m + 1) dt) of the
-    exact solution of (14) from x (the pipelined exchange, agents/observer.py); m = 0 is
-    ``decay_rate_scalar`` up to the rounding of |x|."""
+    exact solution of (14) from x (the pipelined exchange, agents/observer.py). |x(0)| is |x|
+    itself, not |x|^(1-a) taken back to the power 1 / (1-a) (which rounds twice)."""
     a = 1.0 - alpha
     p = abs(x) ** a
-    r0 = max(p - a * eta * m * dt_s, 0.0) ** (1.0 / a)
+    r0 = max(p - a * eta * m * dt_s, 0.0) ** (1.0 / a) if m > 0 else abs(x)
     r1 = max(p - a * eta * (m + 1) * dt_s, 0.0) ** (1.0 / a)
     if x == 0.0:
         return 0.0

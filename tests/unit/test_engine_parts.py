@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from agents.decay_kernel import decay_plan_rates
-from agents.finite_time import finite_time_decay_plan
+from agents.finite_time import decay_rate_scalar, finite_time_decay_plan
 from agents.follower_kernel import NB_A, NB_LAW, NB_SIZE
 from agents.position import PositionGains
 from sim.engine_kernel import law_weights_into, numpy_sum
@@ -49,6 +49,15 @@ def test_decay_plan_rates_bit_for_bit():
             decay_plan_rates(float(x), eta, alpha, DT_S, out)
             expected = [finite_time_decay_plan(float(x), eta, alpha, DT_S, m) for m in range(out.shape[0])]
             assert out.tolist() == expected, (x, eta, alpha)
+
+
+def test_decay_plan_step_0_is_the_one_step_decay():
+    """The plan's step 0 starts from |x| itself, so it is the Jacobi exchange's decay of (14)
+    over one step, bit for bit (the two exchanges share one decay)."""
+    rng = np.random.default_rng(4)
+    for x in [0.0, 1e-9, -3.0, 250.0, *rng.normal(0.0, 2.0, 200), *rng.normal(0.0, 1e-4, 200)]:
+        for eta, alpha in ((1.0, 0.6), (4.0, 0.35), (0.5, 0.9)):
+            assert finite_time_decay_plan(float(x), eta, alpha, DT_S, 0) == decay_rate_scalar(float(x), eta, alpha, DT_S)
 
 
 @pytest.mark.parametrize("n", [1, 2, 5, 7, 8, 9, 15, 16, 17, 40])
