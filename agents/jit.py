@@ -12,17 +12,27 @@ afresh.
 
 The base directory is $NUMBA_CACHE_DIR if set, else $XDG_CACHE_HOME (or ~/.cache), under
 formation-sitl/numba/. numba reads the cache directory when a function is decorated, so
-``kernel`` sets it for that one function and puts numba's setting back: nothing global
-changes, and importing this module does nothing.
+``kernel`` sets it for that one function and puts numba's setting back.
+
+The kernels' main cost is the C library's pow (docs/results/engine.md). numba binds pow to the
+address its own helper library sees, on glibc the compatibility symbol pow@GLIBC_2.2.5: a
+wrapper that, on every call, calls the core and then checks the result to set errno, which
+compiled code never reads. The first ``kernel`` binds pow to that core itself, __pow_finite
+(``bind_pow``): the same function the wrapper calls, so each power is the same float, some 5%
+sooner over a run. Where there is no such core (not glibc) numba's binding stays. That is the
+one process-wide change; importing this module does nothing.
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import hashlib
 import inspect
 import os
 from functools import lru_cache
 from pathlib import Path
 
+import llvmlite.binding
 import numba
 
 _LAWS = Path(__file__).resolve().parent  # agents/: every kernel may call the laws defined here
@@ -67,9 +77,46 @@ def cache_dir(fn) -> Path:
 ERROR_MODEL = "numpy"
 
 
+# glibc's pow core without its errno wrapper, and the symbol versions it is exported under
+# (x86_64 from 2.15, aarch64 from 2.17).
+POW_CORE = b"__pow_finite"
+POW_CORE_VERSIONS = (b"GLIBC_2.15", b"GLIBC_2.17")
+
+
+def pow_core_address() -> int | None:
+    """The address of glibc's pow core (``POW_CORE``), or None where the C library has none."""
+    try:
+        dlvsym = ctypes.CDLL(None).dlvsym
+        libm = ctypes.CDLL(ctypes.util.find_library("m") or "libm.so.6")
+    except (OSError, AttributeError):  # not glibc
+        return None
+    dlvsym.restype = ctypes.c_void_p
+    dlvsym.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_char_p]
+    for version in POW_CORE_VERSIONS:
+        address = dlvsym(libm._handle, POW_CORE, version)  # an ifunc: the implementation for this CPU
+        if address:
+            return address
+    return None
+
+
+@lru_cache(maxsize=None)
+def bind_pow() -> bool:
+    """Bind the pow of compiled code to glibc's core (the module docstring), once per process,
+    before any kernel is compiled or loaded; False where there is none (numba's binding stays)."""
+    address = pow_core_address()
+    if address is None:
+        return False
+    from numba.core.registry import cpu_target
+    cpu_target.target_context  # numba binds the C math functions when its CPU target starts: first
+    llvmlite.binding.add_symbol("pow", address)
+    return True
+
+
 def kernel(fn):
     """``numba.njit(cache=True, error_model=ERROR_MODEL)`` with the cache in ``cache_dir(fn)``
-    (numba falls back to its own places if that directory cannot be written)."""
+    (numba falls back to its own places if that directory cannot be written), pow bound to the
+    C library's core (``bind_pow``)."""
+    bind_pow()
     saved = numba.config.CACHE_DIR
     numba.config.CACHE_DIR = str(cache_dir(fn))
     try:
