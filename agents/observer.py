@@ -228,6 +228,15 @@ def pipelined_rates(delta, d_i, b_i, nb_w, nb_plan, skip, src0, src1, eta, alpha
     inv_d_i = 1.0 / d_i
     decay = np.empty(M + 1)  # (14)'s mean rates over steps 0..M of one axis (finite_time_decay_plan)
     rate = np.empty(3)
+    # The neighbours' planned rates summed, sum_j a_ij r_j (M, 3), a neighbour at a time (one
+    # straight pass over each plan), each entry added in the neighbours' order from 0.0.
+    nb_sums = np.zeros((M, 3))
+    for j in range(nb_w.shape[0]):
+        if j != skip:
+            w = nb_w[j]
+            for mm in range(M):
+                for a in range(3):
+                    nb_sums[mm, a] += w * nb_plan[j, mm, a]
     for a in range(3):
         decay_plan_rates(delta[a], eta[a], alpha[a], dt_s, decay)
         v0, dv0 = src0[a], src1[a]
@@ -236,10 +245,7 @@ def pipelined_rates(delta, d_i, b_i, nb_w, nb_plan, skip, src0, src1, eta, alpha
             s = b_i * (v0 + m * dt_s * dv0) + decay[m]  # the source of step m
             mm = m if m < M else M - 1  # the neighbours' plans hold steps 1..M: entry m + 1 is index m
             nn = min(k, M - m)  # sweeps already spent on step k + m
-            nbsum = 0.0
-            for j in range(nb_w.shape[0]):
-                if j != skip:
-                    nbsum += nb_w[j] * nb_plan[j, mm, a]
+            nbsum = nb_sums[mm, a]
             own = r1[m + 1, a] if m < M else r1[M, a]
             if k == 0:
                 s_old = s
