@@ -25,4 +25,8 @@ def decay_plan_rates(x, eta, alpha, dt_s, out):
         left = max(p - a * eta * (m + 1) * dt_s, 0.0)
         r1 = left ** (1.0 / a) if left > 0.0 else 0.0  # settled within the step: 0 ** (1 / a) is 0
         out[m] = (r1 - r0) / dt_s if x > 0.0 else (r0 - r1) / dt_s  # sgn(x) (|x(t1)| - |x(t0)|) / dt
+        if r1 == 0.0:  # settled: every later step's rate is (0 - 0) / dt, +0.0
+            for q in range(m + 1, n):
+                out[q] = 0.0
+            return
         r0 = r1
