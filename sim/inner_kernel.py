@@ -47,9 +47,10 @@ def sig_pow(x, b):
 
 @kernel
 def wrap_pi_scalar(x):
-    """x wrapped to [-pi, pi): (x + pi) % 2 pi - pi as Python's float % gives it, bit for bit, with
-    the C library's fmod only where x + pi is outside [0, 2 pi) (there the remainder is x + pi
-    itself: the attitude error and the setpoint's branch are almost always so)."""
+    """x wrapped to [-pi, pi): the compiled twin of agents/frames.py ``wrap_pi`` (which the general
+    loop's setpoint branch uses), bit for bit, with the C library's fmod only where x + pi is
+    outside [0, 2 pi) (inside, the remainder is x + pi itself: the attitude error and the
+    setpoint's branch are almost always so)."""
     y = x + math.pi
     return (y if 0.0 <= y < TWO_PI else y % TWO_PI) - math.pi
 
